@@ -1,0 +1,1 @@
+"""Framework-agnostic core of ADS: OT proxy rewards, progress recognizer, reward wrapper, demos."""
