@@ -1,0 +1,308 @@
+"""Replay buffer that stores ADS episodes with placeholder rewards and relabels them at episode end.
+
+:class:`ADSReplayBuffer` is an SB3 :class:`~stable_baselines3.common.buffers.NStepReplayBuffer`
+(n-step returns, ``n_steps=1`` included) that understands the ``info["ads"]`` contract of
+:class:`ads_wrappers.wrapper.ADSRewardWrapper` (see ``DESIGN.md``):
+
+* while an episode runs, each of its transitions is stored with reward ``0`` and marked *pending*
+  (separately for every env of a VecEnv);
+* when :meth:`ADSReplayBuffer.add` receives the transition that ends an episode, it reads
+  ``infos[e]["ads"]["raw_rewards"]`` (reward of transition t -> t+1), multiplies it by the
+  buffer's shared :attr:`~ADSReplayBuffer.reward_scale` and writes it into the episode's slots
+  (the transition being added included, across wrap-around), which become *ready*;
+* :meth:`ADSReplayBuffer.sample` draws only ready slots.
+
+Why sampling ready slots is enough for n-step returns: the n-step window of a slot looks ahead at
+later slots of the same env column and stops at the first ``done``/``timeout``.  A slot is ready
+only once its whole episode has ended and been relabelled, so every later slot of that episode up
+to its ``done`` is ready too (the buffer overwrites its oldest slots first, so the later part of an
+episode always outlives the earlier part).  The window of a ready slot therefore never reaches a
+pending reward nor crosses into another episode; :meth:`_get_samples` still checks that invariant
+on every batch (a cheap ``batch x n`` gather).
+
+Using it::
+
+    model = TD3("MlpPolicy", vec_env, replay_buffer_class=ADSReplayBuffer,
+                replay_buffer_kwargs=dict(n_steps=3))   # the SB3 way for custom buffers
+    model.learn(total_timesteps, callback=ADSCallback())
+
+``TD3(..., replay_buffer_class=ADSReplayBuffer, n_steps=3)`` also works when the
+:class:`~sb3_integration.callback.ADSCallback` is used (SB3 warns that it ignores ``n_steps`` for
+custom buffers; the callback copies ``model.n_steps`` into the buffer when the buffer was not given
+``n_steps`` explicitly).  Without any of them the buffer uses 3-step returns, as in the paper.
+
+Training before the first episode has ended: there is nothing to sample yet, and :meth:`sample`
+raises :class:`NoReadyTransitionsError`.  :class:`~sb3_integration.callback.ADSCallback` prevents
+that by skipping the gradient steps of any rollout after which the buffer holds no ready
+transition, so ``learning_starts`` may be smaller than the first episode.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import NStepReplayBuffer
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.vec_env import VecNormalize
+
+__all__ = ["ADS_DEFAULT_N_STEPS", "ADSReplayBuffer", "MissingADSInfoError", "NoReadyTransitionsError"]
+
+#: n-step return length of the paper (Table 1) and of SB3's NStepReplayBuffer default.
+ADS_DEFAULT_N_STEPS = 3
+
+# Below this fraction of ready slots, sample from the explicit list of ready slots; above it,
+# rejection-sample uniformly over the filled part (both vectorised, both exactly uniform).
+_DENSE_FRACTION = 0.5
+
+
+class NoReadyTransitionsError(RuntimeError):
+    """Raised by :meth:`ADSReplayBuffer.sample` before any episode has ended (nothing relabelled)."""
+
+
+class MissingADSInfoError(RuntimeError):
+    """An episode ended without the ``info["ads"]`` relabelling payload."""
+
+
+def missing_ads_message(env_index: int, info_key: str = "ads") -> str:
+    return (
+        f"An episode of env {env_index} ended but its final info has no {info_key!r} entry, so its "
+        "transitions cannot be relabelled. Wrap every environment (inside the VecEnv, each worker) "
+        "with ads_wrappers.ADSRewardWrapper(env, demos, ...), e.g. "
+        "make_vec_env(make_env, n_envs, wrapper_class=lambda e: ADSRewardWrapper(e, demos)), "
+        f"and keep its info_key equal to the buffer's info_key ({info_key!r})."
+    )
+
+
+class ADSReplayBuffer(NStepReplayBuffer):
+    """N-step replay buffer whose rewards are written when each episode ends.
+
+    :param buffer_size: max number of transitions (split across ``n_envs`` like SB3's buffers)
+    :param observation_space: observation space (Box / Discrete / MultiDiscrete / MultiBinary;
+        Dict spaces are not supported, as for SB3's n-step buffer)
+    :param action_space: action space
+    :param device: torch device of the sampled batches
+    :param n_envs: number of parallel envs
+    :param optimize_memory_usage: not supported (raises, as SB3's n-step buffer)
+    :param handle_timeout_termination: bootstrap through time-limit truncations (SB3 semantics)
+    :param n_steps: n-step return length; ``None`` -> :data:`ADS_DEFAULT_N_STEPS` (3), which
+        :class:`~sb3_integration.callback.ADSCallback` replaces by ``model.n_steps`` when that is > 1
+    :param gamma: discount used for n-step returns and for the bootstrap discount returned in
+        ``samples.discounts`` (``gamma ** steps``); ADSCallback keeps it equal to ``model.gamma``
+    :param reward_scale: scale applied to ``raw_rewards``; ``None`` -> taken from the first ended
+        episode's ``info["ads"]["reward_scale"]`` and then kept fixed, so all envs share one scale
+    :param info_key: key of the relabelling payload in the final ``info`` of an episode
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        n_steps: int | None = None,
+        gamma: float = 0.99,
+        reward_scale: float | None = None,
+        info_key: str = "ads",
+    ):
+        if isinstance(observation_space, spaces.Dict):
+            raise NotImplementedError(
+                "ADSReplayBuffer does not support Dict observation spaces (SB3's n-step buffer does not "
+                "either); flatten the observation, e.g. with gymnasium.wrappers.FlattenObservation."
+            )
+        self.n_steps_explicit = n_steps is not None
+        n = ADS_DEFAULT_N_STEPS if n_steps is None else int(n_steps)
+        if n < 1:
+            raise ValueError(f"n_steps must be >= 1, got {n_steps}")
+        _check_gamma(gamma)
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=optimize_memory_usage,
+            handle_timeout_termination=handle_timeout_termination,
+            n_steps=n,
+            gamma=float(gamma),
+        )
+        self.info_key = info_key
+        self.reward_scale: float | None = None
+        if reward_scale is not None:
+            self.reward_scale = _check_scale(reward_scale)
+        #: ``ready[slot, env]``: the slot holds a relabelled transition that may be sampled.
+        self.ready = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
+        #: transitions of each env's running episode added so far (uncapped).
+        self.episode_lengths = np.zeros(self.n_envs, dtype=np.int64)
+        self.n_ready = 0
+        self.n_relabelled_episodes = 0
+        self.n_orphaned_transitions = 0
+
+    # ------------------------------------------------------------------ storage
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        pos = self.pos
+        row = self.ready[pos]
+        if row.any():  # overwriting the oldest ready transitions
+            self.n_ready -= int(row.sum())
+            row[:] = False
+        # Placeholder reward 0: the real reward is written when the episode ends.
+        super().add(obs, next_obs, action, np.zeros(self.n_envs, dtype=np.float32), done, infos)
+        self.episode_lengths += 1
+        done = np.asarray(done).reshape(self.n_envs)
+        if done.any():
+            for e in np.flatnonzero(done):
+                self._relabel_episode(int(e), pos, infos[e])
+
+    def _relabel_episode(self, e: int, last_pos: int, info: dict[str, Any] | None) -> None:
+        ads = info.get(self.info_key) if info else None
+        if ads is None:
+            raise MissingADSInfoError(missing_ads_message(e, self.info_key))
+        raw = _raw_rewards(ads)
+        if self.reward_scale is None:
+            self.reward_scale = _check_scale(ads["reward_scale"])
+        length = raw.shape[0]
+        stored = int(min(self.episode_lengths[e], self.buffer_size))
+        n_write = min(length, stored)
+        # Slots of this env column written before the episode began (an episode abandoned by an env
+        # reset, e.g. a new learn() call or a resumed run) stay pending forever: never sampled.
+        self.n_orphaned_transitions += stored - n_write
+        idx = (last_pos - n_write + 1 + np.arange(n_write)) % self.buffer_size
+        self.rewards[idx, e] = raw[length - n_write :] * np.float32(self.reward_scale)
+        self.n_ready += int(n_write - np.count_nonzero(self.ready[idx, e]))
+        self.ready[idx, e] = True
+        self.episode_lengths[e] = 0
+        self.n_relabelled_episodes += 1
+
+    def abandon_pending_episodes(self) -> None:
+        """Forget the running episodes (their stored transitions stay unsampled until overwritten).
+
+        Call it when the envs are reset without the episodes having ended (a resumed run);
+        :func:`sb3_integration.persistence.load_run` does.  Not strictly required: an episode
+        that ends relabels only its own last ``T`` slots anyway.
+        """
+        self.n_orphaned_transitions += int(np.minimum(self.episode_lengths, self.buffer_size).sum())
+        self.episode_lengths[:] = 0
+
+    def set_reward_scale(self, scale: float, rescale_existing: bool = True) -> None:
+        """Set the shared reward scale; already relabelled rewards are rescaled to match."""
+        scale = _check_scale(scale)
+        if rescale_existing and self.reward_scale is not None and self.n_ready > 0:
+            self.rewards[self.ready] *= np.float32(scale / self.reward_scale)
+        self.reward_scale = scale
+
+    def reset(self) -> None:
+        super().reset()
+        self.ready[:] = False
+        self.episode_lengths[:] = 0
+        self.n_ready = 0
+
+    # ------------------------------------------------------------------ statistics
+    @property
+    def n_pending(self) -> int:
+        """Stored transitions that may not be sampled (running episodes and orphans)."""
+        return self.size() * self.n_envs - self.n_ready
+
+    def ready_mask(self) -> np.ndarray:
+        """``(size, n_envs)`` bool view of the ready slots of the filled part of the buffer."""
+        return self.ready[: self.size()]
+
+    # ------------------------------------------------------------------ sampling
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
+        slots, envs = self.sample_ready_indices(batch_size)
+        return self._get_samples(slots, env=env, env_indices=envs)
+
+    def sample_ready_indices(self, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
+        """Uniformly sample ``batch_size`` (slot, env) pairs among the ready ones (with replacement)."""
+        if self.n_ready <= 0:
+            raise NoReadyTransitionsError(
+                "ADSReplayBuffer has no relabelled transition yet (no episode has ended): nothing can be "
+                "sampled. Train with ADSCallback (it skips gradient steps until an episode has ended) or "
+                "set learning_starts to at least one episode length."
+            )
+        filled = self.size() * self.n_envs
+        flat_ready = self.ready[: self.size()].reshape(-1)  # C-order view: flat = slot * n_envs + env
+        if self.n_ready < _DENSE_FRACTION * filled:
+            candidates = np.flatnonzero(flat_ready)
+            flat = candidates[np.random.randint(0, candidates.size, size=batch_size)]
+        else:
+            frac = self.n_ready / filled
+            chunks, have = [], 0
+            while have < batch_size:
+                draw = np.random.randint(0, filled, size=int((batch_size - have) / frac * 1.1) + 8)
+                draw = draw[flat_ready[draw]]
+                chunks.append(draw)
+                have += draw.size
+            flat = np.concatenate(chunks)[:batch_size]
+        return flat // self.n_envs, flat % self.n_envs
+
+    def _get_samples(
+        self,
+        batch_inds: np.ndarray,
+        env: VecNormalize | None = None,
+        env_indices: np.ndarray | None = None,
+    ) -> ReplayBufferSamples:
+        if env_indices is None:
+            env_indices = np.random.randint(0, self.n_envs, size=batch_inds.shape)
+        n = int(self.n_steps)
+        gamma = float(self.gamma)
+        steps = np.arange(n)
+        window = (batch_inds[:, None] + steps[None, :]) % self.buffer_size  # [batch, n]
+        cols = env_indices[:, None]
+        ends = np.logical_or(self.dones[window, cols], self.timeouts[window, cols])
+        # offset of the last transition used: the first episode end in the window, else n - 1
+        last = np.where(ends.any(axis=1), ends.argmax(axis=1), n - 1)
+        mask = steps[None, :] <= last[:, None]
+        if not np.all(self.ready[window, cols] | ~mask):
+            raise RuntimeError("ADSReplayBuffer invariant broken: an n-step window reaches a pending reward")
+
+        rewards = self._normalize_reward(self.rewards[window, cols], env)
+        powers = np.power(gamma, steps, dtype=np.float64)
+        returns = (rewards * powers[None, :] * mask).sum(axis=1, keepdims=True).astype(np.float32)
+        discounts = np.power(gamma, last + 1, dtype=np.float64)[:, None].astype(np.float32)
+
+        last_slot = (batch_inds + last) % self.buffer_size
+        next_obs = self._normalize_obs(self.next_observations[last_slot, env_indices], env)
+        dones = self.dones[last_slot, env_indices] * (1.0 - self.timeouts[last_slot, env_indices])
+        obs = self._normalize_obs(self.observations[batch_inds, env_indices], env)
+        return ReplayBufferSamples(
+            observations=self.to_torch(obs),  # type: ignore[arg-type]
+            actions=self.to_torch(self.actions[batch_inds, env_indices]),
+            next_observations=self.to_torch(next_obs),  # type: ignore[arg-type]
+            dones=self.to_torch(dones[:, None].astype(np.float32)),
+            rewards=self.to_torch(returns),
+            discounts=self.to_torch(discounts),
+        )
+
+
+def _raw_rewards(ads: dict[str, Any]) -> np.ndarray:
+    if "raw_rewards" in ads:
+        return np.asarray(ads["raw_rewards"], dtype=np.float32).reshape(-1)
+    # Tolerate payloads without raw_rewards: undo the wrapper's own scale.
+    return np.asarray(ads["rewards"], dtype=np.float32).reshape(-1) / np.float32(ads["reward_scale"])
+
+
+def _check_scale(scale: Any) -> float:
+    value = float(scale)
+    if not np.isfinite(value) or value <= 0.0:
+        raise ValueError(f"reward_scale must be a finite positive number, got {scale!r}")
+    return value
+
+
+def _check_gamma(gamma: Any) -> float:
+    value = float(gamma)
+    if not (0.0 < value < 1.0):
+        raise ValueError(f"gamma must lie in the open interval (0, 1), got {gamma!r}")
+    return value
