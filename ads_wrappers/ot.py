@@ -1,0 +1,307 @@
+"""Cost matrices, batched log-domain Sinkhorn and optimal-transport proxy rewards.
+
+For an agent episode :math:`x_1..x_n` and an expert demo :math:`y_1..y_m` with cost
+:math:`C_{ij} = c(x_i, y_j)`, entropic OT with uniform marginals :math:`a = 1/n`,
+:math:`b = 1/m` finds the plan
+
+.. math::
+    P = \\operatorname{diag}(u)\\, K \\operatorname{diag}(v), \\quad K = e^{-C/\\varepsilon},
+
+by alternating :math:`v \\leftarrow b / K^T u` and :math:`u \\leftarrow a / K v` (Sinkhorn-Knopp,
+the same iteration order and initialisation :math:`u = 1/n` as POT's ``ot.sinkhorn``). With
+:math:`\\varepsilon = 0.01` the kernel :math:`K` underflows (``exp(-200)`` for a cosine cost of 2),
+so the iteration runs on log-potentials with log-sum-exp. The reward of frame :math:`i` is
+:math:`r_i = -s \\sum_j C_{ij} P_{ij}` against the demo whose total reward is largest.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+from threadpoolctl import ThreadpoolController
+
+_BLAS = ThreadpoolController()
+Metric = Literal["cosine", "euclidean"]
+METRICS: tuple[str, ...] = ("cosine", "euclidean")
+
+
+def _check_metric(metric: str) -> None:
+    if metric not in METRICS:
+        raise ValueError(f"Unknown cost metric {metric!r}: use one of {METRICS}.")
+
+
+def cost_matrix(x: torch.Tensor, y: torch.Tensor, metric: Metric = "cosine") -> torch.Tensor:
+    """Pairwise costs between two sets of feature vectors, batched.
+
+    :param x: features of shape ``(..., n, d)``
+    :param y: features of shape ``(..., m, d)``; leading dimensions broadcast with ``x``
+    :param metric: ``"cosine"`` (``1 - cos``, in ``[0, 2]``) or ``"euclidean"`` (L2 distance)
+    :return: costs of shape ``(..., n, m)``
+    """
+    _check_metric(metric)
+    if x.shape[-1] != y.shape[-1]:
+        raise ValueError(
+            f"Feature dimensions differ: {x.shape[-1]} (episode) vs {y.shape[-1]} (demos). "
+            "Encode episode and demos with the same encoder."
+        )
+    if metric == "cosine":
+        xn = torch.nn.functional.normalize(x, dim=-1, eps=1e-12)
+        yn = torch.nn.functional.normalize(y, dim=-1, eps=1e-12)
+        return (1.0 - xn @ yn.transpose(-1, -2)).clamp_(min=0.0)
+    sq = (x * x).sum(-1, keepdim=True) + (y * y).sum(-1).unsqueeze(-2) - 2.0 * (x @ y.transpose(-1, -2))
+    return sq.clamp_(min=0.0).sqrt_()
+
+
+class _Ops:
+    """The few array operations Sinkhorn needs, on NumPy (CPU) or torch (any device).
+
+    On CPU the iteration runs in NumPy with single-threaded BLAS: its arrays are small, and
+    multi-threaded kernels on them are dominated by thread contention (10x slower on a busy
+    2-core machine, measured), while the large cost-matrix products stay in torch.
+    """
+
+    def __init__(self, like: torch.Tensor) -> None:
+        self.numpy = like.device.type == "cpu"
+        self.device, self.dtype = like.device, like.dtype
+
+    def asarray(self, x: torch.Tensor):
+        return x.numpy() if self.numpy else x
+
+    def to_torch(self, x) -> torch.Tensor:
+        return torch.from_numpy(x) if self.numpy else x
+
+    def lse(self, x, axis: int):
+        if not self.numpy:
+            return torch.logsumexp(x, dim=axis)
+        mx = np.max(x, axis=axis, keepdims=True)
+        mx = np.where(np.isfinite(mx), mx, 0.0)
+        with np.errstate(divide="ignore"):
+            return np.log(np.sum(np.exp(x - mx), axis=axis)) + np.squeeze(mx, axis)
+
+    def where(self, cond, x, y):
+        return np.where(cond, x, y) if self.numpy else torch.where(cond, x, y)
+
+    def exp(self, x):
+        return np.exp(x) if self.numpy else torch.exp(x)
+
+    def log(self, x):
+        if self.numpy:
+            with np.errstate(divide="ignore"):
+                return np.log(x)
+        return torch.log(x)
+
+    def ones(self, shape: tuple[int, ...]):
+        if self.numpy:
+            return np.ones(shape, dtype=np.float64 if self.dtype == torch.float64 else np.float32)
+        return torch.ones(shape, dtype=self.dtype, device=self.device)
+
+    def scaling_steps(self, kernel, kernel_t, u, steps: int):
+        """``steps`` iterations of ``v = 1 / (kernel_t u)``, ``u = 1 / (kernel v)``."""
+        v = None
+        if self.numpy:
+            with _BLAS.limit(limits=1, user_api="blas"):
+                for _ in range(steps):
+                    v = np.reciprocal(np.matmul(kernel_t, u))
+                    u = np.reciprocal(np.matmul(kernel, v))
+        else:
+            for _ in range(steps):
+                v = torch.bmm(kernel_t, u).reciprocal_()
+                u = torch.bmm(kernel, v).reciprocal_()
+        return u, v
+
+    def all_in(self, x, lo: float, hi: float) -> bool:
+        ok = ((x > lo) & (x < hi)).all()
+        return bool(ok) if self.numpy else bool(ok.item())
+
+
+def sinkhorn_log(
+    cost: torch.Tensor,
+    epsilon: float = 0.01,
+    n_iters: int = 100,
+    col_lengths: torch.Tensor | None = None,
+    check_every: int = 10,
+) -> torch.Tensor:
+    """Entropic OT plans with uniform marginals, numerically stable for any ``cost / epsilon``, batched.
+
+    Runs exactly ``n_iters`` Sinkhorn-Knopp iterations (``v`` then ``u``, starting from ``u = 1/n``),
+    so the result equals POT's ``ot.sinkhorn(a, b, C, epsilon, numItermax=n_iters, stopThr=0)`` in
+    exact arithmetic. The iterates are kept as log-potentials ``f, g`` plus scaling vectors ``u, v``
+    on the stabilised kernel ``exp(-C/eps + f_i + g_j)`` (log-domain stabilisation with absorption):
+    most iterations are two batched mat-vecs; whenever ``u`` or ``v`` leave a safe range within a
+    block of ``check_every`` iterations, the block is redone with exact log-sum-exp updates and the
+    kernel is rebuilt, so nothing under- or overflows. The marginals are folded into the kernels
+    (``n K`` and ``L_b K^T``); padded demo columns get a dummy row of ones in ``K^T`` so their ``v``
+    stays finite, and their zero kernel columns keep them out of ``u`` and of the plan.
+
+    :param cost: costs of shape ``(B, n, m)`` or ``(n, m)``; padded columns may hold ``inf``
+    :param epsilon: entropic regularisation (> 0)
+    :param n_iters: number of Sinkhorn iterations (>= 1)
+    :param col_lengths: optional ``(B,)`` number of valid (leading) columns of each cost matrix,
+        for demos of different lengths padded to ``m``; the column marginal is uniform over them
+    :param check_every: iterations between range checks of the scaling vectors
+    :return: transport plans of the same shape and type as ``cost``
+    """
+    if epsilon <= 0:
+        raise ValueError(f"epsilon must be > 0, got {epsilon}.")
+    if n_iters < 1:
+        raise ValueError(f"n_iters must be >= 1, got {n_iters}.")
+    squeeze = cost.dim() == 2
+    if squeeze:
+        cost = cost.unsqueeze(0)
+    with np.errstate(divide="ignore", invalid="ignore"):  # -inf arithmetic of padded columns
+        plan = _sinkhorn(cost, epsilon, n_iters, col_lengths, check_every)
+    return plan.squeeze(0) if squeeze else plan
+
+
+def _sinkhorn(cost: torch.Tensor, epsilon: float, n_iters: int, col_lengths, check_every: int) -> torch.Tensor:
+    batch, n, m = cost.shape
+    if col_lengths is None:
+        col_lengths = torch.full((batch,), m)
+    col_lengths = torch.as_tensor(col_lengths, device=cost.device)
+    ops = _Ops(cost)
+    valid_t = torch.arange(m, device=cost.device).unsqueeze(0) < col_lengths.unsqueeze(1)  # (B, m)
+    valid = ops.asarray(valid_t)
+    lengths = ops.asarray(col_lengths.to(cost.dtype)).reshape(-1, 1)
+    log_k = ops.where(valid[:, None, :], ops.asarray(cost) * (-1.0 / epsilon), -np.inf)
+    log_a = -float(np.log(n))
+    log_b = ops.where(valid, -ops.log(lengths), -np.inf)  # (B, m)
+    bound = 1e50 if cost.dtype == torch.float64 else 1e12
+
+    def log_step(f, g):
+        g = ops.where(valid, log_b - ops.lse(log_k + f[:, :, None], 1), -np.inf)
+        f = log_a - ops.lse(log_k + g[:, None, :], 2)
+        return f, g
+
+    def absorb(f, g, u, v):
+        return f + ops.log(u[:, :, 0]), ops.where(valid, g + ops.log(v[:, :, 0]), -np.inf)
+
+    f, g = log_step(ops.ones((batch, n)) * log_a, None)
+    done = 1
+    while done < n_iters:
+        kernel = ops.exp(log_k + f[:, :, None] + g[:, None, :])
+        kernel_t = ops.where(valid[:, :, None], kernel.transpose(0, 2, 1) if ops.numpy
+                             else kernel.transpose(1, 2), 1.0 / lengths[:, :, None]) * lengths[:, :, None]
+        kernel = kernel * n
+        u, v = ops.ones((batch, n, 1)), ops.ones((batch, m, 1))
+        rebuilt = False
+        while done < n_iters:
+            steps = min(check_every, n_iters - done)
+            nu, nv = ops.scaling_steps(kernel, kernel_t, u, steps)
+            if ops.all_in(nu, 1.0 / bound, bound) and ops.all_in(nv, 1.0 / bound, bound):
+                u, v, done = nu, nv, done + steps
+                continue
+            f, g = absorb(f, g, u, v)
+            for _ in range(steps):
+                f, g = log_step(f, g)
+            done += steps
+            rebuilt = True
+            break
+        if not rebuilt:
+            f, g = absorb(f, g, u, v)
+    return ops.to_torch(ops.exp(log_k + f[:, :, None] + g[:, None, :]))
+
+
+def pad_demos(features: Sequence[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Stack demos of different lengths into ``(N, L, d)`` (zero padded) and their lengths ``(N,)``."""
+    lengths = torch.tensor([len(f) for f in features], dtype=torch.long)
+    out = features[0].new_zeros((len(features), int(lengths.max()), features[0].shape[-1]))
+    for i, f in enumerate(features):
+        out[i, : len(f)] = f
+    return out, lengths
+
+
+@dataclass
+class OTResult:
+    """Output of :meth:`OTRewarder.compute` for one episode.
+
+    :param frame_rewards: unscaled reward of every frame against the matched demo, ``(n,)``
+    :param demo_index: index of the matched demo (largest total reward)
+    :param demo_scores: total unscaled reward against each demo, ``(N,)``
+    :param costs: episode x demo costs, ``(N, n, L)``, ``inf`` in padded demo columns
+    """
+
+    frame_rewards: np.ndarray
+    demo_index: int
+    demo_scores: np.ndarray
+    costs: np.ndarray
+
+
+class OTRewarder:
+    """Per-frame OT proxy rewards of an episode against a fixed set of demos, in one batched call.
+
+    :param demo_features: one ``(T_i, d)`` array or tensor per demo (lengths may differ)
+    :param metric: ``"cosine"`` or ``"euclidean"``
+    :param epsilon: entropic regularisation of Sinkhorn (reference: 0.01)
+    :param n_iters: Sinkhorn iterations (reference: 100)
+    :param device: torch device for costs and Sinkhorn
+    :param dtype: floating type of the Sinkhorn iterations (float64 keeps POT-level agreement)
+    """
+
+    def __init__(
+        self,
+        demo_features: Sequence[np.ndarray | torch.Tensor],
+        metric: Metric = "cosine",
+        epsilon: float = 0.01,
+        n_iters: int = 100,
+        device: torch.device | str = "cpu",
+        dtype: torch.dtype = torch.float64,
+    ) -> None:
+        _check_metric(metric)
+        if len(demo_features) == 0:
+            raise ValueError("No demo features: pass at least one demo.")
+        if epsilon <= 0 or n_iters < 1:
+            raise ValueError(f"Need epsilon > 0 and n_iters >= 1, got epsilon={epsilon}, n_iters={n_iters}.")
+        self.metric: Metric = metric
+        self.epsilon = float(epsilon)
+        self.n_iters = int(n_iters)
+        self.device = torch.device(device)
+        self.dtype = dtype
+        feats = [torch.as_tensor(np.asarray(f, dtype=np.float32)).reshape(len(f), -1) for f in demo_features]
+        dims = {f.shape[1] for f in feats}
+        if len(dims) != 1:
+            raise ValueError(f"Demo features have different dimensions {sorted(dims)}: encode all demos alike.")
+        demos, lengths = pad_demos(feats)
+        self.demo_features = demos.to(self.device)  # (N, L, d), float32
+        self.demo_lengths = lengths.to(self.device)
+        self.feature_dim = int(demos.shape[-1])
+
+    @property
+    def num_demos(self) -> int:
+        return int(self.demo_features.shape[0])
+
+    def costs(self, features: np.ndarray | torch.Tensor) -> torch.Tensor:
+        """Cost matrices ``(N, n, L)`` of an episode's ``(n, d)`` features against every demo."""
+        x = torch.as_tensor(features, dtype=torch.float32, device=self.device).reshape(len(features), -1)
+        if x.shape[1] != self.feature_dim:
+            raise ValueError(
+                f"Episode features have dimension {x.shape[1]}, demos {self.feature_dim}: "
+                "use the same encoder and observation type for both."
+            )
+        c = cost_matrix(x.unsqueeze(0), self.demo_features, self.metric).to(self.dtype)
+        pad = torch.arange(c.shape[-1], device=self.device) >= self.demo_lengths.unsqueeze(1)
+        return c.masked_fill_(pad.unsqueeze(1), torch.inf)
+
+    @torch.no_grad()
+    def compute(self, features: np.ndarray | torch.Tensor) -> OTResult:
+        """OT rewards of an episode's frames against the closest demo.
+
+        :param features: ``(n, d)`` features of the episode's frames (n >= 1)
+        :return: :class:`OTResult` with unscaled rewards
+        """
+        if len(features) < 1:
+            raise ValueError("An episode needs at least one frame to be rewarded.")
+        c = self.costs(features)
+        plan = sinkhorn_log(c, self.epsilon, self.n_iters, self.demo_lengths)
+        per_frame = -(torch.nan_to_num(c, posinf=0.0) * plan).sum(-1)  # (N, n)
+        scores = per_frame.sum(-1)
+        best = int(torch.argmax(scores))
+        return OTResult(
+            frame_rewards=per_frame[best].cpu().numpy(),
+            demo_index=best,
+            demo_scores=scores.cpu().numpy(),
+            costs=c.to(torch.float32).cpu().numpy(),
+        )

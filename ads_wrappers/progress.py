@@ -1,0 +1,229 @@
+"""Progress recognizer of ADS and the discount mapping ``gamma = alpha ** (1 / k)``.
+
+The recognizer keeps ``k``, the number of leading steps the agent already follows. Its test at
+prefix length ``q`` compares the agent's LIS score against the demos (``LIS(argmin_j C[:q, :q])``)
+with a reference score from demo pairs. Two rules are implemented:
+
+``"paper"`` (section 4.2, eq. 6)
+    each received episode is tested at ``q = k + 1``: ``max over demos >= lam * min over demo
+    pairs``; ``k`` grows by at most one per episode; ``k`` starts at 1.
+``"reference"`` (the authors' public code, which produced the paper's curves)
+    episodes of one update are pooled and tested at ``q = k``: ``90th percentile over all
+    (episode, demo) pairs >= int(lam * median over ordered demo pairs)``; ``k`` grows by up to 5
+    per update; ``k`` starts at ``int(0.2 * T)``.
+
+Every ingredient can be overridden. The reference table (score of every prefix length over all
+ordered demo pairs) is built once with vectorised running arg-minima and batched LIS, in
+``O(N^2 T^2 log)`` instead of the naive ``O(N^2 T^3)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from ads_wrappers.lis import prefix_lis_table
+from ads_wrappers.ot import Metric, _check_metric, cost_matrix
+
+
+def gamma_from_progress(k: int, alpha: float = 0.2) -> float:
+    """The ADS discount ``f(k) = alpha ** (1 / k)``, with ``k`` clipped to at least 1.
+
+    :param k: progress (number of leading steps the agent follows)
+    :param alpha: weight left for rewards after step ``k``, in ``(0, 1)``
+    :return: discount factor in ``(0, 1)``
+    """
+    if not 0.0 < alpha < 1.0:
+        raise ValueError(f"alpha must lie in (0, 1), got {alpha}.")
+    gamma = float(alpha ** (1.0 / max(int(k), 1)))
+    return min(gamma, np.nextafter(1.0, 0.0))
+
+
+@dataclass(frozen=True)
+class RecognizerRule:
+    """All choices that distinguish the paper's progress rule from the reference code's.
+
+    :param prefix_offset: test prefix length ``q = k + prefix_offset``
+    :param agent_aggregate: ``"max"`` or a percentile in ``[0, 100]`` over (episode, demo) scores
+    :param ref_aggregate: ``"min"`` or a percentile over ordered demo pairs (50 = median)
+    :param floor_threshold: compare against ``int(lam * ref)`` instead of ``lam * ref``
+    :param max_increments: largest growth of ``k`` per tested batch
+    :param pool_episodes: test all episodes of one update together (else one by one)
+    :param start_fraction: ``k`` starts at ``max(1, int(start_fraction * T))``
+    """
+
+    prefix_offset: int
+    agent_aggregate: str | float
+    ref_aggregate: str | float
+    floor_threshold: bool
+    max_increments: int
+    pool_episodes: bool
+    start_fraction: float
+
+
+RULES: dict[str, RecognizerRule] = {
+    "paper": RecognizerRule(1, "max", "min", False, 1, False, 0.0),
+    "reference": RecognizerRule(0, 90.0, 50.0, True, 5, True, 0.2),
+}
+
+
+def _aggregate(values: np.ndarray, how: str | float, axis: int | None = None) -> np.ndarray:
+    if how == "max":
+        return np.max(values, axis=axis)
+    if how == "min":
+        return np.min(values, axis=axis)
+    return np.percentile(values, float(how), axis=axis)
+
+
+class ProgressRecognizer:
+    """Tracks how many leading steps ``k`` of the demos the agent follows, and the ADS discount.
+
+    :param demo_features: one ``(T_i, d)`` feature array per demo (the same features as the cost
+        of the reward wrapper), at least two demos
+    :param metric: cost metric, ``"cosine"`` or ``"euclidean"``
+    :param lam: strictness lambda of the test (paper: 0.9)
+    :param alpha: discount weight beyond step k, ``gamma = alpha ** (1/k)`` (paper: 0.2)
+    :param rule: ``"reference"`` (default) or ``"paper"``, see the module docstring
+    :param overrides: replace single fields of the rule, e.g. ``max_increments=1``
+    """
+
+    def __init__(
+        self,
+        demo_features: Sequence[np.ndarray],
+        *,
+        metric: Metric = "euclidean",
+        lam: float = 0.9,
+        alpha: float = 0.2,
+        rule: str = "reference",
+        **overrides: Any,
+    ) -> None:
+        _check_metric(metric)
+        if rule not in RULES:
+            raise ValueError(f"Unknown progress rule {rule!r}: use one of {sorted(RULES)}.")
+        if not 0.0 <= lam <= 1.0:
+            raise ValueError(f"lam must lie in [0, 1], got {lam}.")
+        gamma_from_progress(1, alpha)  # validates alpha
+        if len(demo_features) < 2:
+            raise ValueError(
+                f"The progress recognizer compares demos with each other and needs at least 2, got "
+                f"{len(demo_features)}: record more demos."
+            )
+        unknown = set(overrides) - set(RecognizerRule.__dataclass_fields__)
+        if unknown:
+            valid = list(RecognizerRule.__dataclass_fields__)
+            raise TypeError(f"Unknown rule fields {sorted(unknown)}; valid fields: {valid}.")
+        self.metric: Metric = metric
+        self.lam = float(lam)
+        self.alpha = float(alpha)
+        self.rule_name = rule
+        self.rule = RecognizerRule(**{**asdict(RULES[rule]), **overrides})
+        feats = [torch.as_tensor(np.asarray(f, dtype=np.float32)).reshape(len(f), -1) for f in demo_features]
+        self.num_demos = len(feats)
+        self.horizon = int(min(len(f) for f in feats))
+        if self.horizon < 2:
+            raise ValueError("Demos need at least 2 frames each for the progress recognizer.")
+        self.ref_scores = self._reference_table(feats)  # (T,) score of prefix length q at [q - 1]
+        self.k = max(1, int(self.rule.start_fraction * self.horizon))
+        self.num_updates = 0
+        self.last_agent_score = float("nan")
+        self.last_ref_score = float("nan")
+
+    @property
+    def gamma(self) -> float:
+        """Current discount ``alpha ** (1 / k)``."""
+        return gamma_from_progress(self.k, self.alpha)
+
+    def _reference_table(self, feats: list[torch.Tensor]) -> np.ndarray:
+        n, t = len(feats), self.horizon
+        flat = torch.cat([f[:t] for f in feats])  # (N*T, d): one 2-D product, no (N, N, T, d) broadcast
+        costs = cost_matrix(flat, flat, self.metric).double().numpy().reshape(n, t, n, t).transpose(0, 2, 1, 3)
+        pairs = [(a, b) for a in range(n) for b in range(n) if a != b]
+        table = prefix_lis_table(
+            np.stack([costs[a, b] for a, b in pairs]), np.arange(1, self.horizon + 1)
+        )  # (P, T)
+        return _aggregate(table.astype(np.float64), self.rule.ref_aggregate, axis=0)
+
+    def threshold(self, prefix: int) -> float:
+        """Score the agent must reach at prefix length ``prefix``."""
+        value = self.lam * float(self.ref_scores[prefix - 1])
+        return float(int(value)) if self.rule.floor_threshold else value
+
+    def update(self, episode_costs: Sequence[np.ndarray]) -> int:
+        """Test finished episodes and grow ``k`` where they pass.
+
+        :param episode_costs: per episode, the ``(N, n, L)`` cost matrix against every demo
+            (``info["ads"]["costs"]`` of the reward wrapper, ``inf`` in padded demo columns)
+        :return: the new ``k``
+        """
+        costs = [np.asarray(c, dtype=np.float64) for c in episode_costs]
+        for c in costs:
+            if c.ndim != 3 or c.shape[0] != self.num_demos:
+                raise ValueError(
+                    f"Expected an ({self.num_demos}, n, L) cost matrix per episode (one row block per demo), "
+                    f"got shape {c.shape}: pass info['ads']['costs'] of a wrapper built on the same demos."
+                )
+        if not costs:
+            return self.k
+        self.num_updates += 1
+        groups = [costs] if self.rule.pool_episodes else [[c] for c in costs]
+        for group in groups:
+            self._test_group(group)
+        return self.k
+
+    def _test_group(self, group: list[np.ndarray]) -> None:
+        r = self.rule
+        first = self.k + r.prefix_offset
+        prefixes = np.arange(first, first + r.max_increments)
+        n_frames = min(min(c.shape[1] for c in group), min(c.shape[2] for c in group))
+        prefixes = prefixes[(prefixes >= 1) & (prefixes <= min(self.horizon, n_frames))]
+        if prefixes.size == 0:
+            return
+        scores = np.concatenate(
+            [prefix_lis_table(c[:, : prefixes.max(), : prefixes.max()], prefixes) for c in group]
+        )  # (episodes * N, Q)
+        for q_idx, prefix in enumerate(prefixes):
+            agent = float(_aggregate(scores[:, q_idx].astype(np.float64), r.agent_aggregate))
+            self.last_agent_score = agent
+            self.last_ref_score = float(self.ref_scores[prefix - 1])
+            if agent >= self.threshold(int(prefix)) and self.k < self.horizon:
+                self.k += 1
+            else:
+                break
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume with the same ``k`` (plain Python types, JSON-serialisable)."""
+        return {
+            "k": int(self.k),
+            "num_updates": int(self.num_updates),
+            "rule_name": self.rule_name,
+            "rule": asdict(self.rule),
+            "lam": self.lam,
+            "alpha": self.alpha,
+            "metric": self.metric,
+            "horizon": self.horizon,
+            "ref_scores": [float(x) for x in self.ref_scores],
+            "last_agent_score": self.last_agent_score,
+            "last_ref_score": self.last_ref_score,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore ``k`` and counters; refuses a state made with other demos or settings."""
+        mine = self.state_dict()
+        for key in ("horizon", "metric", "rule", "lam", "alpha"):
+            if state.get(key) != mine[key]:
+                raise ValueError(
+                    f"Recognizer state does not match: {key}={state.get(key)!r} saved, {mine[key]!r} here. "
+                    "Build the recognizer from the same demos and settings as the saved run."
+                )
+        if not np.allclose(state["ref_scores"], mine["ref_scores"]):
+            raise ValueError("Recognizer state was computed on other demos: load the demos of the saved run.")
+        if not 1 <= int(state["k"]) <= self.horizon:
+            raise ValueError(f"Saved k={state['k']} outside [1, {self.horizon}].")
+        self.k = int(state["k"])
+        self.num_updates = int(state["num_updates"])
+        self.last_agent_score = float(state["last_agent_score"])
+        self.last_ref_score = float(state["last_ref_score"])
