@@ -1,0 +1,596 @@
+"""Expert demonstrations (observations only) for imitation from observation.
+
+A :class:`DemoSet` holds N demos, each an array of ``T_i`` observations (lengths may differ),
+optionally a second view of the same frames for the cost encoder (e.g. 224 px renders), and
+JSON-serialisable metadata. It can be built from arrays, video files or policy rollouts,
+checked against an environment's observation space, and saved to / loaded from ``.npz``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import gymnasium as gym
+import numpy as np
+from tqdm.auto import tqdm
+
+FORMAT_VERSION = 1
+"""Version of the ``.npz`` layout written by :meth:`DemoSet.save`."""
+
+_OBS_KEY = "obs_{}"
+_VIEW_KEY = "view_{}"
+
+
+class DemoValidationError(ValueError):
+    """Raised when demos are malformed or do not match the environment; the message names the fix."""
+
+
+class DemoCollectionError(RuntimeError):
+    """Raised when :meth:`DemoSet.from_policy` cannot collect the requested demos."""
+
+
+@dataclass(eq=False, repr=False)
+class DemoSet:
+    """A set of expert demonstrations made of observations only.
+
+    The constructor converts every entry to a numpy array and validates the set
+    (see :meth:`validate`), so an instance is always well formed.
+
+    :param observations: one array per demo, each of shape ``(T_i, *obs_shape)`` with ``T_i >= 2``;
+        lengths may differ between demos, shapes and dtypes may not.
+    :param cost_views: optional second view of every demo (e.g. ``(T_i, 224, 224, 3)`` uint8 renders
+        fed to the cost encoder), one per demo, with the same ``T_i`` as ``observations``.
+    :param metadata: JSON-serialisable description (task, obs_type, camera, frame_skip, source, ...).
+    """
+
+    observations: list[np.ndarray]
+    cost_views: list[np.ndarray] | None = None
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.observations = [np.asarray(demo) for demo in self.observations]
+        if self.cost_views is not None:
+            self.cost_views = [np.asarray(view) for view in self.cost_views]
+        self.metadata = dict(self.metadata or {})
+        self.validate()
+
+    # ------------------------------------------------------------------ container protocol
+    def __len__(self) -> int:
+        return len(self.observations)
+
+    def __getitem__(self, index: int) -> np.ndarray:
+        return self.observations[index]
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        return iter(self.observations)
+
+    def __repr__(self) -> str:
+        views = "" if self.cost_views is None else f", cost_view_shape={self.cost_views[0].shape[1:]}"
+        return (
+            f"DemoSet(num_demos={len(self)}, lengths={self.lengths}, obs_shape={self.obs_shape}, "
+            f"dtype={self.dtype}{views}, metadata={self.metadata})"
+        )
+
+    @property
+    def lengths(self) -> list[int]:
+        """Number of frames of each demo."""
+        return [int(demo.shape[0]) for demo in self.observations]
+
+    @property
+    def obs_shape(self) -> tuple[int, ...]:
+        """Shape of a single observation (without the time axis)."""
+        return tuple(self.observations[0].shape[1:])
+
+    @property
+    def dtype(self) -> np.dtype:
+        """Dtype shared by all demos."""
+        return self.observations[0].dtype
+
+    # ------------------------------------------------------------------ validation
+    def validate(self, observation_space: gym.spaces.Box | None = None) -> None:
+        """Check the set is usable, and optionally that it matches an environment.
+
+        :param observation_space: the training env's observation space; when given, the demos'
+            observation shape must equal it and their dtype must cast safely to it.
+        :raises DemoValidationError: with a message naming the problem and how to fix it.
+        """
+        if len(self.observations) == 0:
+            raise DemoValidationError(
+                "DemoSet is empty: pass at least one demo, e.g. DemoSet.from_arrays([demo]) with demo of "
+                "shape (T, *obs_shape)."
+            )
+        _check_sequences(self.observations, "observations")
+        if self.cost_views is not None:
+            self._validate_cost_views()
+        _check_json(self.metadata)
+        if observation_space is not None:
+            _check_space(self.observations, observation_space)
+
+    def _validate_cost_views(self) -> None:
+        assert self.cost_views is not None
+        if len(self.cost_views) != len(self.observations):
+            raise DemoValidationError(
+                f"{len(self.cost_views)} cost views for {len(self.observations)} demos: give exactly one "
+                "cost view per demo (or cost_views=None)."
+            )
+        _check_sequences(self.cost_views, "cost_views")
+        for i, (obs, view) in enumerate(zip(self.observations, self.cost_views)):
+            if len(view) != len(obs):
+                raise DemoValidationError(
+                    f"cost_views[{i}] has {len(view)} frames but observations[{i}] has {len(obs)}: record "
+                    "the cost view at the same steps as the observations (after reset and after every step)."
+                )
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | os.PathLike[str], *, compressed: bool = False) -> Path:
+        """Write the set to an ``.npz`` file atomically.
+
+        The data go to a temporary file in the destination directory, which is flushed, fsynced
+        and then moved over ``path`` with :func:`os.replace`; a crash never leaves a partial file
+        at ``path`` (a previous file there stays intact) nor a stray temporary file.
+
+        :param path: destination; ``.npz`` is appended when missing; parent directories are created.
+        :param compressed: write with :func:`numpy.savez_compressed` (smaller, slower) instead of
+            :func:`numpy.savez`.
+        :return: the path written.
+        """
+        self.validate()
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        payload = self._to_payload()
+        mode = path.stat().st_mode & 0o777 if path.exists() else 0o644
+        fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                writer = np.savez_compressed if compressed else np.savez
+                writer(f, **payload)
+                f.flush()
+                os.fsync(f.fileno())
+            os.chmod(tmp_name, mode)
+            os.replace(tmp_name, path)
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp_name)
+            raise
+        _fsync_dir(path.parent)
+        return path
+
+    def _to_payload(self) -> dict[str, np.ndarray]:
+        payload = {_OBS_KEY.format(i): demo for i, demo in enumerate(self.observations)}
+        for i, view in enumerate(self.cost_views or []):
+            payload[_VIEW_KEY.format(i)] = view
+        payload["metadata"] = np.array(_dump_json(self.metadata))
+        payload["format_version"] = np.array(FORMAT_VERSION, dtype=np.int64)
+        payload["num_demos"] = np.array(len(self), dtype=np.int64)
+        payload["has_cost_views"] = np.array(self.cost_views is not None)
+        return payload
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> DemoSet:
+        """Read a set written by :meth:`save` (``allow_pickle=False``) and validate it.
+
+        :param path: an ``.npz`` file written by :meth:`save`.
+        :raises FileNotFoundError: when ``path`` does not exist.
+        :raises DemoValidationError: when the file is not a demo file, is corrupted, or holds invalid demos.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"demo file not found: {path}. Create one with DemoSet.save() "
+                "(e.g. via examples/generate_demos)."
+            )
+        try:
+            data = np.load(path, allow_pickle=False)
+        except Exception as e:
+            raise DemoValidationError(
+                f"{path} cannot be read as an .npz file ({type(e).__name__}: {e}): the file is corrupted or "
+                "not a DemoSet file; regenerate it with DemoSet.save()."
+            ) from e
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise DemoValidationError(
+                f"{path} holds a single array, not a DemoSet archive: wrap it with "
+                "DemoSet.from_arrays(...) and save it with DemoSet.save()."
+            )
+        with data:
+            fields = _read_payload(data, path)
+        try:
+            return cls(*fields)
+        except DemoValidationError as e:
+            raise DemoValidationError(f"{path}: {e}") from e
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def from_arrays(
+        cls,
+        arrays: Sequence[np.ndarray] | np.ndarray,
+        cost_views: Sequence[np.ndarray] | np.ndarray | None = None,
+        metadata: Mapping[str, Any] | None = None,
+    ) -> DemoSet:
+        """Build a set from in-memory arrays (not copied when already numpy arrays).
+
+        :param arrays: one ``(T_i, *obs_shape)`` array per demo, or one stacked ``(N, T, *obs_shape)`` array.
+        :param cost_views: optional per-demo second view with the same lengths.
+        :param metadata: JSON-serialisable description.
+        """
+        views = None if cost_views is None else list(cost_views)
+        return cls(list(arrays), views, dict(metadata or {}))
+
+    @classmethod
+    def from_videos(
+        cls,
+        paths: Sequence[str | os.PathLike[str]] | str | os.PathLike[str],
+        size: tuple[int, int] | None = None,
+        channels_first: bool = False,
+        metadata: Mapping[str, Any] | None = None,
+    ) -> DemoSet:
+        """Build a set with one demo per video file (any format :class:`cv2.VideoCapture` reads).
+
+        Frames are converted from OpenCV's BGR to RGB ``uint8``.
+
+        :param paths: video files, one demo each (a single path is accepted too).
+        :param size: optional ``(height, width)`` to resize every frame to, with ``cv2.INTER_AREA``.
+        :param channels_first: store frames as ``(T, 3, H, W)`` instead of ``(T, H, W, 3)``.
+        :param metadata: extra metadata, merged over ``source``, ``videos`` and ``fps``.
+        """
+        if isinstance(paths, str | os.PathLike):
+            paths = [paths]
+        videos, fps = [], []
+        for path in paths:
+            frames, rate = _read_video(Path(path), size)
+            videos.append(frames.transpose(0, 3, 1, 2) if channels_first else frames)
+            fps.append(rate)
+        info: dict[str, Any] = {
+            "source": "video",
+            "videos": [str(p) for p in paths],
+            "fps": fps,
+            "channels_first": channels_first,
+        }
+        info.update(metadata or {})
+        return cls(videos, None, info)
+
+    @classmethod
+    def from_policy(
+        cls,
+        env: gym.Env,
+        policy: Callable[[Any], Any],
+        num_demos: int,
+        *,
+        max_attempts: int | None = None,
+        require_success: bool = True,
+        success_key: str = "success",
+        policy_obs_key: str | None = None,
+        cost_view: Callable[[gym.Env], np.ndarray] | None = None,
+        seed: int | None = None,
+        progress: bool = True,
+        max_episode_steps: int | None = None,
+        metadata: Mapping[str, Any] | None = None,
+    ) -> DemoSet:
+        """Roll out ``policy`` in ``env`` until ``num_demos`` episodes are kept.
+
+        Each demo stores the reset observation and the observation after every step (T + 1 frames).
+
+        :param env: any Gymnasium env (it should end episodes itself, e.g. through a ``TimeLimit``).
+        :param policy: ``policy(obs) -> action``; a scripted expert or a trained agent.
+        :param num_demos: number of episodes to keep.
+        :param max_attempts: episodes to try at most (default ``5 * num_demos``).
+        :param require_success: keep only episodes where ``info[success_key]`` is truthy on some step.
+        :param success_key: info key of the env's success flag; with ``require_success`` the first
+            episode's step infos must contain it.
+        :param policy_obs_key: when given, the policy receives ``info[policy_obs_key]`` (from reset and step
+            infos) instead of the observation, e.g. the state vector for a pixel env's scripted expert.
+        :param cost_view: optional ``cost_view(env) -> array`` called after reset and after every step
+            (e.g. a 224 px render for the cost encoder); stored in ``cost_views``.
+        :param seed: when given, attempt ``a`` resets with ``seed=seed + a``.
+        :param progress: show a tqdm progress bar.
+        :param max_episode_steps: optional cap on an episode's steps (truncates it), for envs without
+            a time limit.
+        :param metadata: extra metadata, merged over the collection statistics.
+        :raises DemoCollectionError: when the env never reports ``success_key``, ``policy_obs_key`` is missing
+            from an info, or ``max_attempts`` is exhausted.
+        """
+        if num_demos < 1:
+            raise ValueError(f"num_demos must be >= 1, got {num_demos}")
+        max_attempts = 5 * num_demos if max_attempts is None else max_attempts
+        roll = _Rollout(env, policy, success_key, policy_obs_key, cost_view, max_episode_steps)
+        kept_obs: list[np.ndarray] = []
+        kept_views: list[np.ndarray] = []
+        attempts = successes = 0
+        ever_reported = False
+        with tqdm(total=num_demos, desc="demos", disable=not progress) as bar:
+            while len(kept_obs) < num_demos:
+                if attempts >= max_attempts:
+                    message = _attempts_message(len(kept_obs), num_demos, attempts, successes)
+                    raise DemoCollectionError(message)
+                obs, views, success, reported = roll.episode(None if seed is None else seed + attempts)
+                attempts += 1
+                successes += int(success)
+                ever_reported = ever_reported or reported
+                if require_success and not ever_reported:
+                    raise DemoCollectionError(
+                        f"the env never reported info[{success_key!r}] during a whole episode: pass the "
+                        "right success_key, or require_success=False to keep every episode."
+                    )
+                if success or not require_success:
+                    kept_obs.append(obs)
+                    if views is not None:
+                        kept_views.append(views)
+                    bar.update(1)
+                bar.set_postfix(attempts=attempts, success_rate=f"{successes / attempts:.0%}")
+        info: dict[str, Any] = {
+            "source": "policy",
+            "env_id": env.spec.id if env.spec is not None else None,
+            "attempts": attempts,
+            "success_rate": successes / attempts,
+            "require_success": require_success,
+            "success_key": success_key,
+            "seed": seed,
+        }
+        info.update(metadata or {})
+        demos = cls(kept_obs, kept_views if cost_view is not None else None, info)
+        if isinstance(env.observation_space, gym.spaces.Box):
+            demos.validate(env.observation_space)
+        return demos
+
+
+# ---------------------------------------------------------------------- rollouts
+class _Rollout:
+    """Runs single episodes for :meth:`DemoSet.from_policy`."""
+
+    def __init__(
+        self,
+        env: gym.Env,
+        policy: Callable[[Any], Any],
+        success_key: str,
+        policy_obs_key: str | None,
+        cost_view: Callable[[gym.Env], np.ndarray] | None,
+        max_episode_steps: int | None,
+    ) -> None:
+        self.env = env
+        self.policy = policy
+        self.success_key = success_key
+        self.policy_obs_key = policy_obs_key
+        self.cost_view = cost_view
+        self.max_episode_steps = max_episode_steps
+
+    def _policy_input(self, obs: Any, info: dict[str, Any]) -> Any:
+        if self.policy_obs_key is None:
+            return obs
+        if self.policy_obs_key not in info:
+            raise DemoCollectionError(
+                f"policy_obs_key={self.policy_obs_key!r} is not in the env's info (keys: {sorted(info)}): "
+                "add a wrapper that puts the policy's input there, or pass policy_obs_key=None."
+            )
+        return info[self.policy_obs_key]
+
+    def episode(self, seed: int | None) -> tuple[np.ndarray, np.ndarray | None, bool, bool]:
+        """Run one episode.
+
+        :param seed: reset seed, or None.
+        :return: stacked observations, stacked cost views (or None), success flag, whether the
+            success key appeared in any step info.
+        """
+        obs, info = self.env.reset(seed=seed)
+        frames = [np.array(obs, copy=True)]
+        views = [] if self.cost_view is None else [np.array(self.cost_view(self.env), copy=True)]
+        success = reported = False
+        steps = 0
+        while True:
+            action = self.policy(self._policy_input(obs, info))
+            obs, _, terminated, truncated, info = self.env.step(action)
+            steps += 1
+            frames.append(np.array(obs, copy=True))
+            if self.cost_view is not None:
+                views.append(np.array(self.cost_view(self.env), copy=True))
+            reported = reported or self.success_key in info
+            success = success or bool(info.get(self.success_key, False))
+            capped = self.max_episode_steps is not None and steps >= self.max_episode_steps
+            if terminated or truncated or capped:
+                break
+        return np.stack(frames), (np.stack(views) if self.cost_view is not None else None), success, reported
+
+
+def _attempts_message(kept: int, wanted: int, attempts: int, successes: int) -> str:
+    rate = successes / attempts if attempts else 0.0
+    return (
+        f"kept only {kept}/{wanted} demos after max_attempts={attempts} episodes (success rate {rate:.1%}): "
+        "raise max_attempts, check the policy (and success_key), or pass require_success=False."
+    )
+
+
+# ---------------------------------------------------------------------- videos
+def _read_video(path: Path, size: tuple[int, int] | None) -> tuple[np.ndarray, float]:
+    """Decode a whole video into RGB uint8 frames ``(T, H, W, 3)``.
+
+    :param path: video file.
+    :param size: optional ``(height, width)`` to resize to.
+    :return: frames and the container's frame rate (0.0 when unknown).
+    """
+    if not path.is_file():
+        raise FileNotFoundError(f"video not found: {path}")
+    cap = cv2.VideoCapture(str(path))
+    try:
+        if not cap.isOpened():
+            raise DemoValidationError(
+                f"OpenCV cannot open the video {path}: check the file is a video in a format your OpenCV "
+                "build decodes (e.g. MJPG .avi or mp4v .mp4), or convert it with ffmpeg."
+            )
+        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        frames = []
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            frames.append(_to_rgb(frame, size))
+    finally:
+        cap.release()
+    if not frames:
+        raise DemoValidationError(
+            f"no frame could be decoded from {path}: the video is empty or corrupted; re-encode it."
+        )
+    return np.stack(frames), fps
+
+
+def _to_rgb(frame: np.ndarray, size: tuple[int, int] | None) -> np.ndarray:
+    if frame.ndim == 2:
+        frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2RGB)
+    elif frame.shape[2] == 4:
+        frame = cv2.cvtColor(frame, cv2.COLOR_BGRA2RGB)
+    else:
+        frame = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+    if size is not None:
+        height, width = size
+        frame = cv2.resize(frame, (width, height), interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(frame, dtype=np.uint8)
+
+
+# ---------------------------------------------------------------------- npz helpers
+def _read_payload(
+    data: np.lib.npyio.NpzFile, path: Path
+) -> tuple[list[np.ndarray], list[np.ndarray] | None, dict[str, Any]]:
+    """Extract (observations, cost_views, metadata) from an open archive written by ``save``."""
+    if "format_version" not in data.files:
+        raise DemoValidationError(
+            f"{path} is an .npz archive but not a DemoSet file (no 'format_version' entry): build one with "
+            "DemoSet.from_arrays(...) and save it with DemoSet.save()."
+        )
+    try:
+        version = int(data["format_version"])
+        if version > FORMAT_VERSION:
+            raise DemoValidationError(
+                f"{path} uses DemoSet format {version}, newer than this library's {FORMAT_VERSION}: upgrade "
+                "ads_wrappers."
+            )
+        num = int(data["num_demos"])
+        observations = [data[_OBS_KEY.format(i)] for i in range(num)]
+        views = [data[_VIEW_KEY.format(i)] for i in range(num)] if bool(data["has_cost_views"]) else None
+        metadata = json.loads(str(data["metadata"]))
+    except DemoValidationError:
+        raise
+    except Exception as e:
+        raise DemoValidationError(
+            f"{path} is corrupted or incomplete ({type(e).__name__}: {e}); regenerate it with DemoSet.save()."
+        ) from e
+    return observations, views, metadata
+
+
+def _fsync_dir(directory: Path) -> None:
+    """Persist a rename on POSIX file systems (best effort, a no-op elsewhere)."""
+    with contextlib.suppress(OSError, AttributeError):
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    raise TypeError(f"object of type {type(value).__name__} is not JSON serialisable")
+
+
+def _dump_json(metadata: Mapping[str, Any]) -> str:
+    return json.dumps(metadata, default=_json_default, sort_keys=True)
+
+
+# ---------------------------------------------------------------------- checks
+def _check_json(metadata: Mapping[str, Any]) -> None:
+    try:
+        _dump_json(metadata)
+    except (TypeError, ValueError) as e:
+        raise DemoValidationError(
+            f"metadata is not JSON-serialisable ({e}): keep only str/int/float/bool/None, lists and dicts "
+            "(numpy scalars/arrays and paths are converted automatically)."
+        ) from e
+
+
+def _check_sequences(arrays: list[np.ndarray], name: str) -> None:
+    """Check frame arrays: at least 2-D, >= 2 frames, numeric, finite, one shape and dtype."""
+    for i, arr in enumerate(arrays):
+        _check_one(arr, f"{name}[{i}]")
+    first = arrays[0]
+    for i, arr in enumerate(arrays[1:], start=1):
+        if arr.shape[1:] != first.shape[1:]:
+            raise DemoValidationError(
+                f"{name}[{i}] has frames of shape {arr.shape[1:]} but {name}[0] has {first.shape[1:]}: "
+                "every demo must be recorded with the same observation pipeline (resolution, channels, "
+                "frame stack)."
+            )
+        if arr.dtype != first.dtype:
+            raise DemoValidationError(
+                f"{name}[{i}] has dtype {arr.dtype} but {name}[0] has {first.dtype}: convert all demos "
+                f"to one dtype, e.g. [d.astype(np.{first.dtype}) for d in demos]."
+            )
+
+
+def _check_one(arr: np.ndarray, name: str) -> None:
+    if arr.ndim < 2:
+        raise DemoValidationError(
+            f"{name} has shape {arr.shape}; each demo must be an array (T, *obs_shape) with the time "
+            "axis first. If you passed a single demo, wrap it in a list: [demo]."
+        )
+    if arr.shape[0] < 2:
+        raise DemoValidationError(
+            f"{name} has {arr.shape[0]} frame(s); a demo needs at least 2 frames (reset observation and one "
+            "step): drop it or record a longer episode."
+        )
+    if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_):
+        raise DemoValidationError(
+            f"{name} has non-numeric dtype {arr.dtype}: stack the frames into a numeric array "
+            "(np.stack(frames)); dict observations must be flattened or reduced to one key first."
+        )
+    if np.issubdtype(arr.dtype, np.inexact) and not np.isfinite(arr).all():
+        bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
+        raise DemoValidationError(
+            f"{name} contains {bad} NaN/inf value(s): re-record the demo or clean it (e.g. np.nan_to_num)."
+        )
+
+
+def _check_space(observations: list[np.ndarray], space: gym.spaces.Space) -> None:
+    if not isinstance(space, gym.spaces.Box):
+        raise TypeError(
+            f"validate() needs a gymnasium.spaces.Box observation space, got {type(space).__name__}: "
+            "pass the Box sub-space the demos correspond to (e.g. env.observation_space['pixels'])."
+        )
+    shape = observations[0].shape[1:]
+    if shape != space.shape:
+        hint = ""
+        if sorted(shape) == sorted(space.shape):
+            hint = " The axes look permuted: transpose the demos (np.moveaxis) to the env's channel order."
+        raise DemoValidationError(
+            f"demo observations have shape {shape} but the env's observation space has shape {space.shape}: "
+            "record the demos through the same wrappers as the training env (resolution, channel order, "
+            f"frame stack).{hint}"
+        )
+    src, dst = observations[0].dtype, np.dtype(space.dtype)
+    if not _castable(observations, src, dst):
+        raise DemoValidationError(
+            f"demo dtype {src} cannot be cast safely to the observation space dtype {dst}: record the "
+            f"demos in {dst} (for uint8 images in [0, 1]: np.clip(frames * 255, 0, 255).astype(np.uint8))."
+        )
+
+
+def _castable(observations: list[np.ndarray], src: np.dtype, dst: np.dtype) -> bool:
+    """Safe cast, float -> float of any precision, or int -> int when all values fit."""
+    if np.can_cast(src, dst, casting="safe"):
+        return True
+    if np.issubdtype(src, np.floating) and np.issubdtype(dst, np.floating):
+        return True
+    if np.issubdtype(src, np.integer) and np.issubdtype(dst, np.integer):
+        info = np.iinfo(dst)
+        return all(int(a.min()) >= info.min and int(a.max()) <= info.max for a in observations)
+    return False

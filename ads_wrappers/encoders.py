@@ -1,0 +1,382 @@
+"""Feature encoders for the OT cost: identity (state observations) and a frozen ImageNet ResNet-50.
+
+:class:`ResNet50Encoder` is a pure-PyTorch ResNet-50 trunk (torchvision v1.5 layout) whose
+parameter and buffer names equal those of ``torchvision.models.resnet50().state_dict()``, so
+torchvision checkpoints load with strict key matching (``fc.*`` ignored) and torchvision itself
+is only needed to download the ImageNet weights.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+IMAGENET_V1_FILENAME = "resnet50-0676ba61.pth"
+"""File name of torchvision's ``ResNet50_Weights.IMAGENET1K_V1`` checkpoint in the torch hub cache."""
+
+RESNET50_FEATURE_CHANNELS = 2048
+_LAYERS = (3, 4, 6, 3)
+_STRIDE = 32
+
+ArrayLike = np.ndarray | torch.Tensor
+
+
+class WeightsUnavailableError(RuntimeError):
+    """Raised when the ImageNet weights can be neither found locally nor downloaded."""
+
+
+def _to_numpy(batch: Any) -> np.ndarray:
+    if isinstance(batch, torch.Tensor):
+        return batch.detach().cpu().numpy()
+    return np.asarray(batch)
+
+
+class IdentityEncoder:
+    """Flattens each observation of a batch: ``(B, *shape) -> float32 (B, prod(shape))``.
+
+    The cost encoder for state observations (Euclidean cost on the raw state).
+    """
+
+    def __call__(self, batch: ArrayLike) -> np.ndarray:
+        """Flatten a batch.
+
+        :param batch: numpy array or tensor of shape ``(B, *shape)``.
+        :return: float32 array ``(B, prod(shape))``.
+        """
+        arr = _to_numpy(batch)
+        if arr.ndim < 1:
+            raise ValueError(f"IdentityEncoder expects a batch (B, *shape), got a scalar of shape {arr.shape}")
+        return arr.reshape(arr.shape[0], self.output_dim(arr.shape[1:])).astype(np.float32, copy=False)
+
+    def encode(self, batch: ArrayLike, batch_size: int = 32) -> np.ndarray:
+        """Same as calling the encoder (``batch_size`` is accepted for API parity and ignored)."""
+        del batch_size
+        return self(batch)
+
+    def output_dim(self, obs_shape: tuple[int, ...]) -> int:
+        """Feature size for one observation.
+
+        :param obs_shape: shape of one observation.
+        :return: ``prod(obs_shape)``.
+        """
+        return int(np.prod(obs_shape, dtype=np.int64))
+
+
+# ---------------------------------------------------------------------- ResNet-50 building blocks
+class Bottleneck(nn.Module):
+    """ResNet v1.5 bottleneck block (stride on the 3x3 conv), torchvision parameter names.
+
+    :param inplanes: input channels.
+    :param planes: bottleneck width; the block outputs ``4 * planes`` channels.
+    :param stride: stride of the 3x3 convolution.
+    """
+
+    expansion = 4
+
+    def __init__(self, inplanes: int, planes: int, stride: int = 1) -> None:
+        super().__init__()
+        out = planes * self.expansion
+        self.conv1 = nn.Conv2d(inplanes, planes, kernel_size=1, bias=False)
+        self.bn1 = nn.BatchNorm2d(planes)
+        self.conv2 = nn.Conv2d(planes, planes, kernel_size=3, stride=stride, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(planes)
+        self.conv3 = nn.Conv2d(planes, out, kernel_size=1, bias=False)
+        self.bn3 = nn.BatchNorm2d(out)
+        self.relu = nn.ReLU(inplace=True)
+        self.downsample: nn.Module | None = None
+        if stride != 1 or inplanes != out:
+            self.downsample = nn.Sequential(
+                nn.Conv2d(inplanes, out, kernel_size=1, stride=stride, bias=False), nn.BatchNorm2d(out)
+            )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        identity = x if self.downsample is None else self.downsample(x)
+        y = self.relu(self.bn1(self.conv1(x)))
+        y = self.relu(self.bn2(self.conv2(y)))
+        y = self.bn3(self.conv3(y))
+        return self.relu(y + identity)
+
+
+def _make_layer(inplanes: int, planes: int, blocks: int, stride: int) -> nn.Sequential:
+    layers = [Bottleneck(inplanes, planes, stride)]
+    layers += [Bottleneck(planes * Bottleneck.expansion, planes) for _ in range(blocks - 1)]
+    return nn.Sequential(*layers)
+
+
+def _init_weights(module: nn.Module) -> None:
+    """torchvision's default initialisation (Kaiming-normal convs, unit/zero BN affine)."""
+    for m in module.modules():
+        if isinstance(m, nn.Conv2d):
+            nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+        elif isinstance(m, nn.BatchNorm2d):
+            nn.init.ones_(m.weight)
+            nn.init.zeros_(m.bias)
+
+
+# ---------------------------------------------------------------------- weights
+def _unavailable_message(reason: str) -> str:
+    hub = Path(torch.hub.get_dir()) / "checkpoints"
+    return (
+        f"ImageNet ResNet-50 weights are unavailable: {reason}. Do one of: (1) `pip install torchvision` "
+        f"(with internet access, the weights are downloaded once); (2) put the file {IMAGENET_V1_FILENAME} "
+        f"(https://download.pytorch.org/models/{IMAGENET_V1_FILENAME}) in {hub}/ "
+        '(torch.hub.get_dir(), set by $TORCH_HOME); (3) pass weights="/path/to/resnet50.pth".'
+    )
+
+
+def imagenet_state_dict(progress: bool = True) -> Mapping[str, torch.Tensor]:
+    """Return torchvision's ``ResNet50_Weights.IMAGENET1K_V1`` state_dict.
+
+    A copy already in the torch hub cache is loaded directly (torchvision not needed); otherwise
+    torchvision's weights API downloads it into the cache.
+
+    :param progress: show the download progress bar.
+    :raises WeightsUnavailableError: when torchvision is missing or the download fails.
+    """
+    cached = Path(torch.hub.get_dir()) / "checkpoints" / IMAGENET_V1_FILENAME
+    if cached.is_file():
+        return _load_file(cached)
+    try:
+        from torchvision.models import ResNet50_Weights
+    except ImportError as e:
+        raise WeightsUnavailableError(_unavailable_message(f"torchvision is not importable ({e})")) from e
+    try:
+        return ResNet50_Weights.IMAGENET1K_V1.get_state_dict(progress=progress)
+    except Exception as e:  # URLError, HTTPError, OSError, ... depending on how the network fails
+        raise WeightsUnavailableError(_unavailable_message(f"the download failed ({type(e).__name__}: {e})")) from e
+
+
+def _load_file(path: Path) -> Mapping[str, torch.Tensor]:
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"ResNet-50 weights file not found: {path}. Pass an existing torchvision-style state_dict "
+            '(.pth), or weights="imagenet".'
+        )
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise RuntimeError(f"cannot read ResNet-50 weights from {path} ({type(e).__name__}: {e})") from e
+    if isinstance(checkpoint, Mapping) and isinstance(checkpoint.get("state_dict"), Mapping):
+        checkpoint = checkpoint["state_dict"]
+    if not isinstance(checkpoint, Mapping):
+        raise RuntimeError(
+            f"{path} holds a {type(checkpoint).__name__}, not a state_dict: save model.state_dict() "
+            'or a dict with a "state_dict" key.'
+        )
+    return checkpoint
+
+
+def _trunk_keys(state_dict: Mapping[str, Any]) -> dict[str, Any]:
+    """Drop ``fc.*`` and a DataParallel ``module.`` prefix."""
+    out = {}
+    for key, value in state_dict.items():
+        key = key.removeprefix("module.")
+        if not key.startswith("fc."):
+            out[key] = value
+    return out
+
+
+# ---------------------------------------------------------------------- encoder
+class ResNet50Encoder(nn.Module):
+    """Frozen ResNet-50 trunk (conv1 ... layer4, no pooling) applied to the last RGB frame of a stack.
+
+    Input: a batch of frame stacks, ``(B, 3 * k, H, W)`` (channels first) or ``(B, H, W, 3 * k)``
+    (channels last), numpy or torch. Only the last 3 channels (the newest RGB frame) are encoded.
+    Integer input (uint8) is divided by 255; float input must already lie in ``[0, 1]``. The frame is
+    then normalised with the ImageNet mean/std. Output: flattened ``layer4`` features,
+    ``2048 * ceil(H / 32) * ceil(W / 32)`` values (100352 for 224 px).
+
+    The module stays in eval mode (frozen BatchNorm statistics) and its parameters never need gradients.
+
+    :param weights: ``"imagenet"`` (torchvision's IMAGENET1K_V1, as the reference implementation's
+        ``pretrained=True``), a path to a torchvision-style state_dict file (or a checkpoint dict with
+        a ``"state_dict"`` key), or None for random initialisation (tests only; warns).
+    :param channels_last: layout of the input; None auto-detects per batch: of axes 1 and 3, those
+        whose size is a multiple of 3 are candidates, and the smaller candidate is the channel axis
+        (e.g. ``(B, 9, 84, 84)`` is channels first, ``(B, 84, 84, 9)`` channels last); an ambiguous
+        shape (no candidate, or both of equal size) raises ``ValueError``.
+    :param device: device to put the module on.
+    :param progress: show the download progress bar for ``weights="imagenet"``.
+    """
+
+    def __init__(
+        self,
+        weights: str | os.PathLike[str] | None = "imagenet",
+        channels_last: bool | None = None,
+        device: torch.device | str = "cpu",
+        progress: bool = True,
+    ) -> None:
+        super().__init__()
+        self.channels_last = channels_last
+        self.conv1 = nn.Conv2d(3, 64, kernel_size=7, stride=2, padding=3, bias=False)
+        self.bn1 = nn.BatchNorm2d(64)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(kernel_size=3, stride=2, padding=1)
+        inplanes = 64
+        for i, (planes, blocks) in enumerate(zip((64, 128, 256, 512), _LAYERS), start=1):
+            setattr(self, f"layer{i}", _make_layer(inplanes, planes, blocks, stride=1 if i == 1 else 2))
+            inplanes = planes * Bottleneck.expansion
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        _init_weights(self)
+        self._load_weights(weights, progress)
+        self.requires_grad_(False)
+        self.to(device)
+        self.eval()
+
+    def _load_weights(self, weights: str | os.PathLike[str] | None, progress: bool) -> None:
+        if weights is None:
+            warnings.warn(
+                "ResNet50Encoder(weights=None) is randomly initialised: use it for tests only; pass "
+                'weights="imagenet" or a checkpoint path for meaningful OT costs.',
+                stacklevel=3,
+            )
+            return
+        if isinstance(weights, str) and weights.lower() == "imagenet":
+            state_dict = imagenet_state_dict(progress=progress)
+        else:
+            state_dict = _load_file(Path(weights))
+        self.load_torchvision_state_dict(state_dict)
+
+    def load_torchvision_state_dict(self, state_dict: Mapping[str, Any]) -> None:
+        """Load a torchvision ``resnet50`` state_dict with strict key matching.
+
+        ``fc.*`` entries and a DataParallel ``module.`` prefix are ignored; missing BatchNorm
+        ``num_batches_tracked`` counters (absent from the original ImageNet checkpoint) are allowed.
+
+        :param state_dict: e.g. ``torchvision.models.resnet50(...).state_dict()``.
+        :raises RuntimeError: when keys or shapes do not match a ResNet-50.
+        """
+        trunk = _trunk_keys(state_dict)
+        own = self.state_dict()
+        for key in own:  # checkpoints older than PyTorch 0.4.1 (resnet50-0676ba61.pth) lack this counter
+            if key.endswith("num_batches_tracked"):
+                trunk.setdefault(key, own[key])
+        missing = sorted(set(own) - set(trunk))
+        unexpected = sorted(set(trunk) - set(own))
+        if missing or unexpected:
+            raise RuntimeError(
+                f"not a torchvision ResNet-50 state_dict: {len(missing)} missing keys {missing[:3]}, "
+                f"{len(unexpected)} unexpected keys {unexpected[:3]}."
+            )
+        self.load_state_dict(trunk, strict=True)
+
+    def train(self, mode: bool = True) -> ResNet50Encoder:
+        """Kept for nn.Module compatibility: the encoder always stays in eval mode."""
+        del mode
+        return super().train(False)
+
+    @property
+    def device(self) -> torch.device:
+        """Device of the module's parameters."""
+        return self.conv1.weight.device
+
+    def output_dim(self, obs_shape: tuple[int, ...]) -> int:
+        """Feature size for one frame stack.
+
+        :param obs_shape: ``(3k, H, W)`` or ``(H, W, 3k)``.
+        :return: ``2048 * ceil(H / 32) * ceil(W / 32)``.
+        """
+        _, height, width = self._chw(tuple(obs_shape))
+        return RESNET50_FEATURE_CHANNELS * -(-height // _STRIDE) * -(-width // _STRIDE)
+
+    def _is_channels_last(self, shape: tuple[int, ...]) -> bool:
+        """Channel layout of a ``(B, ...)`` batch shape, following the rule in the class docstring."""
+        if self.channels_last is not None:
+            return self.channels_last
+        first, last = shape[1], shape[3]
+        candidates = [size for size in (first, last) if size % 3 == 0]
+        if not candidates or (len(candidates) == 2 and first == last):
+            raise ValueError(
+                f"cannot tell the channel axis of a batch of shape {shape}: pass channels_last=True for "
+                "(B, H, W, 3k) or channels_last=False for (B, 3k, H, W)."
+            )
+        if len(candidates) == 1:
+            return candidates[0] == last and first % 3 != 0
+        return last < first
+
+    def _chw(self, obs_shape: tuple[int, ...]) -> tuple[int, int, int]:
+        if len(obs_shape) != 3:
+            raise ValueError(f"expected a frame stack of 3 dims (C, H, W) or (H, W, C), got {obs_shape}")
+        if self._is_channels_last((1, *obs_shape)):
+            height, width, channels = obs_shape
+        else:
+            channels, height, width = obs_shape
+        if channels < 3 or channels % 3:
+            raise ValueError(f"the channel axis must hold 3 * k RGB channels, got {channels} in {obs_shape}")
+        return channels, height, width
+
+    def preprocess(self, batch: ArrayLike) -> torch.Tensor:
+        """Last RGB frame of each stack, scaled and ImageNet-normalised: ``(B, 3, H, W)`` float32 on device.
+
+        :param batch: ``(B, 3k, H, W)`` or ``(B, H, W, 3k)``, integer (0..255) or float (0..1).
+        """
+        shape = tuple(batch.shape)
+        if len(shape) != 4:
+            raise ValueError(f"expected a batch of frame stacks with 4 dims, got shape {shape}")
+        self._chw(shape[1:])
+        last = batch[..., -3:] if self._is_channels_last(shape) else batch[:, -3:]
+        if isinstance(last, np.ndarray):
+            last = torch.from_numpy(np.ascontiguousarray(last))
+        x = last.to(self.device)
+        if self._is_channels_last(shape):
+            x = x.permute(0, 3, 1, 2).contiguous()  # same memory layout, hence same results, for both
+        if x.dtype.is_floating_point:
+            if x.numel() and float(x.max()) > 1.0 + 1e-6:
+                raise ValueError("float input must be scaled to [0, 1]; pass uint8 frames (0..255) or divide by 255.")
+            x = x.float()
+        else:
+            x = x.float() / 255.0
+        return (x - self.mean) / self.std
+
+    def trunk(self, x: torch.Tensor) -> torch.Tensor:
+        """ResNet-50 conv1 ... layer4 on normalised ``(B, 3, H, W)`` input: ``(B, 2048, H/32, W/32)``."""
+        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        return self.layer4(self.layer3(self.layer2(self.layer1(x))))
+
+    def forward(self, batch: ArrayLike) -> torch.Tensor:
+        """Encode a batch (no chunking; use :meth:`encode` for large batches).
+
+        :param batch: frame stacks (see :meth:`preprocess`).
+        :return: ``(B, D)`` float32 features on the module's device.
+        """
+        return self.trunk(self.preprocess(batch)).flatten(1)
+
+    def encode(self, batch: ArrayLike, batch_size: int = 32) -> np.ndarray:
+        """Encode a batch in chunks without gradients.
+
+        :param batch: ``(B, 3k, H, W)`` or ``(B, H, W, 3k)`` frame stacks, numpy or torch.
+        :param batch_size: frames per forward pass.
+        :return: ``(B, D)`` float32 numpy features.
+        """
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if len(batch) == 0:
+            return np.zeros((0, self.output_dim(tuple(batch.shape[1:]))), dtype=np.float32)
+        with torch.no_grad():
+            chunks = [self(batch[i : i + batch_size]).cpu().numpy() for i in range(0, len(batch), batch_size)]
+        return np.concatenate(chunks).astype(np.float32, copy=False)
+
+
+_ENCODERS = {"identity": IdentityEncoder, "resnet50": ResNet50Encoder}
+
+
+def make_encoder(name: str, **kwargs: Any) -> IdentityEncoder | ResNet50Encoder:
+    """Build a cost encoder by name.
+
+    :param name: ``"identity"`` or ``"resnet50"`` (case-insensitive).
+    :param kwargs: passed to the encoder's constructor (e.g. ``weights``, ``device`` for resnet50).
+    """
+    key = name.lower()
+    if key not in _ENCODERS:
+        raise ValueError(f"unknown encoder {name!r}; choose one of {sorted(_ENCODERS)}")
+    return _ENCODERS[key](**kwargs)
