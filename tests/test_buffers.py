@@ -29,6 +29,36 @@ from sb3_integration.buffers import (
 # ---------------------------------------------------------------------------------------------
 
 
+class FakeRecognizer:
+    """Stands in for ads_wrappers.ProgressRecognizer: k grows by ``step`` per episode fed."""
+
+    def __init__(self, demo_features=None, *, k=2, alpha=0.2, horizon=40, step=1, **kwargs):
+        self.k, self.alpha, self.horizon, self.step = k, alpha, horizon, step
+        self.kwargs = kwargs
+        self.calls: list[int] = []
+        self.last_agent_score = None
+        self.last_ref_score = None
+
+    @property
+    def gamma(self) -> float:
+        return self.alpha ** (1.0 / self.k)
+
+    def update(self, costs_list) -> int:
+        assert isinstance(costs_list, list) and len(costs_list) > 0
+        for c in costs_list:
+            assert c.ndim == 3
+        self.calls.append(len(costs_list))
+        self.k = min(self.horizon, self.k + self.step * len(costs_list))
+        self.last_agent_score, self.last_ref_score = float(len(costs_list)), 1.0
+        return self.k
+
+    def state_dict(self):
+        return {"k": self.k, "calls": list(self.calls)}
+
+    def load_state_dict(self, d):
+        self.k, self.calls = d["k"], list(d["calls"])
+
+
 class FakeADSEnv(gym.Env):
     metadata: dict = {}
 
@@ -61,6 +91,9 @@ class FakeADSEnv(gym.Env):
     def set_reward_scale(self, s: float) -> None:
         self.scale_calls.append(float(s))
         self.reward_scale = float(s)
+
+    def make_recognizer(self, **kw) -> FakeRecognizer:
+        return FakeRecognizer(**kw)
 
     def _obs(self, t: int) -> np.ndarray:
         terminates = float(self.terminate_every > 0 and self.n_episodes % self.terminate_every == 0)
@@ -103,8 +136,14 @@ def make_buffer(size=64, n_envs=1, n_steps=3, gamma=0.9, **kw) -> ADSReplayBuffe
     """``size`` slots per env (SB3 divides ``buffer_size`` by ``n_envs``)."""
     env = FakeADSEnv()
     return ADSReplayBuffer(
-        size * n_envs, env.observation_space, env.action_space, device="cpu", n_envs=n_envs,
-        n_steps=n_steps, gamma=gamma, **kw,
+        size * n_envs,
+        env.observation_space,
+        env.action_space,
+        device="cpu",
+        n_envs=n_envs,
+        n_steps=n_steps,
+        gamma=gamma,
+        **kw,
     )
 
 
@@ -175,10 +214,12 @@ def test_placeholders_then_relabel_single_env():
 
 def test_relabel_across_wraparound_and_vec_envs():
     buf = make_buffer(size=10, n_envs=2, n_steps=3)
-    venv = DummyVecEnv([
-        lambda: FakeADSEnv(horizons=(7,), reward_scale=2.0, tag=0),
-        lambda: FakeADSEnv(horizons=(4, 3), reward_scale=5.0, tag=1),
-    ])
+    venv = DummyVecEnv(
+        [
+            lambda: FakeADSEnv(horizons=(7,), reward_scale=2.0, tag=0),
+            lambda: FakeADSEnv(horizons=(4, 3), reward_scale=5.0, tag=1),
+        ]
+    )
     fill(buf, venv, 14)
     # env 1 finished first (step 4) with its own scale 5 -> shared scale for everyone
     assert buf.reward_scale == 5.0
@@ -212,10 +253,12 @@ def test_missing_ads_info_raises_naming_the_wrapper():
 def test_mid_episode_sampling_never_returns_pending():
     # 3 envs with different horizons: at any time each env has a running (pending) episode
     buf = make_buffer(size=50, n_envs=3, n_steps=3, gamma=0.8)
-    venv = DummyVecEnv([
-        lambda i=i, h=h: FakeADSEnv(horizons=h, tag=i, terminate_every=2 + i)
-        for i, h in enumerate([(5, 9), (7,), (3, 11, 4)])
-    ])
+    venv = DummyVecEnv(
+        [
+            lambda i=i, h=h: FakeADSEnv(horizons=h, tag=i, terminate_every=2 + i)
+            for i, h in enumerate([(5, 9), (7,), (3, 11, 4)])
+        ]
+    )
     obs = None
     for chunk in [6, 3, 10, 17, 40, 31]:  # stop at arbitrary mid-episode points, wrap around
         obs = fill(buf, venv, chunk, obs)
@@ -308,9 +351,7 @@ def test_pickle_roundtrip_keeps_state():
 
 
 def test_subproc_vec_env():
-    venv = SubprocVecEnv(
-        [lambda i=i: FakeADSEnv(horizons=(4 + i, 6), tag=i) for i in range(2)], start_method="fork"
-    )
+    venv = SubprocVecEnv([lambda i=i: FakeADSEnv(horizons=(4 + i, 6), tag=i) for i in range(2)], start_method="fork")
     try:
         buf = make_buffer(size=40, n_envs=2)
         fill(buf, venv, 37)
@@ -330,9 +371,7 @@ def test_subproc_vec_env():
 )
 def test_property_random_fills(size, n_envs, n_steps, horizons, total, gamma):
     buf = make_buffer(size=size, n_envs=n_envs, n_steps=n_steps, gamma=gamma)
-    venv = DummyVecEnv([
-        lambda i=i: FakeADSEnv(horizons=horizons[i:] + horizons[:i], tag=i) for i in range(n_envs)
-    ])
+    venv = DummyVecEnv([lambda i=i: FakeADSEnv(horizons=horizons[i:] + horizons[:i], tag=i) for i in range(n_envs)])
     fill(buf, venv, total)
     assert buf.n_ready == buf.ready_mask().sum()
     if buf.n_ready == 0:
@@ -348,9 +387,15 @@ def test_property_random_fills(size, n_envs, n_steps, horizons, total, gamma):
 @pytest.mark.parametrize("n_steps", [1, 3])
 def test_td3_builds_and_fills_the_buffer(n_steps):
     model = TD3(
-        "MlpPolicy", dummy(n_envs=2, horizons=(6, 4)), buffer_size=200, learning_starts=10**6,
-        replay_buffer_class=ADSReplayBuffer, replay_buffer_kwargs=dict(n_steps=n_steps),
-        gamma=0.9, policy_kwargs=dict(net_arch=[8]), seed=0,
+        "MlpPolicy",
+        dummy(n_envs=2, horizons=(6, 4)),
+        buffer_size=200,
+        learning_starts=10**6,
+        replay_buffer_class=ADSReplayBuffer,
+        replay_buffer_kwargs=dict(n_steps=n_steps),
+        gamma=0.9,
+        policy_kwargs=dict(net_arch=[8]),
+        seed=0,
     )
     assert isinstance(model.replay_buffer, ADSReplayBuffer) and model.replay_buffer.n_steps == n_steps
     model.replay_buffer.gamma = model.gamma

@@ -1,0 +1,265 @@
+"""ADSCallback with SB3 / sb3-contrib algorithms, against the fake ADS env and fake recognizer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import A2C, DDPG, PPO, SAC, TD3
+from stable_baselines3.common.logger import KVWriter, Logger
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+from torch.nn import functional as F
+
+from sb3_integration.buffers import ADSReplayBuffer, MissingADSInfoError
+from sb3_integration.callback import ADSCallback
+from tests.test_buffers import FakeADSEnv, FakeRecognizer, dummy, reference
+
+sb3_contrib = pytest.importorskip("sb3_contrib")
+
+
+class Capture(KVWriter):
+    """Logger output format that keeps every dumped row."""
+
+    def __init__(self):
+        self.rows: list[tuple[int, dict]] = []
+
+    def write(self, key_values, key_excluded, step=0):
+        self.rows.append((step, dict(key_values)))
+
+    def close(self):
+        pass
+
+    def series(self, key):
+        return [(step, row[key]) for step, row in self.rows if key in row]
+
+    def last(self, key="ads/gamma"):
+        """The last dumped row that holds ``key`` (a VecEnv step ending 2 episodes dumps twice)."""
+        return [row for _, row in self.rows if key in row][-1]
+
+
+def make_model(algo=TD3, env=None, n_steps=3, capture=None, **kw):
+    env = env if env is not None else dummy(horizons=(10, 7))
+    kwargs = dict(
+        buffer_size=2000,
+        learning_starts=0,
+        batch_size=32,
+        replay_buffer_class=ADSReplayBuffer,
+        replay_buffer_kwargs=dict(n_steps=n_steps),
+        policy_kwargs=dict(net_arch=[16]),
+        seed=0,
+        device="cpu",
+    )
+    kwargs.update(kw)
+    model = algo("MlpPolicy", env, **kwargs)
+    if capture is not None:
+        model.set_logger(Logger(folder=None, output_formats=[capture]))
+    return model
+
+
+@pytest.mark.parametrize("algo", [TD3, DDPG])
+def test_next_target_uses_the_new_gamma(algo, monkeypatch):
+    """Recompute the critic target TD3/DDPG actually regress on, at every gradient step."""
+    extra = dict(target_policy_noise=0.0) if algo is TD3 else {}
+    model = make_model(algo, n_steps=3, **extra)
+    rec = FakeRecognizer(k=2, horizon=40)
+    cb = ADSCallback(rec)
+    buf = model.replay_buffer
+    last = {}
+    orig_sample = buf.sample
+
+    def sample(batch_size, env=None):
+        last["batch"] = orig_sample(batch_size, env)
+        return last["batch"]
+
+    monkeypatch.setattr(buf, "sample", sample)
+    seen = {"gammas": [], "checks": 0}
+    orig_mse = F.mse_loss
+
+    def mse(current, target, *args, **kwargs):
+        batch = last.get("batch")
+        if batch is not None and target.shape == (32, 1) and not target.requires_grad:
+            with th.no_grad():
+                nxt = batch.next_observations
+                next_q = th.cat(model.critic_target(nxt, model.actor_target(nxt).clamp(-1, 1)), dim=1)
+                next_q = next_q.min(dim=1, keepdim=True).values.numpy()[:, 0]
+            gamma = rec.gamma  # the recognizer's current value, not an attribute we set
+            ref = reference(batch.observations.numpy(), 3, gamma, buf.reward_scale)
+            expected = ref[:, 0] + (1 - ref[:, 2]) * ref[:, 1] * next_q
+            np.testing.assert_allclose(target.numpy()[:, 0], expected, rtol=1e-4, atol=1e-4)
+            seen["gammas"].append(gamma)
+            seen["checks"] += 1
+        return orig_mse(current, target, *args, **kwargs)
+
+    monkeypatch.setattr(F, "mse_loss", mse)
+    model.learn(90, callback=cb)
+    assert seen["checks"] > 60
+    assert len(set(seen["gammas"])) >= 10  # gamma changed many times during training
+    assert model.gamma == buf.gamma == rec.gamma == cb.gamma
+
+
+@pytest.mark.parametrize("algo_name", ["SAC", "TD3", "DDPG", "TQC", "CrossQ"], ids=lambda a: a)
+def test_algorithms_train_with_live_gamma(algo_name):
+    algo = {"SAC": SAC, "TD3": TD3, "DDPG": DDPG, "TQC": sb3_contrib.TQC, "CrossQ": sb3_contrib.CrossQ}[algo_name]
+    cap = Capture()
+    policy_kwargs = dict(net_arch=[16])
+    if algo_name == "TQC":
+        policy_kwargs.update(n_critics=2, n_quantiles=5)
+    model = make_model(
+        algo, env=dummy(n_envs=2, horizons=(12, 9)), capture=cap, train_freq=2, policy_kwargs=policy_kwargs
+    )
+    rec = FakeRecognizer(k=3, horizon=30)
+    cb = ADSCallback(rec)
+    model.learn(240, callback=cb, log_interval=1)
+    assert rec.k > 3 and model._n_updates > 50
+    assert model.gamma == model.replay_buffer.gamma == pytest.approx(0.2 ** (1 / rec.k))
+    gammas = [g for _, g in cap.series("ads/gamma")]
+    ks = [k for _, k in cap.series("ads/progress_k")]
+    assert gammas == sorted(gammas) and gammas[-1] > gammas[0]
+    assert ks == sorted(ks) and ks[-1] == rec.k
+    assert cap.series("ads/reward_scale")[-1][1] == 1.0
+    assert "ads/match_score" in cap.last() and "ads/ref_score" in cap.last()
+
+
+def test_recognizer_built_from_env_and_logged_stats():
+    cap = Capture()
+    env = dummy(n_envs=2, horizons=(8,), success_from=4)
+    model = make_model(TD3, env=env, capture=cap)
+    cb = ADSCallback(recognizer_kwargs=dict(k=4, step=2))
+    model.learn(80, callback=cb, log_interval=1)
+    assert isinstance(cb.recognizer, FakeRecognizer) and cb.recognizer.k == 4 + 2 * 10  # 40 VecEnv steps x 2 envs / 8
+    assert cb.recognizer.calls == [2] * 5  # two envs end together: one update with both episodes
+    row = cap.last()
+    assert row["ads/env_success_rate"] == 1.0  # success flag on for 5 > 3 steps
+    assert row["ads/proxy_reward_mean"] == pytest.approx(sum(range(1, 9)))
+    assert row["ads/env_reward_mean"] == pytest.approx(sum(range(1, 9)) / 10.0)
+
+
+def test_success_needs_more_than_three_steps():
+    cap = Capture()
+    model = make_model(TD3, env=dummy(horizons=(8,), success_from=6), capture=cap)  # on for 3 steps
+    model.learn(40, callback=ADSCallback(FakeRecognizer()), log_interval=1)
+    assert cap.last()["ads/env_success_rate"] == 0.0
+
+
+def test_reward_scale_shared_and_broadcast():
+    envs = [FakeADSEnv(horizons=(5,), reward_scale=3.0, tag=0), FakeADSEnv(horizons=(9,), reward_scale=8.0)]
+    venv = DummyVecEnv([lambda e=e: e for e in envs])
+    model = make_model(TD3, env=venv)
+    model.learn(30, callback=ADSCallback(FakeRecognizer()))
+    buf = model.replay_buffer
+    assert buf.reward_scale == 3.0
+    assert envs[1].scale_calls and envs[1].scale_calls[-1] == 3.0 and envs[1].reward_scale == 3.0
+    ready = buf.ready_mask()
+    obs_t = buf.observations[: buf.size()][..., 0]
+    np.testing.assert_allclose(buf.rewards[: buf.size()][ready], 3.0 * (obs_t[ready] + 1))
+
+
+@pytest.mark.parametrize("train_freq", [1, (1, "episode"), (3, "step")])
+def test_no_gradient_step_before_first_episode(train_freq):
+    model = make_model(TD3, env=dummy(horizons=(20,)), learning_starts=0, train_freq=train_freq)
+    updates = []
+
+    class Probe(ADSCallback):
+        def _on_step(self):
+            updates.append((self.num_timesteps, self.model._n_updates))
+            return super()._on_step()
+
+    model.learn(45, callback=Probe(FakeRecognizer()))
+    before = [u for t, u in updates if t <= 20]
+    assert max(before) == 0  # nothing sampled while only pending transitions existed
+    assert model._n_updates >= 2
+    assert model.gradient_steps == 1  # restored
+
+
+def test_fixed_gamma_still_tracks_progress():
+    cap = Capture()
+    model = make_model(TD3, capture=cap)
+    rec = FakeRecognizer(k=2)
+    model.learn(60, callback=ADSCallback(rec, fixed_gamma=0.99), log_interval=1)
+    assert rec.k > 2 and model.gamma == model.replay_buffer.gamma == 0.99
+    assert {g for _, g in cap.series("ads/gamma")} == {0.99}
+    assert cap.series("ads/progress_k")[-1][1] == rec.k
+
+
+def test_eval_mode_updates_from_eval_episodes():
+    cap = Capture()
+    model = make_model(TD3, env=dummy(horizons=(10,)), capture=cap)
+    eval_env = FakeADSEnv(horizons=(6,), success_from=2, tag=9)
+    rec = FakeRecognizer(k=2)
+    cb = ADSCallback(rec, update_mode="eval", eval_env=eval_env, eval_freq=25, n_eval_episodes=3)
+    model.learn(100, callback=cb, log_interval=1)
+    assert cb.n_evals == 4 and rec.calls == [3, 3, 3, 3] and cb.next_eval_step == 125
+    assert model.gamma == pytest.approx(0.2 ** (1 / 14))
+    assert cb.last_eval["env_success_rate"] == 1.0
+    assert cb.last_eval["env_reward_mean"] == pytest.approx(sum(range(1, 7)) / 10.0)
+    assert cap.series("ads/env_success_rate")[-1][1] == 1.0
+    assert eval_env.scale_calls[-1] == 1.0  # the shared scale reached the eval wrapper too
+
+
+def test_eval_mode_with_vec_eval_env_counts_episodes():
+    model = make_model(TD3, env=dummy(horizons=(5,)))
+    rec = FakeRecognizer(k=2)
+    eval_env = dummy(n_envs=2, horizons=(4, 6))
+    cb = ADSCallback(rec, update_mode="eval", eval_env=eval_env, eval_freq=20, n_eval_episodes=5)
+    model.learn(20, callback=cb)
+    assert rec.calls == [5]
+
+
+def test_subproc_training_env():
+    venv = SubprocVecEnv(
+        [lambda i=i: FakeADSEnv(horizons=(6 + i,), reward_scale=2.0 + i, tag=i) for i in range(2)],
+        start_method="fork",
+    )
+    try:
+        model = make_model(TD3, env=venv)
+        cb = ADSCallback(recognizer_kwargs=dict(k=2))
+        model.learn(40, callback=cb)
+        assert cb.recognizer.k > 2 and model.replay_buffer.reward_scale == 2.0
+        assert venv.get_attr("reward_scale") == [2.0, 2.0]
+    finally:
+        venv.close()
+
+
+def test_n_steps_taken_from_algorithm_when_buffer_not_told():
+    env = dummy(horizons=(9,))
+    with pytest.warns(UserWarning, match="n_steps"):
+        model = TD3("MlpPolicy", env, n_steps=5, replay_buffer_class=ADSReplayBuffer, learning_starts=0)
+    model.learn(12, callback=ADSCallback(FakeRecognizer()))
+    assert model.replay_buffer.n_steps == 5
+    with pytest.warns(UserWarning):
+        model = TD3(
+            "MlpPolicy",
+            env,
+            n_steps=5,
+            replay_buffer_class=ADSReplayBuffer,
+            replay_buffer_kwargs=dict(n_steps=2),
+        )
+    with pytest.raises(ValueError, match="n_steps conflict"):
+        model.learn(5, callback=ADSCallback(FakeRecognizer()))
+
+
+def test_clear_errors():
+    with pytest.raises(TypeError, match="on-policy"):
+        PPO("MlpPolicy", dummy(), n_steps=16, batch_size=16).learn(16, callback=ADSCallback(FakeRecognizer()))
+    with pytest.raises(TypeError, match="on-policy"):
+        A2C("MlpPolicy", dummy()).learn(16, callback=ADSCallback(FakeRecognizer()))
+    with pytest.raises(TypeError, match="replay_buffer_class=ADSReplayBuffer"):
+        TD3("MlpPolicy", dummy()).learn(5, callback=ADSCallback(FakeRecognizer()))
+    with pytest.raises(ValueError, match=r"\(0, 1\)"):
+        ADSCallback(fixed_gamma=1.0)
+    with pytest.raises(ValueError, match="eval_env"):
+        ADSCallback(update_mode="eval")
+    bad = FakeRecognizer(k=2, alpha=1.0)  # gamma = 1
+    with pytest.raises(ValueError, match="invalid discount"):
+        make_model().learn(5, callback=ADSCallback(bad))
+
+
+def test_missing_wrapper_is_reported():
+    import gymnasium as gym
+
+    env = DummyVecEnv([lambda: gym.wrappers.TimeLimit(gym.make("Pendulum-v1").unwrapped, 5)])
+    model = make_model(TD3, env=env)
+    with pytest.raises(MissingADSInfoError, match="ADSRewardWrapper"):
+        model.learn(10, callback=ADSCallback(FakeRecognizer()))
+    with pytest.raises(AttributeError, match="ADSRewardWrapper"):
+        make_model(TD3, env=env).learn(10, callback=ADSCallback())
