@@ -23,7 +23,8 @@ def encode_frames(
     """Features ``(n, d)`` of a stack of frames ``(n, *shape)``, batched and without gradients.
 
     :param encoder: ``None`` (identity: flattened frames), an object with ``encode(batch, batch_size)``,
-        a ``torch.nn.Module`` or any callable mapping a batch to a ``(B, d)`` array or tensor
+        a ``torch.nn.Module`` (fed float32 tensors on its device; integer frames are cast, not scaled)
+        or any callable mapping a numpy batch to a ``(B, d)`` array or tensor
     :param frames: frames to encode
     :param batch_size: frames per encoder call
     """
@@ -33,9 +34,17 @@ def encode_frames(
     if hasattr(encoder, "encode"):
         return np.asarray(encoder.encode(frames, batch_size=batch_size), dtype=np.float32)
     outs = []
+    device = None
+    if isinstance(encoder, torch.nn.Module):
+        param = next(iter(encoder.parameters()), None)
+        device = param.device if param is not None else torch.device("cpu")
     with torch.no_grad():
         for start in range(0, len(frames), batch_size):
-            out = encoder(frames[start : start + batch_size])
+            batch = frames[start : start + batch_size]
+            if device is not None:
+                batch = torch.as_tensor(batch, device=device)
+                batch = batch if batch.is_floating_point() else batch.float()
+            out = encoder(batch)
             if isinstance(out, torch.Tensor):
                 out = out.detach().float().cpu().numpy()
             outs.append(np.asarray(out, dtype=np.float32).reshape(min(batch_size, len(frames) - start), -1))

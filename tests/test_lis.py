@@ -1,0 +1,88 @@
+"""LIS: O(n log n) and batched versions against brute force."""
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ads_wrappers.lis import batched_lis_length, lis_length, prefix_argmin, prefix_lis_table
+
+
+def brute_force_lis(seq) -> int:
+    """Longest strictly increasing subsequence by trying every subset (small n only)."""
+    best = 0
+    for r in range(len(seq), 0, -1):
+        for idx in itertools.combinations(range(len(seq)), r):
+            if all(seq[a] < seq[b] for a, b in zip(idx, idx[1:])):
+                return r
+    return best
+
+
+def quadratic_lis(seq) -> int:
+    """The O(n^2) dynamic programme of the reference code."""
+    if len(seq) == 0:
+        return 0
+    best = [1] * len(seq)
+    for i in range(len(seq)):
+        for j in range(i):
+            if seq[j] < seq[i]:
+                best[i] = max(best[i], best[j] + 1)
+    return max(best)
+
+
+def test_paper_example():
+    assert lis_length([1, 2, 4, 2, 6, 5, 7]) == 5
+    assert batched_lis_length(np.array([[1, 2, 4, 2, 6, 5, 7]]))[0] == 5
+
+
+def test_strictness_and_edge_cases():
+    assert lis_length([]) == 0
+    assert lis_length([3, 3, 3]) == 1
+    assert lis_length([5, 4, 3]) == 1
+    assert batched_lis_length(np.zeros((0, 4), dtype=int)).shape == (0,)
+    with pytest.raises(ValueError, match="non-negative"):
+        batched_lis_length(np.array([[1, -1]]))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.integers(0, 8), max_size=11))
+def test_lis_matches_brute_force(seq):
+    assert lis_length(seq) == brute_force_lis(seq) == quadratic_lis(seq)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(1, 12), st.integers(0, 40), st.integers(1, 60), st.integers(0, 2**31))
+def test_batched_lis_matches_quadratic(batch, n, high, seed):
+    rng = np.random.default_rng(seed)
+    seqs = rng.integers(0, high, size=(batch, n))
+    lengths = rng.integers(0, n + 1, size=batch)
+    got = batched_lis_length(seqs, lengths)
+    assert got.tolist() == [quadratic_lis(list(seqs[b, : lengths[b]])) for b in range(batch)]
+
+
+def test_prefix_argmin_matches_argmin_with_first_tie():
+    cost = np.array([[3.0, 1.0, 1.0, 0.5, 0.5]])
+    assert prefix_argmin(cost).tolist() == [[0, 1, 1, 3, 3]]
+    rng = np.random.default_rng(0)
+    c = rng.integers(0, 4, size=(3, 5, 9)).astype(float)  # many ties
+    pam = prefix_argmin(c)
+    for k in range(1, 10):
+        assert (pam[..., k - 1] == np.argmin(c[..., :k], axis=-1)).all()
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(1, 4), st.integers(1, 14), st.integers(1, 14), st.integers(0, 2**31))
+def test_prefix_table_matches_naive(batch, n, m, seed):
+    cost = np.random.default_rng(seed).uniform(size=(batch, n, m))
+    prefixes = np.arange(1, min(n, m) + 1)
+    table = prefix_lis_table(cost, prefixes)
+    for b in range(batch):
+        for q, k in enumerate(prefixes):
+            assert table[b, q] == quadratic_lis(list(np.argmin(cost[b, :k, :k], axis=1)))
+
+
+def test_prefix_table_rejects_long_prefix():
+    with pytest.raises(ValueError, match="Prefix lengths"):
+        prefix_lis_table(np.zeros((1, 3, 4)), np.array([4]))

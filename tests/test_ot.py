@@ -1,0 +1,161 @@
+"""OT costs, Sinkhorn and rewards against slow obvious references and POT."""
+
+import warnings
+
+import numpy as np
+import ot as pot
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ads_wrappers.ot import OTRewarder, cost_matrix, sinkhorn_log
+
+
+def naive_cost(x: np.ndarray, y: np.ndarray, metric: str) -> np.ndarray:
+    out = np.zeros((len(x), len(y)))
+    for i in range(len(x)):
+        for j in range(len(y)):
+            if metric == "cosine":
+                out[i, j] = 1 - x[i] @ y[j] / (np.linalg.norm(x[i]) * np.linalg.norm(y[j]))
+            else:
+                out[i, j] = np.linalg.norm(x[i] - y[j])
+    return out
+
+
+def pot_plan(cost: np.ndarray, epsilon: float, n_iters: int) -> np.ndarray:
+    n, m = cost.shape
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return pot.sinkhorn(np.full(n, 1 / n), np.full(m, 1 / m), cost, epsilon, numItermax=n_iters, stopThr=0.0)
+
+
+def naive_rewards(episode: np.ndarray, demos: list[np.ndarray], metric: str, epsilon=0.01, n_iters=100):
+    """One POT call per demo; reward of frame i = -sum_j C_ij P_ij against the best demo."""
+    best, best_score, best_rewards = -1, -np.inf, None
+    for k, demo in enumerate(demos):
+        c = naive_cost(episode, demo, metric)
+        r = -(c * pot_plan(c, epsilon, n_iters)).sum(1)
+        if r.sum() > best_score:
+            best, best_score, best_rewards = k, r.sum(), r
+    return best, best_rewards
+
+
+@pytest.mark.parametrize("metric", ["cosine", "euclidean"])
+def test_cost_matrix_matches_naive(metric):
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(7, 5)), rng.normal(size=(4, 5))
+    got = cost_matrix(torch.tensor(x), torch.tensor(y), metric).numpy()
+    np.testing.assert_allclose(got, naive_cost(x, y, metric), atol=1e-10)
+
+
+def test_cost_matrix_batched_and_bad_input():
+    rng = np.random.default_rng(1)
+    x, y = torch.tensor(rng.normal(size=(3, 6, 4))), torch.tensor(rng.normal(size=(3, 5, 4)))
+    batched = cost_matrix(x, y, "euclidean")
+    assert batched.shape == (3, 6, 5)
+    np.testing.assert_allclose(batched[2].numpy(), naive_cost(x[2].numpy(), y[2].numpy(), "euclidean"), atol=1e-10)
+    with pytest.raises(ValueError, match="Feature dimensions differ"):
+        cost_matrix(x, y[..., :3])
+    with pytest.raises(ValueError, match="Unknown cost metric"):
+        cost_matrix(x, y, "manhattan")
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    n=st.integers(1, 30),
+    m=st.integers(1, 30),
+    high=st.floats(0.05, 6.0),
+    epsilon=st.sampled_from([0.01, 0.05, 0.5]),
+    n_iters=st.sampled_from([1, 2, 7, 100]),
+    seed=st.integers(0, 10_000),
+)
+def test_sinkhorn_matches_pot(n, m, high, epsilon, n_iters, seed):
+    cost = np.random.default_rng(seed).uniform(0, high, size=(n, m))
+    expected = pot_plan(cost, epsilon, n_iters)
+    if not np.isfinite(expected).all() or expected.sum() == 0:  # POT's plain kernel underflowed
+        return
+    got = sinkhorn_log(torch.tensor(cost), epsilon, n_iters).numpy()
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-12 * expected.max())
+
+
+def test_sinkhorn_stable_where_plain_kernel_underflows():
+    """Costs/epsilon up to 2000: exp(-C/eps) is 0 in float64, the log-domain plan is still exact."""
+    rng = np.random.default_rng(3)
+    cost = rng.uniform(0, 20, size=(2, 12, 9))
+    plan = sinkhorn_log(torch.tensor(cost), 0.01, 300).numpy()
+    assert np.isfinite(plan).all()
+    np.testing.assert_allclose(plan.sum(2), 1 / 12, rtol=1e-6)  # row marginal exact after a u-step
+    log_ref = pot.sinkhorn(np.full(12, 1 / 12), np.full(9, 1 / 9), cost[1], 0.01, numItermax=300, stopThr=0.0,
+                           method="sinkhorn_log")
+    np.testing.assert_allclose(plan[1], log_ref, rtol=1e-6, atol=1e-14)
+
+
+def test_sinkhorn_padded_columns_equal_unpadded():
+    rng = np.random.default_rng(4)
+    lengths = [9, 5, 2]
+    cost = np.full((3, 6, 9), np.inf)
+    for b, length in enumerate(lengths):
+        cost[b, :, :length] = rng.uniform(0, 1, size=(6, length))
+    plan = sinkhorn_log(torch.tensor(cost), 0.01, 100, torch.tensor(lengths)).numpy()
+    for b, length in enumerate(lengths):
+        np.testing.assert_allclose(plan[b, :, :length], pot_plan(cost[b, :, :length], 0.01, 100), rtol=1e-5)
+        assert np.all(plan[b, :, length:] == 0)
+
+
+def test_sinkhorn_float32_close_to_float64():
+    cost = torch.rand(4, 20, 18, generator=torch.Generator().manual_seed(0)) * 0.5
+    p32 = sinkhorn_log(cost, 0.01, 100)
+    p64 = sinkhorn_log(cost.double(), 0.01, 100)
+    assert p32.dtype == torch.float32
+    np.testing.assert_allclose(p32.double().numpy(), p64.numpy(), rtol=1e-3, atol=1e-7)
+
+
+def test_sinkhorn_rejects_bad_parameters():
+    with pytest.raises(ValueError, match="epsilon"):
+        sinkhorn_log(torch.ones(2, 2), epsilon=0.0)
+    with pytest.raises(ValueError, match="n_iters"):
+        sinkhorn_log(torch.ones(2, 2), n_iters=0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    metric=st.sampled_from(["cosine", "euclidean"]),
+    n_demos=st.integers(1, 4),
+    seed=st.integers(0, 10_000),
+    data=st.data(),
+)
+def test_rewarder_matches_per_demo_pot_loop(metric, n_demos, seed, data):
+    rng = np.random.default_rng(seed)
+    dim = data.draw(st.integers(2, 12))
+    lengths = [data.draw(st.integers(2, 15)) for _ in range(n_demos)]
+    scale = 0.3 if metric == "euclidean" else 1.0  # keep POT's plain kernel from underflowing
+    demos = [rng.normal(size=(length, dim)) * scale for length in lengths]
+    episode = rng.normal(size=(data.draw(st.integers(1, 15)), dim)) * scale
+    best, expected = naive_rewards(episode, demos, metric)
+    if not np.isfinite(expected).all():
+        return
+    result = OTRewarder(demos, metric=metric).compute(episode)
+    assert result.demo_index == best
+    np.testing.assert_allclose(result.frame_rewards, expected, rtol=1e-5, atol=1e-9)
+    assert result.costs.shape == (n_demos, len(episode), max(lengths))
+    assert np.isinf(result.costs[0, :, lengths[0]:]).all()
+
+
+def test_rewarder_picks_the_closest_demo():
+    t = np.linspace(0, 1, 20)[:, None]
+    demos = [np.hstack([t, t]) + 5.0, np.hstack([t, -t]), np.hstack([t, t])]
+    result = OTRewarder(demos, metric="euclidean").compute(np.hstack([t, t]) + 0.01)
+    assert result.demo_index == 2
+    assert result.demo_scores.argmax() == 2
+    assert (result.frame_rewards <= 0).all()
+
+
+def test_rewarder_errors():
+    with pytest.raises(ValueError, match="No demo features"):
+        OTRewarder([])
+    with pytest.raises(ValueError, match="different dimensions"):
+        OTRewarder([np.zeros((3, 2)), np.zeros((3, 4))])
+    rewarder = OTRewarder([np.ones((3, 2))], metric="euclidean")
+    with pytest.raises(ValueError, match="dimension 5"):
+        rewarder.compute(np.ones((4, 5)))

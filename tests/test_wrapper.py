@@ -1,0 +1,168 @@
+"""ADSRewardWrapper: info contract, reward alignment, scaling, views, encoders, vec envs, errors."""
+
+import pickle
+
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+from ads_wrappers import ADSRewardWrapper, DemoSet, OTRewarder
+from tests.envs import PointReach, expert, expert_demos
+
+
+def run_episode(env, policy=None, seed=0):
+    obs, _ = env.reset(seed=seed)
+    frames, rewards, done = [obs], [], False
+    while not done:
+        action = policy(obs) if policy else env.action_space.sample()
+        obs, r, term, trunc, info = env.step(action)
+        frames.append(obs)
+        rewards.append(r)
+        done = term or trunc
+    return np.stack(frames), rewards, info
+
+
+@pytest.fixture
+def demos():
+    return expert_demos(PointReach(horizon=20), n=4)
+
+
+def test_check_env_passes(demos):
+    check_env(ADSRewardWrapper(PointReach(), demos), skip_render_check=True)
+
+
+def test_info_contract_and_alignment(demos):
+    env = ADSRewardWrapper(PointReach(horizon=20), demos, reward_scale=3.0)
+    frames, rewards, info = run_episode(env)
+    assert rewards == [0.0] * 20  # placeholders during the episode
+    ads = info["ads"]
+    assert set(ads) == {"rewards", "raw_rewards", "reward_scale", "demo_index", "demo_scores", "costs",
+                        "demo_lengths", "episode_length"}
+    assert ads["episode_length"] == 20 and ads["rewards"].shape == (20,) and ads["rewards"].dtype == np.float32
+    assert ads["costs"].shape == (4, 21, 21) and ads["demo_lengths"].tolist() == [21] * 4
+    # transition t -> t+1 gets the reward of frame t+1 (all T+1 frames enter the OT)
+    ref = OTRewarder(demos, metric="euclidean").compute(frames)
+    np.testing.assert_allclose(ads["raw_rewards"], ref.frame_rewards[1:], rtol=1e-5)
+    np.testing.assert_allclose(ads["rewards"], 3.0 * ads["raw_rewards"], rtol=1e-6)
+    assert ads["demo_index"] == ref.demo_index == int(np.argmax(ads["demo_scores"]))
+    assert "success" in info and "env_reward" in info
+
+
+def test_expert_gets_higher_reward_than_random(demos):
+    env = ADSRewardWrapper(PointReach(horizon=20), demos, reward_scale=1.0)
+    *_, expert_info = run_episode(env, expert, seed=11)
+    *_, random_info = run_episode(env, seed=11)
+    assert expert_info["ads"]["rewards"].sum() > random_info["ads"]["rewards"].sum()
+
+
+def test_auto_scale_fixed_by_first_episode(demos):
+    env = ADSRewardWrapper(PointReach(horizon=20), demos)
+    assert env.reward_scale is None
+    frames, _, info = run_episode(env, seed=3)
+    scale = env.reward_scale
+    total = OTRewarder(demos, metric="euclidean").compute(frames).frame_rewards.sum()
+    assert scale == pytest.approx(10.0 / abs(total), rel=1e-5)
+    *_, info2 = run_episode(env, seed=4)
+    assert env.reward_scale == scale == info2["ads"]["reward_scale"]
+    env.set_reward_scale(2.5)
+    *_, info3 = run_episode(env, seed=5)
+    assert info3["ads"]["reward_scale"] == 2.5
+    fresh = ADSRewardWrapper(PointReach(horizon=20), demos)
+    fresh.load_state_dict(env.state_dict())
+    assert fresh.reward_scale == 2.5
+
+
+def test_cost_view_and_encoder_module():
+    """A separate cost view (image of the point) encoded by a torch module, cosine cost."""
+    base = PointReach(horizon=10)
+    views_of = []
+
+    def view(env):
+        return env.unwrapped._obs().astype(np.float32)[:2]  # any frame the env can produce
+
+    demos_obs = expert_demos(PointReach(horizon=10), n=3)
+    for d in demos_obs:
+        views_of.append(d[:, :2].astype(np.float32))
+    demos = DemoSet.from_arrays(demos_obs, cost_views=views_of)
+    encoder = torch.nn.Sequential(torch.nn.Linear(2, 8), torch.nn.Tanh())
+    calls = []
+    encoder.register_forward_hook(lambda m, i, o: calls.append((i[0].shape, torch.is_grad_enabled())))
+    env = ADSRewardWrapper(base, demos, cost_view=view, encoder=encoder)
+    assert env.metric == "cosine" and len(calls) == 3  # demo features once, at construction
+    _, _, info = run_episode(env)
+    assert info["ads"]["rewards"].shape == (10,)
+    assert calls[-1] == ((11, 2), False)  # whole episode in one batch, no grad
+
+
+def test_cost_view_needs_demo_views(demos):
+    with pytest.raises(ValueError, match="no cost_views"):
+        ADSRewardWrapper(PointReach(), demos, cost_view=lambda env: np.zeros(2))
+
+
+def test_image_observations(demos):
+    image_demos = expert_demos(PointReach(horizon=12, image=True), n=3)
+    env = ADSRewardWrapper(PointReach(horizon=12, image=True), image_demos)
+    assert env.metric == "cosine"
+    _, _, info = run_episode(env)
+    assert np.isfinite(info["ads"]["rewards"]).all()
+
+
+def test_bad_demos_and_observations(demos):
+    from ads_wrappers.demos import DemoValidationError
+
+    with pytest.raises(DemoValidationError):
+        ADSRewardWrapper(PointReach(), [d[:, :3] for d in demos])  # wrong shape for the env
+    with pytest.raises(DemoValidationError):
+        ADSRewardWrapper(PointReach(), [])
+    env = ADSRewardWrapper(PointReach(horizon=5), demos)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(env.action_space.sample())
+    env.reset(seed=0)
+    env.unwrapped.pos[:] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.zeros(2, dtype=np.float32))
+    with pytest.raises(ValueError, match="reward_scale"):
+        ADSRewardWrapper(PointReach(), demos, reward_scale=-1.0)
+    with pytest.raises(ValueError, match="metric"):
+        ADSRewardWrapper(PointReach(), demos, metric="l1")
+
+
+def test_make_recognizer_uses_same_features(demos):
+    env = ADSRewardWrapper(PointReach(horizon=20), demos)
+    rec = env.make_recognizer(rule="paper")
+    assert rec.metric == "euclidean" and rec.horizon == 21
+    _, _, info = run_episode(env, expert)
+    k = rec.update([info["ads"]["costs"]])
+    assert k == 2
+
+
+def make_wrapped(demos):
+    return ADSRewardWrapper(PointReach(horizon=15), demos)
+
+
+@pytest.mark.parametrize("vec_cls", [DummyVecEnv, SubprocVecEnv])
+def test_vec_envs(demos, vec_cls):
+    short = [d[:16] for d in demos]
+    vec = make_vec_env(make_wrapped, n_envs=2, env_kwargs={"demos": short}, vec_env_cls=vec_cls,
+                       vec_env_kwargs={"start_method": "spawn"} if vec_cls is SubprocVecEnv else None)
+    vec.seed(0)
+    vec.reset()
+    ended = 0
+    for _ in range(15):
+        _, rewards, dones, infos = vec.step(np.zeros((2, 2), dtype=np.float32))
+        assert (rewards == 0).all()
+        for done, info in zip(dones, infos):
+            if done:
+                ended += 1
+                assert info["ads"]["rewards"].shape == (15,)
+    assert ended == 2
+    vec.close()
+
+
+def test_picklable(demos):
+    env = ADSRewardWrapper(PointReach(), demos)
+    clone = pickle.loads(pickle.dumps(env))
+    assert clone.num_demos == 4 and clone.metric == "euclidean"
