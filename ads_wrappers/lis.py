@@ -32,44 +32,61 @@ def lis_length(seq: Sequence[int] | np.ndarray) -> int:
 
 
 def batched_lis_length(seqs: np.ndarray, lengths: np.ndarray | None = None) -> np.ndarray:
-    """LIS length of every row of a ``(B, n)`` integer array, only its first ``lengths[b]`` entries.
+    """LIS length of every row of a ``(B, n)`` integer array, using only its first ``lengths[b]`` entries.
 
-    Each row's patience-sorting tails live in one flat array, offset so that rows stay apart and
-    the whole array stays sorted: one ``np.searchsorted`` per position serves the whole batch.
+    Bit-parallel: with values in ``[0, V)``, the strict LIS of ``x`` is the longest common subsequence
+    of ``x`` and ``0, 1, ..., V-1``, which the bit-vector LCS recurrence of Crochemore et al. (2001)
+    computes with a ``V``-bit state per row: for each element, ``U = S & (1 << x)`` and
+    ``S = (S + U) | (S & ~U)``; the LIS is the number of zero bits of ``S``. The batch is vectorised
+    over rows (sorted by length so the active rows are a leading slice), with ``ceil(V / 64)``
+    uint64 words per row and carries between words: ``O(n * B * V / 64)`` word operations.
 
-    :param seqs: ``(B, n)`` non-negative integers (values below ``2**40``)
+    :param seqs: ``(B, n)`` non-negative integers
     :param lengths: ``(B,)`` number of leading entries of each row to use (default: all ``n``)
     :return: ``(B,)`` int64 LIS lengths
     """
-    seqs = np.asarray(seqs, dtype=np.int64)
+    seqs = np.asarray(seqs)
     if seqs.ndim != 2:
         raise ValueError(f"Expected a (B, n) array of sequences, got shape {seqs.shape}.")
     batch, n = seqs.shape
-    if lengths is None:
-        lengths = np.full(batch, n)
-    lengths = np.asarray(lengths, dtype=np.int64)
+    lengths = np.full(batch, n, dtype=np.int64) if lengths is None else np.asarray(lengths, dtype=np.int64)
     if batch == 0 or n == 0:
         return np.zeros(batch, dtype=np.int64)
+    seqs = seqs.astype(np.int64, copy=False)
     if seqs.min() < 0:
         raise ValueError("Sequences must hold non-negative integers (frame indices).")
-    big = int(seqs.max()) + 2  # larger than every value: the "empty tail" sentinel of a row
-    stride = big + 1
-    width = n + 1
-    offsets = np.arange(batch, dtype=np.int64) * stride
-    tails = (offsets[:, None] + big).repeat(width, axis=1).ravel()  # all tails empty
-    size = np.zeros(batch, dtype=np.int64)
-    rows = np.arange(batch, dtype=np.int64)
-    base = rows * width
+    order = np.argsort(-lengths, kind="stable")
+    sorted_lengths = lengths[order]
+    active = np.searchsorted(-sorted_lengths, -np.arange(n), side="left")  # rows with length > i
+    cols = seqs[order].T  # (n, B): one contiguous row per step
+    n_words = int(cols.max()) // 64 + 1
+    bits = np.left_shift(np.uint64(1), (cols & 63).astype(np.uint64))
+    word_of = cols >> 6
+    masks = [np.where(word_of == w, bits, np.uint64(0)) for w in range(n_words)]  # one-hot x, per word
+    state = np.full((n_words, batch), np.uint64(0xFFFFFFFFFFFFFFFF))
+    u, total = np.empty(batch, dtype=np.uint64), np.empty(batch, dtype=np.uint64)
+    carry = np.empty(batch, dtype=bool)
     for i in range(n):
-        active = lengths > i
-        x = seqs[:, i] + offsets
-        # first tail >= x inside each row; the row's tails are sorted and all below the next row's
-        pos = np.searchsorted(tails, x, side="left") - base
-        pos = np.minimum(pos, width - 1)
-        sel = active
-        tails[base[sel] + pos[sel]] = x[sel]
-        size[sel] = np.maximum(size[sel], pos[sel] + 1)
-    return size
+        nb = int(active[i])
+        if nb == 0:
+            break
+        cu, ct, cc = u[:nb], total[:nb], carry[:nb]
+        for w in range(n_words):
+            v = state[w, :nb]
+            np.bitwise_and(v, masks[w][i, :nb], out=cu)
+            np.add(v, cu, out=ct)
+            if w:
+                ct += cc  # carry from the word below (u is one-hot: at most one carry ripples up)
+            if w + 1 < n_words:
+                np.less(ct, v, out=cc)
+            np.bitwise_xor(v, cu, out=cu)
+            np.bitwise_or(ct, cu, out=v)
+    zeros = np.zeros(batch, dtype=np.int64)
+    for w in range(n_words):
+        zeros += np.bitwise_count(~state[w]).astype(np.int64)
+    out = np.empty(batch, dtype=np.int64)
+    out[order] = zeros
+    return out
 
 
 def prefix_argmin(cost: np.ndarray) -> np.ndarray:

@@ -268,6 +268,12 @@ class OTRewarder:
         self.demo_features = demos.to(self.device)  # (N, L, d), float32
         self.demo_lengths = lengths.to(self.device)
         self.feature_dim = int(demos.shape[-1])
+        # one (n, d) x (d, N*L) product per episode: demos pre-normalised (cosine) or with squared norms
+        flat = self.demo_features.reshape(-1, self.feature_dim)
+        if metric == "cosine":
+            flat = torch.nn.functional.normalize(flat, dim=-1, eps=1e-12)
+        self._flat_t = flat.t().contiguous()
+        self._flat_sq = (flat * flat).sum(-1)
 
     @property
     def num_demos(self) -> int:
@@ -281,7 +287,13 @@ class OTRewarder:
                 f"Episode features have dimension {x.shape[1]}, demos {self.feature_dim}: "
                 "use the same encoder and observation type for both."
             )
-        c = cost_matrix(x.unsqueeze(0), self.demo_features, self.metric).to(self.dtype)
+        n, (num, length) = len(x), self.demo_features.shape[:2]
+        if self.metric == "cosine":
+            c = 1.0 - torch.nn.functional.normalize(x, dim=-1, eps=1e-12) @ self._flat_t
+        else:
+            sq = (x * x).sum(-1, keepdim=True) + self._flat_sq - 2.0 * (x @ self._flat_t)
+            c = sq.clamp_(min=0.0).sqrt_()
+        c = c.clamp_(min=0.0).view(n, num, length).transpose(0, 1).to(self.dtype)
         pad = torch.arange(c.shape[-1], device=self.device) >= self.demo_lengths.unsqueeze(1)
         return c.masked_fill_(pad.unsqueeze(1), torch.inf)
 

@@ -159,7 +159,7 @@ class ProgressRecognizer:
             (``info["ads"]["costs"]`` of the reward wrapper, ``inf`` in padded demo columns)
         :return: the new ``k``
         """
-        costs = [np.asarray(c, dtype=np.float64) for c in episode_costs]
+        costs = [np.asarray(c) for c in episode_costs]
         for c in costs:
             if c.ndim != 3 or c.shape[0] != self.num_demos:
                 raise ValueError(
@@ -177,16 +177,16 @@ class ProgressRecognizer:
     def _test_group(self, group: list[np.ndarray]) -> None:
         r = self.rule
         first = self.k + r.prefix_offset
-        prefixes = np.arange(first, first + r.max_increments)
         n_frames = min(min(c.shape[1] for c in group), min(c.shape[2] for c in group))
-        prefixes = prefixes[(prefixes >= 1) & (prefixes <= min(self.horizon, n_frames))]
-        if prefixes.size == 0:
+        last = min(first + r.max_increments - 1, self.horizon, n_frames)
+        if last < first:
             return
-        scores = np.concatenate(
-            [prefix_lis_table(c[:, : prefixes.max(), : prefixes.max()], prefixes) for c in group]
-        )  # (episodes * N, Q)
+        prefixes = np.arange(first, last + 1)
+        # every (episode, demo) pair in one batch: (episodes * N, q, q)
+        stacked = np.concatenate([c[:, :last, :last] for c in group])
+        scores = prefix_lis_table(stacked, prefixes).astype(np.float64)  # (episodes * N, Q)
         for q_idx, prefix in enumerate(prefixes):
-            agent = float(_aggregate(scores[:, q_idx].astype(np.float64), r.agent_aggregate))
+            agent = float(_aggregate(scores[:, q_idx], r.agent_aggregate))
             self.last_agent_score = agent
             self.last_ref_score = float(self.ref_scores[prefix - 1])
             if agent >= self.threshold(int(prefix)) and self.k < self.horizon:

@@ -137,7 +137,8 @@ def test_rewarder_matches_per_demo_pot_loop(metric, n_demos, seed, data):
         return
     result = OTRewarder(demos, metric=metric).compute(episode)
     assert result.demo_index == best
-    np.testing.assert_allclose(result.frame_rewards, expected, rtol=1e-5, atol=1e-9)
+    # features are float32: allow float32-level absolute error on rewards near zero
+    np.testing.assert_allclose(result.frame_rewards, expected, rtol=1e-5, atol=1e-6 * np.abs(expected).max())
     assert result.costs.shape == (n_demos, len(episode), max(lengths))
     assert np.isinf(result.costs[0, :, lengths[0]:]).all()
 
