@@ -375,9 +375,9 @@ class ADSCallback(BaseCallback):
         record("ads/progress_k", self.k)
         agent = getattr(self.recognizer, "last_agent_score", None)
         ref = getattr(self.recognizer, "last_ref_score", None)
-        if agent is not None:
+        if agent is not None and np.isfinite(agent):  # NaN before the first test
             record("ads/match_score", float(agent))
-        if ref is not None:
+        if ref is not None and np.isfinite(ref):
             record("ads/ref_score", float(ref))
         if self.reward_scale is not None:
             record("ads/reward_scale", float(self.reward_scale))
@@ -420,7 +420,7 @@ class ADSCallback(BaseCallback):
             "recognizer_class": None if self.recognizer is None else type(self.recognizer).__qualname__,
             "gamma": self.gamma,
             "k": self.k,
-            "reward_scale": self.reward_scale if hasattr(self, "model") else self._reward_scale,
+            "reward_scale": self.reward_scale,
             "next_eval_step": self.next_eval_step,
             "n_updates": self.n_updates,
             "n_train_episodes": self.n_train_episodes,

@@ -1,0 +1,186 @@
+"""Save and resume an ADS training run: model, replay buffer, recognizer, gamma, reward scale.
+
+A run directory holds::
+
+    model.zip           SB3 ``model.save`` (networks, optimisers, num_timesteps, gamma, ...)
+    replay_buffer.pkl   SB3 ``model.save_replay_buffer`` (optional): rewards, ready/pending flags,
+                        shared reward scale and n-step gamma of the ADSReplayBuffer
+    ads_state.pkl       ``ADSCallback.state_dict()``: recognizer ``state_dict`` (k, counters),
+                        current gamma, reward scale, next evaluation step, counters, callback config
+    manifest.json       human-readable summary, written last (gamma, k, reward scales, steps, files)
+
+Every file is written to a temporary file in the same directory, flushed, fsynced and moved into
+place with ``os.replace``, so an interrupted save never leaves a half-written file behind (the
+previous version of that file stays intact).
+
+Resuming (:func:`load_run`) restores gamma on the model *and* the buffer, the recognizer's k, and
+broadcasts the reward scale to the (fresh) env wrappers.  SB3 resets the envs at the next
+``learn``; the episodes that were running at save time are abandoned (their stored transitions
+stay pending and are never sampled).  Continue with ``model.learn(n, callback=callback,
+reset_num_timesteps=False)``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+from sb3_integration.callback import ADSCallback
+
+__all__ = ["load_run", "save_run", "MODEL_FILE", "BUFFER_FILE", "STATE_FILE", "MANIFEST_FILE"]
+
+MODEL_FILE = "model.zip"
+BUFFER_FILE = "replay_buffer.pkl"
+STATE_FILE = "ads_state.pkl"
+MANIFEST_FILE = "manifest.json"
+_FORMAT = 1
+
+
+def _atomic_write(path: Path, write: Callable[[IO[bytes]], Any]) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    try:  # make the rename durable
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(dir_fd)
+    except OSError:
+        pass
+    finally:
+        os.close(dir_fd)
+
+
+def _wrapper_scales(env) -> list[float | None] | None:
+    if env is None:
+        return None
+    try:
+        return [None if s is None else float(s) for s in env.get_attr("reward_scale")]
+    except AttributeError:
+        return None
+
+
+def save_run(
+    path_dir: str | os.PathLike[str],
+    model: BaseAlgorithm,
+    callback: ADSCallback,
+    save_replay_buffer: bool = True,
+) -> Path:
+    """Save everything needed to resume an ADS run into ``path_dir`` (created if needed).
+
+    :param path_dir: run directory
+    :param model: the off-policy algorithm (with its ADSReplayBuffer)
+    :param callback: the run's ADSCallback
+    :param save_replay_buffer: also pickle the replay buffer (large for pixel observations)
+    :return: the run directory
+    """
+    path = Path(path_dir)
+    path.mkdir(parents=True, exist_ok=True)
+    # Never persist the temporary "no ready data" gradient-step gate of the callback.
+    gated = callback._saved_gradient_steps
+    if gated is not None:
+        model.gradient_steps = gated
+    try:
+        _atomic_write(path / MODEL_FILE, model.save)
+    finally:
+        if gated is not None:
+            model.gradient_steps = 0
+    buffer = getattr(model, "replay_buffer", None)
+    if save_replay_buffer:
+        _atomic_write(path / BUFFER_FILE, model.save_replay_buffer)
+    elif (path / BUFFER_FILE).exists():
+        os.unlink(path / BUFFER_FILE)  # a stale buffer from an older save must not be resumed
+    state = callback.state_dict()
+    state["num_timesteps"] = int(model.num_timesteps)
+    _atomic_write(path / STATE_FILE, lambda f: pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL))
+    manifest = {
+        "format": _FORMAT,
+        "algo": type(model).__name__,
+        "num_timesteps": int(model.num_timesteps),
+        "gamma": state["gamma"],
+        "k": state["k"],
+        "reward_scale": state["reward_scale"],
+        "buffer_reward_scale": getattr(buffer, "reward_scale", None),
+        "buffer_gamma": getattr(buffer, "gamma", None),
+        "buffer_n_steps": getattr(buffer, "n_steps", None),
+        "wrapper_reward_scales": _wrapper_scales(model.get_env()),
+        "next_eval_step": state["next_eval_step"],
+        "update_mode": state["config"]["update_mode"],
+        "replay_buffer": bool(save_replay_buffer),
+        "files": [MODEL_FILE, STATE_FILE] + ([BUFFER_FILE] if save_replay_buffer else []),
+    }
+    text = json.dumps(manifest, indent=2, default=float).encode()
+    _atomic_write(path / MANIFEST_FILE, lambda f: f.write(text))
+    return path
+
+
+def load_run(
+    path_dir: str | os.PathLike[str],
+    algo_class: type[BaseAlgorithm],
+    env,
+    *,
+    eval_env=None,
+    recognizer: Any = None,
+    load_replay_buffer: bool = True,
+    device: str = "auto",
+    custom_objects: dict[str, Any] | None = None,
+    callback_kwargs: dict[str, Any] | None = None,
+    **load_kwargs: Any,
+) -> tuple[BaseAlgorithm, ADSCallback]:
+    """Load a run saved by :func:`save_run` -> ``(model, callback)``, ready to ``learn`` on.
+
+    :param path_dir: run directory
+    :param algo_class: the algorithm class (TD3, SAC, TQC, ...)
+    :param env: the training env (ADS-wrapped envs, same number of envs as the saved buffer)
+    :param eval_env: eval env for ``update_mode="eval"`` runs
+    :param recognizer: an already built recognizer (else built by the env's wrapper, with the
+        saved ``recognizer_kwargs``); the saved state is loaded into it
+    :param load_replay_buffer: restore the saved replay buffer when there is one
+    :param device: torch device for the model
+    :param custom_objects: passed to ``algo_class.load``
+    :param callback_kwargs: override saved ADSCallback settings (e.g. ``verbose``)
+    :param load_kwargs: passed to ``algo_class.load``
+    """
+    path = Path(path_dir)
+    if not (path / MANIFEST_FILE).exists() or not (path / STATE_FILE).exists():
+        raise FileNotFoundError(f"{path} holds no ADS run (no {MANIFEST_FILE}/{STATE_FILE}): use save_run first")
+    manifest = json.loads((path / MANIFEST_FILE).read_text())
+    with open(path / STATE_FILE, "rb") as f:
+        state = pickle.load(f)
+    model = algo_class.load(path / MODEL_FILE, env=env, device=device, custom_objects=custom_objects, **load_kwargs)
+    if int(model.num_timesteps) != int(state["num_timesteps"]):
+        raise RuntimeError(
+            f"{path}: model.zip is at step {model.num_timesteps} but {STATE_FILE} at {state['num_timesteps']} "
+            "(an interrupted save?): save the run again."
+        )
+    if load_replay_buffer and manifest.get("replay_buffer") and (path / BUFFER_FILE).exists():
+        model.load_replay_buffer(path / BUFFER_FILE)
+        buffer = model.replay_buffer
+        if model.env is not None and buffer.n_envs != model.env.num_envs:
+            raise ValueError(
+                f"The saved replay buffer holds {buffer.n_envs} env columns but the env has "
+                f"{model.env.num_envs} envs: resume with the same number of envs or load_replay_buffer=False."
+            )
+        # SB3 resets the envs at the next learn(): the episodes running at save time never end.
+        buffer.abandon_pending_episodes()
+    callback = ADSCallback.from_state_dict(state, recognizer=recognizer, eval_env=eval_env, **(callback_kwargs or {}))
+    callback.attach(model)
+    return model, callback

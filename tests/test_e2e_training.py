@@ -1,0 +1,154 @@
+"""End to end on CPU: a 2-D point-mass reach, demos from a hand-made expert, TD3 + ADS.
+
+Real ``ADSRewardWrapper`` and ``ProgressRecognizer`` (reference rule), real SB3 TD3, about 10 s.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import TD3
+from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from ads_wrappers import ADSRewardWrapper, ProgressRecognizer
+from sb3_integration.buffers import ADSReplayBuffer
+from sb3_integration.callback import ADSCallback
+from tests.test_callback import Capture
+
+HORIZON = 25
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """Tiny networks: one intra-op thread is much faster (and immune to CPU oversubscription)."""
+    n = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(n)
+
+
+GOAL = np.array([0.5, 0.5], dtype=np.float32)
+
+
+class PointMass(gym.Env):
+    """2-D point mass: start near (-0.5, -0.5), reach (0.5, 0.5), 0.1 per step at full action."""
+
+    metadata: dict = {}
+
+    def __init__(self, horizon: int = HORIZON):
+        self.observation_space = spaces.Box(-1.5, 1.5, (2,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.horizon = horizon
+        self.pos = np.zeros(2, np.float32)
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.pos = (np.float32(-0.5) + self.np_random.uniform(-0.05, 0.05, 2)).astype(np.float32)
+        self.t = 0
+        return self.pos.copy(), {}
+
+    def step(self, action):
+        self.pos = np.clip(self.pos + 0.1 * np.clip(action, -1, 1), -1.5, 1.5).astype(np.float32)
+        self.t += 1
+        dist = float(np.linalg.norm(self.pos - GOAL))
+        return self.pos.copy(), -dist, False, self.t >= self.horizon, {"success": dist < 0.1}
+
+
+def expert_action(obs: np.ndarray) -> np.ndarray:
+    return np.clip((GOAL - obs) / 0.1, -1.0, 1.0).astype(np.float32)
+
+
+def expert_demos(n: int = 4) -> list[np.ndarray]:
+    """Observation sequences (reset frame + HORIZON frames) of the scripted expert."""
+    env, demos = PointMass(), []
+    for i in range(n):
+        obs, _ = env.reset(seed=100 + i)
+        frames = [obs]
+        for _ in range(HORIZON):
+            obs, *_ = env.step(expert_action(obs))
+            frames.append(obs)
+        demos.append(np.stack(frames))
+    return demos
+
+
+def make_td3(env, seed=0, **kw) -> TD3:
+    kwargs = dict(
+        learning_starts=200,
+        batch_size=64,
+        buffer_size=10_000,
+        learning_rate=1e-3,
+        replay_buffer_class=ADSReplayBuffer,
+        replay_buffer_kwargs=dict(n_steps=3),
+        action_noise=NormalActionNoise(np.zeros(2), 0.3 * np.ones(2)),
+        policy_kwargs=dict(net_arch=[64, 64]),
+        seed=seed,
+        device="cpu",
+    )
+    kwargs.update(kw)
+    return TD3("MlpPolicy", env, **kwargs)
+
+
+def test_td3_point_mass_end_to_end():
+    th.manual_seed(0)
+    demos = expert_demos()
+    wrappers: list[ADSRewardWrapper] = []
+
+    def make_env():
+        wrappers.append(ADSRewardWrapper(PointMass(), demos))
+        return wrappers[-1]
+
+    venv = DummyVecEnv([make_env])
+    model = make_td3(venv)
+    cap = Capture()
+    model.set_logger(Logger(folder=None, output_formats=[cap]))
+    buf = model.replay_buffer
+    sampled = {"batches": 0}
+    orig_sample = buf.sample
+
+    def checked_sample(batch_size, env=None):
+        batch = orig_sample(batch_size, env)
+        assert th.all(batch.rewards != 0), "a placeholder reward was sampled"
+        sampled["batches"] += 1
+        return batch
+
+    buf.sample = checked_sample
+    cb = ADSCallback()  # recognizer built by the wrapper (reference rule)
+    model.learn(900, callback=cb, log_interval=1)
+
+    rec = cb.recognizer
+    assert isinstance(rec, ProgressRecognizer) and rec.rule_name == "reference"
+    assert sampled["batches"] > 600
+
+    # rewards were relabelled: every finished episode holds its OT rewards at the shared scale
+    scale = buf.reward_scale
+    assert scale is not None and scale == wrappers[0].reward_scale
+    size, ready = buf.size(), buf.ready_mask()[:, 0]
+    n_done = 900 // HORIZON
+    assert ready[: n_done * HORIZON].all() and not ready[n_done * HORIZON :].any()
+    np.testing.assert_array_equal(buf.rewards[n_done * HORIZON : size, 0], 0.0)  # pending: placeholders
+    for ep in (0, n_done // 2, n_done - 1):
+        sl = slice(ep * HORIZON, (ep + 1) * HORIZON)
+        frames = np.concatenate([buf.observations[sl.start : sl.start + 1, 0], buf.next_observations[sl, 0]])
+        expected = wrappers[0].relabel(frames)["raw_rewards"] * np.float32(scale)
+        np.testing.assert_allclose(buf.rewards[sl, 0], expected, rtol=1e-4, atol=1e-6)
+    assert np.all(buf.rewards[: n_done * HORIZON, 0] != 0)
+
+    # gamma rose with k, was logged, and model, buffer and recognizer agree
+    ks = [k for _, k in cap.series("ads/progress_k")]
+    gammas = [g for _, g in cap.series("ads/gamma")]
+    assert ks[0] == int(0.2 * (HORIZON + 1)) and ks[-1] > ks[0] + 3
+    assert ks == sorted(ks) and gammas == sorted(gammas)
+    for _, row in cap.rows:
+        if "ads/gamma" in row:
+            assert row["ads/gamma"] == pytest.approx(0.2 ** (1 / row["ads/progress_k"]))
+    assert model.gamma == buf.gamma == rec.gamma == gammas[-1]
+    last = cap.last()
+    assert last["ads/reward_scale"] == scale
+    assert np.isfinite(last["ads/match_score"]) and np.isfinite(last["ads/ref_score"])
+    assert "ads/env_success_rate" in last and "ads/proxy_reward_mean" in last
