@@ -1,1 +1,8 @@
-"""Stable-Baselines3 integration: relabelling replay buffer, live-gamma callback, DrQ policies."""
+"""Stable-Baselines3 integration: relabelling replay buffer, live-gamma callback, DrQ policies.
+
+Each module lists its public names in ``__all__``; exporting a module here is one line.
+"""
+
+from sb3_integration.buffers import *  # noqa: F403
+from sb3_integration.callback import *  # noqa: F403
+from sb3_integration.persistence import *  # noqa: F403

@@ -34,7 +34,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_integration.callback import ADSCallback
 
-__all__ = ["load_run", "save_run", "MODEL_FILE", "BUFFER_FILE", "STATE_FILE", "MANIFEST_FILE"]
+__all__ = ["load_run", "save_run"]
 
 MODEL_FILE = "model.zip"
 BUFFER_FILE = "replay_buffer.pkl"

@@ -1,0 +1,168 @@
+"""save_run / load_run: a resumed run continues with the same gamma, k, reward scale and targets."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import TD3
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv
+from torch.nn import functional as F
+
+from ads_wrappers import ADSRewardWrapper
+from sb3_integration.callback import ADSCallback
+from sb3_integration.persistence import BUFFER_FILE, MANIFEST_FILE, MODEL_FILE, STATE_FILE, load_run, save_run
+from tests.test_e2e_training import PointMass, expert_demos, make_td3
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    n = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return expert_demos()
+
+
+def make_venv(demos, n_envs=2):
+    return DummyVecEnv([lambda: ADSRewardWrapper(PointMass(), demos) for _ in range(n_envs)])
+
+
+def next_updates(model, monkeypatch, seed=7, steps=2):
+    """The critic targets and parameters of the next ``steps`` gradient steps, with fixed RNG."""
+    targets = []
+    orig = F.mse_loss
+
+    def hook(current, target, *args, **kwargs):
+        targets.append(target.detach().clone())
+        return orig(current, target, *args, **kwargs)
+
+    monkeypatch.setattr(F, "mse_loss", hook)
+    model.set_logger(configure(folder=None, format_strings=[]))
+    np.random.seed(seed)
+    th.manual_seed(seed)
+    model.train(gradient_steps=steps, batch_size=model.batch_size)
+    monkeypatch.setattr(F, "mse_loss", orig)
+    return targets, [p.detach().clone() for p in model.policy.parameters()]
+
+
+def test_resume_restores_gamma_k_scale_and_targets(tmp_path, demos, monkeypatch):
+    model = make_td3(make_venv(demos), learning_starts=50)
+    cb = ADSCallback(recognizer_kwargs=dict(rule="paper"))  # k starts at 1, +1 per passing episode
+    model.learn(310, callback=cb)  # 155 steps per env: 6 episodes each + 5 pending transitions
+    buf = model.replay_buffer
+    assert buf.n_pending == 10 and cb.k > 1
+    run = save_run(tmp_path / "run", model, cb)
+    assert sorted(os.listdir(run)) == sorted([MODEL_FILE, BUFFER_FILE, STATE_FILE, MANIFEST_FILE])
+    manifest = json.loads((run / MANIFEST_FILE).read_text())
+    assert manifest["k"] == cb.k and manifest["gamma"] == cb.gamma
+    assert manifest["wrapper_reward_scales"] == [buf.reward_scale] * 2
+
+    fresh_env = make_venv(demos)
+    assert fresh_env.get_attr("reward_scale") == [None, None]  # "auto" wrappers before any episode
+    model2, cb2 = load_run(run, TD3, fresh_env, device="cpu")
+    buf2 = model2.replay_buffer
+    assert cb2.k == cb.k and cb2.gamma == cb.gamma
+    assert model2.gamma == buf2.gamma == cb2.recognizer.gamma == model.gamma
+    assert cb2.recognizer.state_dict() == cb.recognizer.state_dict()
+    assert buf2.reward_scale == buf.reward_scale
+    assert fresh_env.get_attr("reward_scale") == [buf.reward_scale] * 2  # broadcast to the new wrappers
+    assert buf2.n_steps == buf.n_steps == 3 and model2.num_timesteps == model.num_timesteps
+    np.testing.assert_array_equal(buf2.rewards, buf.rewards)
+    np.testing.assert_array_equal(buf2.ready, buf.ready)
+    assert buf2.n_orphaned_transitions == 10 and (buf2.episode_lengths == 0).all()
+
+    # the next training targets and updates are identical to the uninterrupted run
+    targets1, params1 = next_updates(model, monkeypatch)
+    targets2, params2 = next_updates(model2, monkeypatch)
+    assert len(targets1) == len(targets2) == 4  # 2 steps x 2 critics
+    for a, b in zip(targets1, targets2, strict=True):
+        assert th.equal(a, b)
+    for a, b in zip(params1, params2, strict=True):
+        assert th.equal(a, b)
+
+    # and training goes on from there, without rebuilding the recognizer
+    rec = cb2.recognizer
+    model2.learn(100, callback=cb2, reset_num_timesteps=False)
+    assert cb2.recognizer is rec and cb2.k >= cb.k and model2.num_timesteps == 410
+    assert model2.replay_buffer.gamma == model2.gamma == rec.gamma
+
+
+def test_resume_without_replay_buffer(tmp_path, demos):
+    model = make_td3(make_venv(demos, 1), learning_starts=20)
+    cb = ADSCallback()
+    model.learn(60, callback=cb)
+    run = save_run(tmp_path / "run", model, cb)
+    save_run(run, model, cb, save_replay_buffer=False)  # overwrite: the stale buffer is removed
+    assert not (run / BUFFER_FILE).exists()
+    model2, cb2 = load_run(run, TD3, make_venv(demos, 1), device="cpu")
+    buf2 = model2.replay_buffer
+    assert buf2.size() == 0 and buf2.reward_scale == model.replay_buffer.reward_scale
+    assert buf2.gamma == model2.gamma == cb.gamma and cb2.k == cb.k
+    updates = []
+
+    class Probe(ADSCallback):
+        def _on_step(self):
+            updates.append((self.num_timesteps, self.model._n_updates))
+            return super()._on_step()
+
+    probe = Probe.from_state_dict(cb.state_dict())
+    model3, _ = load_run(run, TD3, make_venv(demos, 1), device="cpu")
+    probe.attach(model3)
+    n0 = model3._n_updates
+    model3.learn(40, callback=probe, reset_num_timesteps=False)  # learning_starts long passed
+    assert all(u == n0 for t, u in updates if t <= 60 + 25)  # no gradient step before an episode ends
+    assert model3._n_updates > n0
+
+
+def test_resume_eval_mode_counters(tmp_path, demos):
+    model = make_td3(make_venv(demos, 1), learning_starts=20)
+    cb = ADSCallback(update_mode="eval", eval_env=ADSRewardWrapper(PointMass(), demos), eval_freq=50, n_eval_episodes=2)
+    model.learn(120, callback=cb)
+    assert cb.n_evals == 2 and cb.next_eval_step == 150
+    run = save_run(tmp_path / "run", model, cb)
+    eval_env = ADSRewardWrapper(PointMass(), demos)
+    model2, cb2 = load_run(run, TD3, make_venv(demos, 1), eval_env=eval_env, device="cpu")
+    assert cb2.update_mode == "eval" and cb2.eval_freq == 50 and cb2.n_eval_episodes == 2
+    assert cb2.next_eval_step == 150 and cb2.n_evals == 2 and cb2.k == cb.k
+    assert cb2.last_eval == cb.last_eval
+    assert eval_env.reward_scale == model.replay_buffer.reward_scale
+    model2.learn(40, callback=cb2, reset_num_timesteps=False)
+    assert cb2.n_evals == 3 and cb2.next_eval_step == 200
+
+
+def test_interrupted_save_keeps_previous_files(tmp_path, demos):
+    model = make_td3(make_venv(demos, 1), learning_starts=20)
+    cb = ADSCallback()
+    model.learn(30, callback=cb)
+    run = save_run(tmp_path / "run", model, cb)
+    before = {name: (run / name).read_bytes() for name in os.listdir(run)}
+
+    def broken_save(f):
+        f.write(b"partial garbage")
+        raise OSError("disk full")
+
+    model.save = broken_save
+    with pytest.raises(OSError, match="disk full"):
+        save_run(run, model, cb)
+    assert {name: (run / name).read_bytes() for name in os.listdir(run)} == before  # no temp file left
+    load_run(run, TD3, make_venv(demos, 1), device="cpu")
+
+
+def test_load_errors(tmp_path, demos):
+    with pytest.raises(FileNotFoundError, match="save_run"):
+        load_run(tmp_path / "nothing", TD3, make_venv(demos, 1))
+    model = make_td3(make_venv(demos, 2), learning_starts=20)
+    cb = ADSCallback()
+    model.learn(60, callback=cb)
+    run = save_run(tmp_path / "run", model, cb)
+    with pytest.raises(ValueError, match="same number of envs"):
+        load_run(run, TD3, make_venv(demos, 3), device="cpu")
