@@ -16,6 +16,7 @@ so the iteration runs on log-potentials with log-sum-exp. The reward of frame :m
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -59,9 +60,9 @@ def cost_matrix(x: torch.Tensor, y: torch.Tensor, metric: Metric = "cosine") -> 
 class _Ops:
     """The few array operations Sinkhorn needs, on NumPy (CPU) or torch (any device).
 
-    On CPU the iteration runs in NumPy with single-threaded BLAS: its arrays are small, and
-    multi-threaded kernels on them are dominated by thread contention (10x slower on a busy
-    2-core machine, measured), while the large cost-matrix products stay in torch.
+    On CPU the iteration runs in NumPy (with single-threaded BLAS, set by :func:`sinkhorn_log`):
+    its arrays are small, and multi-threaded kernels on them are dominated by thread contention
+    (10x slower on a busy 2-core machine, measured), while the large cost products stay in torch.
     """
 
     def __init__(self, like: torch.Tensor) -> None:
@@ -103,10 +104,9 @@ class _Ops:
         """``steps`` iterations of ``v = 1 / (kernel_t u)``, ``u = 1 / (kernel v)``."""
         v = None
         if self.numpy:
-            with _BLAS.limit(limits=1, user_api="blas"):
-                for _ in range(steps):
-                    v = np.reciprocal(np.matmul(kernel_t, u))
-                    u = np.reciprocal(np.matmul(kernel, v))
+            for _ in range(steps):
+                v = np.reciprocal(np.matmul(kernel_t, u))
+                u = np.reciprocal(np.matmul(kernel, v))
         else:
             for _ in range(steps):
                 v = torch.bmm(kernel_t, u).reciprocal_()
@@ -114,8 +114,9 @@ class _Ops:
         return u, v
 
     def all_in(self, x, lo: float, hi: float) -> bool:
-        ok = ((x > lo) & (x < hi)).all()
-        return bool(ok) if self.numpy else bool(ok.item())
+        """Whether every entry lies in ``(lo, hi)`` (False for NaN)."""
+        low, high = (x.min(), x.max()) if self.numpy else (x.min().item(), x.max().item())
+        return bool(lo < low and high < hi)
 
 
 def sinkhorn_log(
@@ -152,7 +153,9 @@ def sinkhorn_log(
     squeeze = cost.dim() == 2
     if squeeze:
         cost = cost.unsqueeze(0)
-    with np.errstate(divide="ignore", invalid="ignore"):  # -inf arithmetic of padded columns
+    # -inf arithmetic of padded columns is intended; tiny mat-vecs run fastest on one BLAS thread
+    blas = _BLAS.limit(limits=1, user_api="blas") if cost.device.type == "cpu" else contextlib.nullcontext()
+    with np.errstate(divide="ignore", invalid="ignore"), blas:
         plan = _sinkhorn(cost, epsilon, n_iters, col_lengths, check_every)
     return plan.squeeze(0) if squeeze else plan
 
