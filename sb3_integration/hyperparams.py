@@ -1,0 +1,227 @@
+"""Learner hyperparameters of the paper as keyword arguments for Stable-Baselines3 constructors.
+
+:func:`drq_hyperparams` returns the paper's Table 1 (appendix A.1, "Hyperparameters"; the paper
+equips OT, GAIfO and ADS with DrQ-v2), completed where Table 1 is silent by DrQ-v2's defaults
+(Yarats et al. 2021, ``facebookresearch/drqv2`` ``config.yaml``). Every value's source:
+
+=======================  ===========  ==================================================================
+keyword                  value        source
+=======================  ===========  ==================================================================
+``buffer_size``          150_000      Table 1 "Replay buffer capacity"
+``n_steps``              3            Table 1 "n-step returns"
+``batch_size``           512          Table 1 "Mini-batch size"
+``gamma``                0.99         Table 1 "Discount (for baselines)"; ADS overrides it live
+``learning_rate``        1e-4         Table 1 "Learning rate" (optimiser Adam = SB3's default)
+``tau``                  0.005        Table 1 "Critic Q-function soft-update rate"
+``net_arch``             [1024, 1024] Table 1 "Hidden dimension" (DrQ-v2: two hidden layers)
+``action_noise``         N(0, 0.4)    Table 1 "Exploration noise" (on actions scaled to [-1, 1])
+``target_policy_noise``  0.1          Table 1 "Policy noise" clip(N(0, 0.1), -0.3, 0.3)
+``target_noise_clip``    0.3          Table 1 "Policy noise"
+``policy_delay``         1            Table 1 "Delayed policy update"
+``feature_dim``          50           DrQ-v2 ``feature_dim``
+``train_freq``           2            DrQ-v2 ``update_every_steps: 2`` (one update every 2 agent steps;
+                                      ROT, which the authors' code builds on, uses 2 as well)
+``gradient_steps``       1            DrQ-v2 (one update per update step)
+``learning_starts``      2000         DrQ-v2 ``num_seed_frames: 4000`` frames / ``action_repeat`` 2
+``image_pad``            4            DrQ-v2 random shift ``pad=4`` (DrQTD3 / DrQSAC keyword)
+=======================  ===========  ==================================================================
+
+``learning_starts`` is in agent steps (SB3 counts calls to ``env.step``), i.e. frames divided by
+the action repeat: pass ``action_repeat`` if the environment repeats actions differently.
+
+For SAC (not in the paper) the same Table 1 values are used where they apply; the TD3-only keys
+(noises, policy delay) are dropped and ``ent_coef="auto_0.1"`` (learned temperature starting at
+DrQ's ``init_temperature`` 0.1) and ``target_update_interval=1`` are set.
+
+Usage::
+
+    from sb3_integration.drq import DrQTD3, DrQTD3Policy
+    model = DrQTD3(DrQTD3Policy, env, **drq_hyperparams("td3", env=env))
+
+With a custom replay buffer class (e.g. ``ADSReplayBuffer``), SB3 ignores ``n_steps``: also pass
+``replay_buffer_kwargs=dict(n_steps=3)`` (or let ``ADSCallback`` copy it).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.noise import NormalActionNoise
+
+__all__ = ["TABLE1", "DRQV2_DEFAULTS", "drq_hyperparams", "cpu_state_preset"]
+
+#: The paper's Table 1 (learner part), verbatim values.
+TABLE1: dict[str, Any] = {
+    "replay_buffer_capacity": 150_000,
+    "n_step_returns": 3,
+    "mini_batch_size": 512,
+    "discount_baselines": 0.99,
+    "optimizer": "Adam",
+    "learning_rate": 1e-4,
+    "critic_soft_update_rate": 0.005,
+    "hidden_dim": 1024,
+    "exploration_noise_std": 0.4,
+    "policy_noise_std": 0.1,
+    "policy_noise_clip": 0.3,
+    "delayed_policy_update": 1,
+}
+
+#: DrQ-v2 defaults used where Table 1 is silent (facebookresearch/drqv2 config.yaml).
+DRQV2_DEFAULTS: dict[str, Any] = {
+    "feature_dim": 50,
+    "update_every_steps": 2,
+    "num_seed_frames": 4000,
+    "action_repeat": 2,
+    "image_pad": 4,
+}
+
+_ALGOS = ("td3", "sac")
+_OBS = ("pixels", "state")
+
+
+def _resolve_action_dim(action_dim: int | None, env: Any) -> int | None:
+    if action_dim is not None:
+        if int(action_dim) < 1:
+            raise ValueError(f"action_dim must be >= 1, got {action_dim}")
+        return int(action_dim)
+    if env is not None:
+        shape = getattr(env.action_space, "shape", None)
+        if not shape:
+            raise ValueError("env.action_space has no shape; pass action_dim")
+        return int(np.prod(shape))
+    return None
+
+
+def _normal_noise(action_dim: int | None, sigma: float, algo: str) -> NormalActionNoise:
+    if action_dim is None:
+        raise ValueError(
+            f"{algo} exploration noise N(0, {sigma}) needs the action dimension: pass action_dim=... or env=..."
+        )
+    return NormalActionNoise(mean=np.zeros(action_dim), sigma=sigma * np.ones(action_dim))
+
+
+def _check(algo: str, obs: str | None = None) -> str:
+    algo = algo.lower()
+    if algo not in _ALGOS:
+        raise ValueError(f"algo must be one of {_ALGOS}, got {algo!r}")
+    if obs is not None and obs not in _OBS:
+        raise ValueError(f"obs must be one of {_OBS}, got {obs!r}")
+    return algo
+
+
+def _apply_overrides(params: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    policy_overrides = overrides.pop("policy_kwargs", None)
+    params.update(overrides)
+    if policy_overrides:
+        params["policy_kwargs"] = {**params.get("policy_kwargs", {}), **policy_overrides}
+    return params
+
+
+def drq_hyperparams(
+    algo: str = "td3",
+    obs: str = "pixels",
+    action_dim: int | None = None,
+    env: Any = None,
+    action_repeat: int = DRQV2_DEFAULTS["action_repeat"],
+    **overrides: Any,
+) -> dict[str, Any]:
+    """Paper Table 1 (+ DrQ-v2 defaults) as SB3 constructor keyword arguments.
+
+    :param algo: ``"td3"`` (the paper's DrQ-v2 learner) or ``"sac"``.
+    :param obs: ``"pixels"`` -- for :class:`~sb3_integration.drq.DrQTD3` /
+        :class:`~sb3_integration.drq.DrQSAC` with the DrQ policies (adds ``feature_dim`` to
+        ``policy_kwargs`` and ``image_pad``); ``"state"`` -- for plain ``TD3`` / ``SAC`` with
+        ``"MlpPolicy"`` (same learner values, no encoder-specific keys).
+    :param action_dim: action dimension, needed for TD3's exploration noise; or give ``env``.
+    :param env: environment (Gymnasium or VecEnv) to read the action dimension from.
+    :param action_repeat: environment action repeat, to turn DrQ-v2's 4000 seed frames into
+        ``learning_starts`` agent steps (default 2, as DrQ-v2 and the paper's Meta-World setup).
+    :param overrides: keyword arguments replacing the defaults (``policy_kwargs`` is merged).
+    :return: a new dict (safe to modify); does not contain ``policy`` or ``env``.
+    """
+    algo = _check(algo, obs)
+    if action_repeat < 1:
+        raise ValueError(f"action_repeat must be >= 1, got {action_repeat}")
+    dim = _resolve_action_dim(action_dim, env)
+    params: dict[str, Any] = {
+        "buffer_size": TABLE1["replay_buffer_capacity"],
+        "n_steps": TABLE1["n_step_returns"],
+        "batch_size": TABLE1["mini_batch_size"],
+        "gamma": TABLE1["discount_baselines"],
+        "learning_rate": TABLE1["learning_rate"],
+        "tau": TABLE1["critic_soft_update_rate"],
+        "train_freq": DRQV2_DEFAULTS["update_every_steps"],
+        "gradient_steps": 1,
+        "learning_starts": DRQV2_DEFAULTS["num_seed_frames"] // int(action_repeat),
+        "policy_kwargs": {"net_arch": [TABLE1["hidden_dim"], TABLE1["hidden_dim"]]},
+    }
+    if obs == "pixels":
+        params["policy_kwargs"]["feature_dim"] = DRQV2_DEFAULTS["feature_dim"]
+        params["image_pad"] = DRQV2_DEFAULTS["image_pad"]
+    if algo == "td3":
+        params.update(
+            action_noise=_normal_noise(dim, TABLE1["exploration_noise_std"], algo),
+            target_policy_noise=TABLE1["policy_noise_std"],
+            target_noise_clip=TABLE1["policy_noise_clip"],
+            policy_delay=TABLE1["delayed_policy_update"],
+        )
+    else:
+        params.update(ent_coef="auto_0.1", target_update_interval=1)
+    return _apply_overrides(params, dict(overrides))
+
+
+def cpu_state_preset(
+    algo: str = "td3",
+    action_dim: int | None = None,
+    env: Any = None,
+    **overrides: Any,
+) -> dict[str, Any]:
+    """Small-network preset for quick CPU runs on *state* observations (plain ``TD3``/``SAC``,
+    ``"MlpPolicy"``). Not the paper's setting: it trades the 1024-wide networks and 512 batches,
+    which are slow on a CPU, for the usual SB3 / TD3-paper sizes.
+
+    =======================  ==========  ==========================================================
+    keyword                  value       why
+    =======================  ==========  ==========================================================
+    ``net_arch``             [256, 256]  SB3 zoo / SAC-paper size, fast on CPU
+    ``batch_size``           256         SB3 zoo default for TD3/SAC
+    ``learning_rate``        3e-4        SB3 SAC default, standard for 256-wide nets
+    ``buffer_size``          100_000     plenty for short CPU runs
+    ``n_steps``              3           as the paper (Table 1)
+    ``gamma``                0.99        as the paper (Table 1)
+    ``tau``                  0.005       as the paper (Table 1) and SB3's default
+    ``learning_starts``      1000        short warm-up of uniform random actions
+    ``train_freq``           1           one update per step (small nets are cheap)
+    ``gradient_steps``       1
+    ``action_noise``         N(0, 0.2)   TD3: between SB3 zoo's 0.1 and Table 1's 0.4
+    ``target_policy_noise``  0.2         TD3: TD3-paper / SB3 default
+    ``target_noise_clip``    0.5         TD3: TD3-paper / SB3 default
+    ``policy_delay``         2           TD3: TD3-paper / SB3 default
+    ``ent_coef``             "auto"      SAC: SB3 default
+    =======================  ==========  ==========================================================
+    """
+    algo = _check(algo)
+    dim = _resolve_action_dim(action_dim, env)
+    params: dict[str, Any] = {
+        "buffer_size": 100_000,
+        "n_steps": TABLE1["n_step_returns"],
+        "batch_size": 256,
+        "gamma": TABLE1["discount_baselines"],
+        "learning_rate": 3e-4,
+        "tau": TABLE1["critic_soft_update_rate"],
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "learning_starts": 1000,
+        "policy_kwargs": {"net_arch": [256, 256]},
+    }
+    if algo == "td3":
+        params.update(
+            action_noise=_normal_noise(dim, 0.2, algo),
+            target_policy_noise=0.2,
+            target_noise_clip=0.5,
+            policy_delay=2,
+        )
+    else:
+        params.update(ent_coef="auto")
+    return _apply_overrides(params, dict(overrides))
