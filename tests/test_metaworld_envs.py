@@ -177,6 +177,17 @@ def test_pixel_observations_stack_and_shift():
     env.close()
 
 
+@pytest.mark.filterwarnings("ignore:.*WARN:")  # infinite state bounds, no spec: expected
+@pytest.mark.parametrize("obs_type", ["state", "pixels"])
+def test_passes_gymnasium_env_checker(obs_type):
+    from gymnasium.utils.env_checker import check_env
+
+    env = make_metaworld_env("reach-v3", obs_type, seed=0, img_size=32, cost_view_size=32, fast_render=True)
+    check_env(env, skip_render_check=False)  # includes reset(seed=...) determinism
+    assert env.metadata["render_fps"] == 40  # 80 Hz simulator steps / action repeat 2
+    env.close()
+
+
 def test_pixels_custom_size_and_stack():
     env = make_metaworld_env("reach-v3", "pixels", img_size=32, frame_stack=2, fast_render=True)
     obs, _ = env.reset(seed=0)
@@ -350,6 +361,23 @@ def test_cost_view_shape_caching_and_wrapper_lookup(monkeypatch):
     env.close()
 
 
+class _HoldsCostView(gym.Wrapper):
+    """An outer wrapper with its own ``cost_view`` attribute (like the ADS reward wrapper)."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.cost_view = metaworld_cost_view
+
+
+def test_cost_view_lookup_is_not_shadowed_by_outer_attribute():
+    env = make_metaworld_env("reach-v3", seed=0, cost_view_size=32, fast_render=True)
+    outer = _HoldsCostView(gym.wrappers.RecordEpisodeStatistics(env))
+    outer.reset()
+    assert metaworld_cost_view(outer).shape == (32, 32, 3)
+    assert outer.cost_view(outer.env) is metaworld_cost_view(outer)
+    env.close()
+
+
 def test_cost_view_of_state_env_and_disabled():
     env = make_metaworld_env("hammer-v3", seed=0, cost_view_size=64, fast_render=True)
     env.reset()
@@ -359,7 +387,7 @@ def test_cost_view_of_state_env_and_disabled():
     off.reset()
     with pytest.raises(RuntimeError, match="render_cost_view=False"):
         metaworld_cost_view(off)
-    with pytest.raises(AttributeError):
+    with pytest.raises(AttributeError, match="MetaWorldWrapper"):
         metaworld_cost_view(gym.make("CartPole-v1"))
     off.close()
 

@@ -18,6 +18,7 @@ _METAWORLD_NAMES = (
     "MetaWorldWrapper",
     "TaskSpec",
     "expert_policy",
+    "find_metaworld_wrapper",
     "list_tasks",
     "make_metaworld_env",
     "metaworld_cost_view",

@@ -4,8 +4,9 @@ The factory :func:`make_metaworld_env` returns a Gymnasium environment with
 
 * a new random task variation (object / goal placement) at every reset, drawn from the
   environment's own seeded generator (so ``seed`` makes the sequence of variations reproducible);
-* action repeat (2 by default) and a time limit of ``ceil(episode_length / action_repeat)``
-  agent steps, ``episode_length`` being counted in environment steps like the reference code;
+* action repeat (2 by default; the reward is the sum over the repeated steps) and a time limit of
+  ``ceil(episode_length / action_repeat)`` agent steps, ``episode_length`` being counted in
+  environment steps like the reference code;
 * ``info["success"]`` (OR over the repeated steps) and ``info["state"]`` (the 39-dim state vector,
   also on pixel environments, so that scripted experts can act on them);
 * for ``obs_type="pixels"``: a channels-first stack of the last ``frame_stack`` RGB frames of the
@@ -51,6 +52,7 @@ __all__ = [
     "MetaWorldWrapper",
     "TaskSpec",
     "expert_policy",
+    "find_metaworld_wrapper",
     "list_tasks",
     "make_metaworld_env",
     "metaworld_cost_view",
@@ -81,8 +83,8 @@ DEFAULT_EPISODE_LENGTH = 125
 """Episode length (environment steps) of tasks the reference code does not list.
 
 Meta-World v3 gives every task ``max_path_length = 500``, far longer than its scripted experts need;
-125 is the reference code's default length. Tasks whose scripted expert needs longer are listed in
-``_EXTRA_TASK_SPECS``."""
+125 is the length of most paper tasks in the reference code. Tasks whose scripted expert needs longer
+are listed in ``_EXTRA_TASK_SPECS``."""
 
 DEFAULT_CAMERA = "corner"
 
@@ -409,6 +411,8 @@ class MetaWorldWrapper(gym.Wrapper):
         self._agent_steps = 0
         self._needs_reset = True
         self.observation_space = self._make_observation_space()
+        fps = 1.0 / (float(getattr(base, "dt", 0.0125)) * self.action_repeat)
+        self.metadata = {**self.metadata, "render_fps": int(round(fps))}
 
     # -- spaces and observations -------------------------------------------------------------
 
@@ -641,6 +645,24 @@ def metaworld_cost_view(env: gym.Env) -> np.ndarray:
 
     :param env: an environment made by :func:`make_metaworld_env`, wrapped or not
     :return: the latest ``(224, 224, 3)`` uint8 render (see :meth:`MetaWorldWrapper.cost_view`)
-    :raises AttributeError: when no wrapper in the chain has a cost view
+    :raises AttributeError: when no wrapper in the chain is a :class:`MetaWorldWrapper`
     """
-    return env.get_wrapper_attr("cost_view")()
+    return find_metaworld_wrapper(env).cost_view()
+
+
+def find_metaworld_wrapper(env: gym.Env) -> MetaWorldWrapper:
+    """The :class:`MetaWorldWrapper` in the wrapper chain of ``env`` (outermost first).
+
+    Looks the wrapper up by type, not by attribute name, so that outer wrappers holding a
+    ``cost_view`` attribute of their own (e.g. a reward wrapper) do not shadow it.
+
+    :param env: an environment made by :func:`make_metaworld_env`, wrapped or not
+    :return: the wrapper
+    :raises AttributeError: when there is none
+    """
+    current: Any = env
+    while current is not None:
+        if isinstance(current, MetaWorldWrapper):
+            return current
+        current = getattr(current, "env", None)
+    raise AttributeError(f"{env!r} wraps no MetaWorldWrapper (make it with make_metaworld_env).")
