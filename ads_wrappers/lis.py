@@ -59,7 +59,13 @@ def batched_lis_length(seqs: np.ndarray, lengths: np.ndarray | None = None) -> n
     sorted_lengths = lengths[order]
     active = np.searchsorted(-sorted_lengths, -np.arange(n), side="left")  # rows with length > i
     cols = seqs[order].T  # (n, B): one contiguous row per step
-    n_words = int(cols.max()) // 64 + 1
+    valid = np.arange(n)[:, None] < sorted_lengths[None, :]
+    row_words = np.where(valid, cols, 0).max(axis=0) // 64 + 1  # words each row's values need
+    n_words = int(row_words.max())
+    # word w is only updated for the leading rows that need it (when, as for prefix tables, rows
+    # sorted by length also need non-increasing word counts; otherwise all rows use every word)
+    monotone = bool(np.all(np.diff(row_words) <= 0))
+    word_rows = [int(np.sum(row_words > w)) if monotone else batch for w in range(n_words)]
     bits = np.left_shift(np.uint64(1), (cols & 63).astype(np.uint64))
     word_of = cols >> 6
     masks = [np.where(word_of == w, bits, np.uint64(0)) for w in range(n_words)]  # one-hot x, per word
@@ -67,18 +73,19 @@ def batched_lis_length(seqs: np.ndarray, lengths: np.ndarray | None = None) -> n
     u, total = np.empty(batch, dtype=np.uint64), np.empty(batch, dtype=np.uint64)
     carry = np.empty(batch, dtype=bool)
     for i in range(n):
-        nb = int(active[i])
-        if nb == 0:
+        if active[i] == 0:
             break
-        cu, ct, cc = u[:nb], total[:nb], carry[:nb]
         for w in range(n_words):
-            v = state[w, :nb]
+            nb = min(int(active[i]), word_rows[w])
+            if nb == 0:
+                break
+            v, cu, ct = state[w, :nb], u[:nb], total[:nb]
             np.bitwise_and(v, masks[w][i, :nb], out=cu)
             np.add(v, cu, out=ct)
             if w:
-                ct += cc  # carry from the word below (u is one-hot: at most one carry ripples up)
+                ct += carry[:nb]  # carry from the word below (u is one-hot: one carry at most ripples up)
             if w + 1 < n_words:
-                np.less(ct, v, out=cc)
+                np.less(ct, v, out=carry[:nb])
             np.bitwise_xor(v, cu, out=cu)
             np.bitwise_or(ct, cu, out=v)
     zeros = np.zeros(batch, dtype=np.int64)
@@ -89,23 +96,12 @@ def batched_lis_length(seqs: np.ndarray, lengths: np.ndarray | None = None) -> n
     return out
 
 
-def prefix_argmin(cost: np.ndarray) -> np.ndarray:
-    """``out[..., i, k] = argmin_{j <= k} cost[..., i, j]`` (first index on ties), for every k.
-
-    :param cost: ``(..., n, m)`` costs
-    :return: ``(..., n, m)`` int64 running arg-minima along the last axis
-    """
-    cost = np.asarray(cost)
-    running = np.minimum.accumulate(cost, axis=-1)
-    new_min = np.empty(cost.shape, dtype=bool)
-    new_min[..., 0] = True
-    new_min[..., 1:] = cost[..., 1:] < running[..., :-1]
-    idx = np.where(new_min, np.arange(cost.shape[-1]), 0)
-    return np.maximum.accumulate(idx, axis=-1)
-
-
 def prefix_lis_table(cost: np.ndarray, prefixes: np.ndarray) -> np.ndarray:
     """LIS scores of square prefixes: ``out[b, q] = LIS(argmin_j cost[b, :k, :k])`` for ``k = prefixes[q]``.
+
+    The nearest-column indices of all prefixes come from one running arg-min over the columns
+    (``np.argmin`` up to the shortest prefix, then one vectorised step per further column), and
+    every (matrix, prefix) sequence goes through one :func:`batched_lis_length` call.
 
     :param cost: ``(B, n, m)`` cost matrices (agent frames x demo frames)
     :param prefixes: ``(Q,)`` prefix lengths, each in ``[1, min(n, m)]``
@@ -114,12 +110,26 @@ def prefix_lis_table(cost: np.ndarray, prefixes: np.ndarray) -> np.ndarray:
     cost = np.asarray(cost)
     prefixes = np.asarray(prefixes, dtype=np.int64)
     batch, n, m = cost.shape
-    if prefixes.size and (prefixes.min() < 1 or prefixes.max() > min(n, m)):
-        raise ValueError(f"Prefix lengths must lie in [1, {min(n, m)}], got {prefixes.min()}..{prefixes.max()}.")
-    kmax = int(prefixes.max(initial=0))
-    if kmax == 0:
+    if prefixes.size == 0:
         return np.zeros((batch, 0), dtype=np.int64)
-    pam = prefix_argmin(cost[:, :kmax, :kmax])  # (B, kmax, kmax): [b, i, k-1] = argmin over j < k
-    seqs = pam[:, :, prefixes - 1].transpose(0, 2, 1).reshape(batch * len(prefixes), kmax)  # (B*Q, kmax)
-    lengths = np.tile(prefixes, batch)
-    return batched_lis_length(seqs, lengths).reshape(batch, len(prefixes))
+    if prefixes.min() < 1 or prefixes.max() > min(n, m):
+        raise ValueError(f"Prefix lengths must lie in [1, {min(n, m)}], got {prefixes.min()}..{prefixes.max()}.")
+    wanted, where = np.unique(prefixes, return_inverse=True)
+    first, kmax = int(wanted[0]), int(wanted[-1])
+    head = cost[:, :kmax, :first]
+    arg = np.argmin(head, axis=-1)  # (B, kmax): argmin over the first `first` columns
+    best = np.take_along_axis(head, arg[..., None], axis=-1)[..., 0]
+    seqs = np.empty((batch, len(wanted), kmax), dtype=np.int64)
+    slot = 0
+    for j in range(first, kmax + 1):  # here arg = argmin over columns < j (first index on ties)
+        if j == wanted[slot]:
+            seqs[:, slot] = arg
+            slot += 1
+        if j < kmax:
+            column = cost[:, :kmax, j]
+            better = column < best
+            np.copyto(best, column, where=better)
+            np.copyto(arg, j, where=better)
+    lengths = np.broadcast_to(wanted, (batch, len(wanted))).ravel()
+    table = batched_lis_length(seqs.reshape(batch * len(wanted), kmax), lengths).reshape(batch, len(wanted))
+    return table[:, where]

@@ -119,6 +119,43 @@ class _Ops:
         return bool(lo < low and high < hi)
 
 
+def finish_costs(
+    prod: np.ndarray, metric: Metric, sq_x: np.ndarray | None = None, sq_y: np.ndarray | None = None
+) -> np.ndarray:
+    """Costs (float64) from a product of features: ``prod = x_hat y_hat^T`` (cosine, unit rows) or
+    ``x y^T`` with squared norms ``sq_x (n, 1)``, ``sq_y (m,)`` (euclidean). Element-wise work stays
+    in NumPy on one thread, so it cannot fight other processes for cores the way torch's can."""
+    prod = np.asarray(prod, dtype=np.float64)
+    if metric == "cosine":
+        return np.maximum(1.0 - prod, 0.0)
+    return np.sqrt(np.maximum(sq_x + sq_y - 2.0 * prod, 0.0))
+
+
+_SMALL_GEMM_FLOPS = 5e7
+
+
+def cpu_matmul(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``x @ y`` in float32 on the CPU: small products on one NumPy/BLAS thread, large ones in torch
+    (whose threads pay off only when there is enough work to share)."""
+    if 2.0 * x.shape[0] * x.shape[1] * y.shape[1] < _SMALL_GEMM_FLOPS:
+        with _BLAS.limit(limits=1, user_api="blas"):
+            return x @ y
+    return (torch.from_numpy(np.ascontiguousarray(x)) @ torch.from_numpy(np.ascontiguousarray(y))).numpy()
+
+
+def pairwise_costs(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor, metric: Metric) -> np.ndarray:
+    """``(n, m)`` float64 costs between two feature sets on the CPU (float32 product, float64 after it)."""
+    _check_metric(metric)
+    x = np.asarray(x, dtype=np.float32).reshape(len(x), -1)
+    y = np.asarray(y, dtype=np.float32).reshape(len(y), -1)
+    if metric == "cosine":
+        x, y = (a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12) for a in (x, y))
+        return finish_costs(cpu_matmul(x, y.T), metric)
+    sq_x = np.square(x, dtype=np.float64).sum(1, keepdims=True)
+    sq_y = np.square(y, dtype=np.float64).sum(1)
+    return finish_costs(cpu_matmul(x, y.T), metric, sq_x, sq_y)
+
+
 def sinkhorn_log(
     cost: torch.Tensor,
     epsilon: float = 0.01,
@@ -276,7 +313,7 @@ class OTRewarder:
         if metric == "cosine":
             flat = torch.nn.functional.normalize(flat, dim=-1, eps=1e-12)
         self._flat_t = flat.t().contiguous()
-        self._flat_sq = (flat * flat).sum(-1)
+        self._flat_sq = (flat.double() ** 2).sum(-1)
 
     @property
     def num_demos(self) -> int:
@@ -291,14 +328,24 @@ class OTRewarder:
                 "use the same encoder and observation type for both."
             )
         n, (num, length) = len(x), self.demo_features.shape[:2]
+        pad = (torch.arange(length, device=self.device) >= self.demo_lengths.unsqueeze(1)).unsqueeze(1)
+        if self.device.type == "cpu":
+            xn = x.numpy()
+            if self.metric == "cosine":
+                xn = xn / np.maximum(np.linalg.norm(xn, axis=1, keepdims=True), 1e-12)
+                c = finish_costs(cpu_matmul(xn, self._flat_t.numpy()), self.metric)
+            else:
+                sq_x = np.square(xn, dtype=np.float64).sum(1, keepdims=True)
+                c = finish_costs(cpu_matmul(xn, self._flat_t.numpy()), self.metric, sq_x, self._flat_sq.numpy())
+            c = np.where(pad.numpy(), np.inf, c.reshape(n, num, length).transpose(1, 0, 2))
+            return torch.from_numpy(c if self.dtype == torch.float64 else c.astype(np.float32))
         if self.metric == "cosine":
-            c = 1.0 - torch.nn.functional.normalize(x, dim=-1, eps=1e-12) @ self._flat_t
+            prod = torch.nn.functional.normalize(x, dim=-1, eps=1e-12) @ self._flat_t  # (n, N*L)
+            c = (1.0 - prod.to(self.dtype)).clamp_(min=0.0)
         else:
             sq = (x * x).sum(-1, keepdim=True) + self._flat_sq - 2.0 * (x @ self._flat_t)
-            c = sq.clamp_(min=0.0).sqrt_()
-        c = c.clamp_(min=0.0).view(n, num, length).transpose(0, 1).to(self.dtype)
-        pad = torch.arange(c.shape[-1], device=self.device) >= self.demo_lengths.unsqueeze(1)
-        return c.masked_fill_(pad.unsqueeze(1), torch.inf)
+            c = sq.to(self.dtype).clamp_(min=0.0).sqrt_()
+        return c.view(n, num, length).transpose(0, 1).masked_fill(pad, torch.inf)
 
     @torch.no_grad()
     def compute(self, features: np.ndarray | torch.Tensor) -> OTResult:
@@ -311,12 +358,13 @@ class OTRewarder:
             raise ValueError("An episode needs at least one frame to be rewarded.")
         c = self.costs(features)
         plan = sinkhorn_log(c, self.epsilon, self.n_iters, self.demo_lengths)
-        per_frame = -(torch.nan_to_num(c, posinf=0.0) * plan).sum(-1)  # (N, n)
+        c, plan = c.cpu().numpy(), plan.cpu().numpy()
+        per_frame = -(np.where(np.isinf(c), 0.0, c) * plan).sum(-1)  # (N, n)
         scores = per_frame.sum(-1)
-        best = int(torch.argmax(scores))
+        best = int(np.argmax(scores))
         return OTResult(
-            frame_rewards=per_frame[best].cpu().numpy(),
+            frame_rewards=per_frame[best],
             demo_index=best,
-            demo_scores=scores.cpu().numpy(),
-            costs=c.to(torch.float32).cpu().numpy(),
+            demo_scores=scores,
+            costs=c.astype(np.float32),
         )

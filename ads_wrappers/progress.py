@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from ads_wrappers.lis import prefix_lis_table
-from ads_wrappers.ot import Metric, _check_metric, cost_matrix
+from ads_wrappers.ot import Metric, _check_metric, pairwise_costs
 
 
 def gamma_from_progress(k: int, alpha: float = 0.2) -> float:
@@ -140,7 +140,7 @@ class ProgressRecognizer:
     def _reference_table(self, feats: list[torch.Tensor]) -> np.ndarray:
         n, t = len(feats), self.horizon
         flat = torch.cat([f[:t] for f in feats])  # (N*T, d): one 2-D product, no (N, N, T, d) broadcast
-        costs = cost_matrix(flat, flat, self.metric).double().numpy().reshape(n, t, n, t).transpose(0, 2, 1, 3)
+        costs = pairwise_costs(flat, flat, self.metric).reshape(n, t, n, t).transpose(0, 2, 1, 3)
         pairs = [(a, b) for a in range(n) for b in range(n) if a != b]
         table = prefix_lis_table(
             np.stack([costs[a, b] for a, b in pairs]), np.arange(1, self.horizon + 1)
@@ -185,8 +185,8 @@ class ProgressRecognizer:
         # every (episode, demo) pair in one batch: (episodes * N, q, q)
         stacked = np.concatenate([c[:, :last, :last] for c in group])
         scores = prefix_lis_table(stacked, prefixes).astype(np.float64)  # (episodes * N, Q)
-        for q_idx, prefix in enumerate(prefixes):
-            agent = float(_aggregate(scores[:, q_idx], r.agent_aggregate))
+        agent_scores = _aggregate(scores, r.agent_aggregate, axis=0)  # (Q,)
+        for agent, prefix in zip(agent_scores.tolist(), prefixes.tolist()):
             self.last_agent_score = agent
             self.last_ref_score = float(self.ref_scores[prefix - 1])
             if agent >= self.threshold(int(prefix)) and self.k < self.horizon:

@@ -72,17 +72,21 @@ def naive_update(k: int, horizon: int, ref: np.ndarray, costs: list[np.ndarray],
     return k
 
 
-def make_trajectories(rng: np.random.Generator, dim: int, n: int, noise: float) -> list[np.ndarray]:
-    base = np.cumsum(rng.normal(size=(T + 1, dim)), axis=0).astype(np.float32)
+def make_trajectories(rng: np.random.Generator, dim: int, n: int, step: float, noise: float) -> list[np.ndarray]:
+    """``n`` noisy copies of one random-walk trajectory of ``T + 1`` frames."""
+    base = np.cumsum(step * rng.normal(size=(T + 1, dim)), axis=0).astype(np.float32)
     return [base + noise * rng.normal(size=base.shape).astype(np.float32) for _ in range(n)]
 
 
 def bench_relabel(dim: int, repeats: int, rng: np.random.Generator) -> dict:
-    metric = "euclidean" if dim == 39 else "cosine"
-    demos = make_trajectories(rng, dim, N_DEMOS, noise=0.5)
-    if metric == "cosine":
-        demos = [np.abs(d) for d in demos]  # ReLU features are non-negative
-    episode = torch.from_numpy(np.abs(demos[3] + rng.normal(size=demos[3].shape).astype(np.float32)))
+    if dim == 39:  # Meta-World-like state vectors: coordinates of order 1, moving ~0.01-0.05 a step
+        metric, demos = "euclidean", make_trajectories(rng, dim, N_DEMOS, step=0.01, noise=0.02)
+        episode = demos[3] + 0.05 * rng.normal(size=demos[3].shape).astype(np.float32)
+    else:  # non-negative (ReLU) image features
+        metric = "cosine"
+        demos = [np.abs(d) for d in make_trajectories(rng, dim, N_DEMOS, step=0.1, noise=0.5)]
+        episode = np.abs(demos[3] + rng.normal(size=demos[3].shape).astype(np.float32))
+    episode = torch.from_numpy(episode)
     rewarder = OTRewarder(demos, metric=metric)
     demo_tensors = [torch.from_numpy(d) for d in demos]
     fast_t, fast = best_time(lambda: rewarder.compute(episode), repeats)
@@ -94,7 +98,7 @@ def bench_relabel(dim: int, repeats: int, rng: np.random.Generator) -> dict:
 
 
 def bench_recognizer(repeats: int, rng: np.random.Generator) -> list[dict]:
-    demos = make_trajectories(rng, 39, N_DEMOS, noise=0.3)
+    demos = make_trajectories(rng, 39, N_DEMOS, step=1.0, noise=0.3)
     flat = torch.from_numpy(np.concatenate(demos))
     t1 = T + 1
     demo_costs = cost_matrix(flat, flat, "euclidean").double().numpy().reshape(N_DEMOS, t1, N_DEMOS, t1)
@@ -106,16 +110,16 @@ def bench_recognizer(repeats: int, rng: np.random.Generator) -> list[dict]:
     episodes = [demos[i % N_DEMOS] + 0.2 * rng.normal(size=demos[0].shape).astype(np.float32) for i in range(N_EVAL)]
     stacked = torch.from_numpy(np.stack(demos))
     costs = [cost_matrix(torch.from_numpy(e).unsqueeze(0), stacked, "euclidean").double().numpy() for e in episodes]
-    start_k = rec.k
+    for start_k in (rec.k, T // 2):  # at the start of training (int(0.2 T)) and half-way
 
-    def fast_update() -> int:
-        rec.k = start_k
-        return rec.update(costs)
+        def fast_update(k: int = start_k) -> int:
+            rec.k = k
+            return rec.update(costs)
 
-    upd_fast_t, k_fast = best_time(fast_update, repeats)
-    upd_naive_t, k_naive = best_time(lambda: naive_update(start_k, rec.horizon, ref, costs), max(1, repeats // 3))
-    rows.append({"case": f"recognizer update (k {start_k}->{k_fast})", "fast_s": upd_fast_t, "naive_s": upd_naive_t,
-                 "speedup": upd_naive_t / upd_fast_t, "agree": bool(k_fast == k_naive)})
+        upd_fast_t, k_fast = best_time(fast_update, repeats)
+        upd_naive_t, k_naive = best_time(lambda k=start_k: naive_update(k, rec.horizon, ref, costs), max(1, repeats // 3))
+        rows.append({"case": f"recognizer update (k {start_k}->{k_fast})", "fast_s": upd_fast_t,
+                     "naive_s": upd_naive_t, "speedup": upd_naive_t / upd_fast_t, "agree": bool(k_fast == k_naive)})
     return rows
 
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ads_wrappers.lis import batched_lis_length, lis_length, prefix_argmin, prefix_lis_table
+from ads_wrappers.lis import batched_lis_length, lis_length, prefix_lis_table
 
 
 def brute_force_lis(seq) -> int:
@@ -62,16 +62,6 @@ def test_batched_lis_matches_quadratic(batch, n, high, seed):
     assert got.tolist() == [quadratic_lis(list(seqs[b, : lengths[b]])) for b in range(batch)]
 
 
-def test_prefix_argmin_matches_argmin_with_first_tie():
-    cost = np.array([[3.0, 1.0, 1.0, 0.5, 0.5]])
-    assert prefix_argmin(cost).tolist() == [[0, 1, 1, 3, 3]]
-    rng = np.random.default_rng(0)
-    c = rng.integers(0, 4, size=(3, 5, 9)).astype(float)  # many ties
-    pam = prefix_argmin(c)
-    for k in range(1, 10):
-        assert (pam[..., k - 1] == np.argmin(c[..., :k], axis=-1)).all()
-
-
 @settings(max_examples=30, deadline=None)
 @given(st.integers(1, 4), st.integers(1, 14), st.integers(1, 14), st.integers(0, 2**31))
 def test_prefix_table_matches_naive(batch, n, m, seed):
@@ -81,6 +71,22 @@ def test_prefix_table_matches_naive(batch, n, m, seed):
     for b in range(batch):
         for q, k in enumerate(prefixes):
             assert table[b, q] == quadratic_lis(list(np.argmin(cost[b, :k, :k], axis=1)))
+
+
+def test_prefix_table_ties_take_the_first_index():
+    cost = np.array([[[3.0, 1.0, 1.0], [1.0, 1.0, 0.0], [2.0, 2.0, 2.0]]])
+    # prefix 2: argmins 1, 0 -> 1; prefix 3: argmins 1, 2, 0 -> 2 (last-index ties: 2, 2, 2 -> 1)
+    assert prefix_lis_table(cost, np.array([1, 2, 3])).tolist() == [[1, 1, 2]]
+
+
+def test_batched_lis_words_and_carries():
+    """Values across several 64-bit words, long carries, rows of mixed lengths and word counts."""
+    rng = np.random.default_rng(5)
+    seqs = np.concatenate([np.arange(200)[None], 199 - np.arange(200)[None], rng.integers(0, 200, (6, 200))])
+    lengths = np.array([200, 200, 200, 150, 70, 64, 3, 0])
+    got = batched_lis_length(seqs, lengths)
+    assert got[0] == 200 and got[1] == 1
+    assert got.tolist() == [quadratic_lis(list(seqs[b, : lengths[b]])) for b in range(len(seqs))]
 
 
 def test_prefix_table_rejects_long_prefix():
