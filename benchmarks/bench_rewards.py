@@ -117,7 +117,8 @@ def bench_recognizer(repeats: int, rng: np.random.Generator) -> list[dict]:
             return rec.update(costs)
 
         upd_fast_t, k_fast = best_time(fast_update, repeats)
-        upd_naive_t, k_naive = best_time(lambda k=start_k: naive_update(k, rec.horizon, ref, costs), max(1, repeats // 3))
+        naive = lambda k=start_k: naive_update(k, rec.horizon, ref, costs)  # noqa: E731
+        upd_naive_t, k_naive = best_time(naive, max(1, repeats // 3))
         rows.append({"case": f"recognizer update (k {start_k}->{k_fast})", "fast_s": upd_fast_t,
                      "naive_s": upd_naive_t, "speedup": upd_naive_t / upd_fast_t, "agree": bool(k_fast == k_naive)})
     return rows
