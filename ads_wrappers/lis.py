@@ -31,7 +31,9 @@ def lis_length(seq: Sequence[int] | np.ndarray) -> int:
     return len(tails)
 
 
-def batched_lis_length(seqs: np.ndarray, lengths: np.ndarray | None = None) -> np.ndarray:
+def batched_lis_length(
+    seqs: np.ndarray, lengths: np.ndarray | None = None, value_bounds: np.ndarray | None = None
+) -> np.ndarray:
     """LIS length of every row of a ``(B, n)`` integer array, using only its first ``lengths[b]`` entries.
 
     Bit-parallel: with values in ``[0, V)``, the strict LIS of ``x`` is the longest common subsequence
@@ -43,6 +45,8 @@ def batched_lis_length(seqs: np.ndarray, lengths: np.ndarray | None = None) -> n
 
     :param seqs: ``(B, n)`` non-negative integers
     :param lengths: ``(B,)`` number of leading entries of each row to use (default: all ``n``)
+    :param value_bounds: optional ``(B,)`` exclusive upper bounds of each row's used values (saves a
+        pass over the data when known, e.g. nearest-frame indices of a prefix are below its length)
     :return: ``(B,)`` int64 LIS lengths
     """
     seqs = np.asarray(seqs)
@@ -55,28 +59,59 @@ def batched_lis_length(seqs: np.ndarray, lengths: np.ndarray | None = None) -> n
     seqs = seqs.astype(np.int64, copy=False)
     if seqs.min() < 0:
         raise ValueError("Sequences must hold non-negative integers (frame indices).")
-    order = np.argsort(-lengths, kind="stable")
-    sorted_lengths = lengths[order]
+    presorted = bool(np.all(np.diff(lengths) <= 0))
+    order = np.arange(batch) if presorted else np.argsort(-lengths, kind="stable")
+    sorted_lengths = lengths if presorted else lengths[order]
     active = np.searchsorted(-sorted_lengths, -np.arange(n), side="left")  # rows with length > i
-    cols = seqs[order].T  # (n, B): one contiguous row per step
-    valid = np.arange(n)[:, None] < sorted_lengths[None, :]
-    row_words = np.where(valid, cols, 0).max(axis=0) // 64 + 1  # words each row's values need
+    cols = (seqs if presorted else seqs[order]).T  # (n, B): step i reads row i
+    if value_bounds is None:
+        row_max = np.where(np.arange(n)[:, None] < sorted_lengths[None, :], cols, 0).max(axis=0)
+    else:
+        row_max = np.maximum(np.asarray(value_bounds, dtype=np.int64)[order] - 1, 0)
+    row_words = row_max // 64 + 1  # words each row's values need
     n_words = int(row_words.max())
     # word w is only updated for the leading rows that need it (when, as for prefix tables, rows
     # sorted by length also need non-increasing word counts; otherwise all rows use every word)
     monotone = bool(np.all(np.diff(row_words) <= 0))
     word_rows = [int(np.sum(row_words > w)) if monotone else batch for w in range(n_words)]
-    bits = np.left_shift(np.uint64(1), (cols & 63).astype(np.uint64))
-    word_of = cols >> 6
-    masks = [np.where(word_of == w, bits, np.uint64(0)) for w in range(n_words)]  # one-hot x, per word
+    onehot = _onehot_table(int(row_max.max()) + 1, n_words)  # (V, W): bit x of word w
+    # (n, B) per word, one gather each; entries past a row's length are never read, so clip them
+    masks = [np.take(onehot[:, w], cols, mode="clip") for w in range(n_words)]
     state = np.full((n_words, batch), np.uint64(0xFFFFFFFFFFFFFFFF))
+    steps = [int(a) for a in active if a > 0]
+    if n_words == 1:  # the common case (values < 64): four ufuncs per step
+        s, m = state[0], masks[0]
+        for i, nb in enumerate(steps):
+            v = s[:nb]
+            u = v & m[i, :nb]
+            s[:nb] = (v + u) | (v ^ u)
+    else:
+        _multiword_steps(state, masks, steps, word_rows)
+    zeros = np.zeros(batch, dtype=np.int64)
+    for w in range(n_words):
+        zeros += np.bitwise_count(~state[w]).astype(np.int64)
+    out = np.empty(batch, dtype=np.int64)
+    out[order] = zeros
+    return out
+
+
+def _onehot_table(n_values: int, n_words: int) -> np.ndarray:
+    """``table[x, w]`` = the uint64 word ``w`` of the bit mask ``1 << x``."""
+    table = np.zeros((n_values, n_words), dtype=np.uint64)
+    x = np.arange(n_values)
+    table[x, x >> 6] = np.left_shift(np.uint64(1), (x & 63).astype(np.uint64))
+    return table
+
+
+def _multiword_steps(state: np.ndarray, masks: list[np.ndarray], steps: list[int], word_rows: list[int]) -> None:
+    """The LCS bit-vector update over several 64-bit words, with the carry of ``S + U`` between words."""
+    batch = state.shape[1]
     u, total = np.empty(batch, dtype=np.uint64), np.empty(batch, dtype=np.uint64)
     carry = np.empty(batch, dtype=bool)
-    for i in range(n):
-        if active[i] == 0:
-            break
+    n_words = len(masks)
+    for i, active in enumerate(steps):
         for w in range(n_words):
-            nb = min(int(active[i]), word_rows[w])
+            nb = min(active, word_rows[w])
             if nb == 0:
                 break
             v, cu, ct = state[w, :nb], u[:nb], total[:nb]
@@ -88,12 +123,6 @@ def batched_lis_length(seqs: np.ndarray, lengths: np.ndarray | None = None) -> n
                 np.less(ct, v, out=carry[:nb])
             np.bitwise_xor(v, cu, out=cu)
             np.bitwise_or(ct, cu, out=v)
-    zeros = np.zeros(batch, dtype=np.int64)
-    for w in range(n_words):
-        zeros += np.bitwise_count(~state[w]).astype(np.int64)
-    out = np.empty(batch, dtype=np.int64)
-    out[order] = zeros
-    return out
 
 
 def prefix_lis_table(cost: np.ndarray, prefixes: np.ndarray) -> np.ndarray:
@@ -114,22 +143,27 @@ def prefix_lis_table(cost: np.ndarray, prefixes: np.ndarray) -> np.ndarray:
         return np.zeros((batch, 0), dtype=np.int64)
     if prefixes.min() < 1 or prefixes.max() > min(n, m):
         raise ValueError(f"Prefix lengths must lie in [1, {min(n, m)}], got {prefixes.min()}..{prefixes.max()}.")
-    wanted, where = np.unique(prefixes, return_inverse=True)
+    if np.all(np.diff(prefixes) > 0):
+        wanted, where = prefixes, np.arange(len(prefixes))
+    else:
+        wanted, where = np.unique(prefixes, return_inverse=True)
     first, kmax = int(wanted[0]), int(wanted[-1])
     head = cost[:, :kmax, :first]
     arg = np.argmin(head, axis=-1)  # (B, kmax): argmin over the first `first` columns
     best = np.take_along_axis(head, arg[..., None], axis=-1)[..., 0]
-    seqs = np.empty((batch, len(wanted), kmax), dtype=np.int64)
+    n_q = len(wanted)
+    seqs = np.empty((n_q, batch, kmax), dtype=np.int64)  # longest prefix first: rows sorted by length
     slot = 0
     for j in range(first, kmax + 1):  # here arg = argmin over columns < j (first index on ties)
         if j == wanted[slot]:
-            seqs[:, slot] = arg
+            seqs[n_q - 1 - slot] = arg
             slot += 1
         if j < kmax:
             column = cost[:, :kmax, j]
             better = column < best
             np.copyto(best, column, where=better)
             np.copyto(arg, j, where=better)
-    lengths = np.broadcast_to(wanted, (batch, len(wanted))).ravel()
-    table = batched_lis_length(seqs.reshape(batch * len(wanted), kmax), lengths).reshape(batch, len(wanted))
-    return table[:, where]
+    lengths = np.repeat(wanted[::-1], batch)
+    table = batched_lis_length(seqs.reshape(n_q * batch, kmax), lengths, value_bounds=lengths)
+    table = table.reshape(n_q, batch)[::-1].T  # (B, Q) in increasing prefix order
+    return np.ascontiguousarray(table[:, where])

@@ -65,8 +65,12 @@ class _Ops:
     (10x slower on a busy 2-core machine, measured), while the large cost products stay in torch.
     """
 
-    def __init__(self, like: torch.Tensor) -> None:
-        self.numpy = like.device.type == "cpu"
+    def __init__(self, like: torch.Tensor, backend: str = "auto") -> None:
+        if backend not in ("auto", "numpy", "torch"):
+            raise ValueError(f"Unknown Sinkhorn backend {backend!r}: use 'auto', 'numpy' or 'torch'.")
+        if backend == "numpy" and like.device.type != "cpu":
+            raise ValueError("The NumPy Sinkhorn backend needs CPU tensors; use backend='torch' on a GPU.")
+        self.numpy = like.device.type == "cpu" if backend == "auto" else backend == "numpy"
         self.device, self.dtype = like.device, like.dtype
 
     def asarray(self, x: torch.Tensor):
@@ -78,10 +82,8 @@ class _Ops:
     def lse(self, x, axis: int):
         if not self.numpy:
             return torch.logsumexp(x, dim=axis)
-        mx = np.max(x, axis=axis, keepdims=True)
-        mx = np.where(np.isfinite(mx), mx, 0.0)
-        with np.errstate(divide="ignore"):
-            return np.log(np.sum(np.exp(x - mx), axis=axis)) + np.squeeze(mx, axis)
+        mx = self.amax(x, axis)
+        return np.log(np.sum(np.exp(x - mx), axis=axis)) + np.squeeze(mx, axis)
 
     def where(self, cond, x, y):
         return np.where(cond, x, y) if self.numpy else torch.where(cond, x, y)
@@ -99,6 +101,14 @@ class _Ops:
         if self.numpy:
             return np.ones(shape, dtype=np.float64 if self.dtype == torch.float64 else np.float32)
         return torch.ones(shape, dtype=self.dtype, device=self.device)
+
+    def amax(self, x, axis: int):
+        """Maximum along ``axis`` (kept as a size-1 axis), 0 where a whole slice is ``-inf``."""
+        mx = np.max(x, axis=axis, keepdims=True) if self.numpy else torch.amax(x, dim=axis, keepdim=True)
+        return self.where(mx > -np.inf, mx, 0.0)
+
+    def sum(self, x, axis: int):
+        return np.sum(x, axis=axis, keepdims=True) if self.numpy else torch.sum(x, dim=axis, keepdim=True)
 
     def scaling_steps(self, kernel, kernel_t, u, steps: int):
         """``steps`` iterations of ``v = 1 / (kernel_t u)``, ``u = 1 / (kernel v)``."""
@@ -131,7 +141,7 @@ def finish_costs(
     return np.sqrt(np.maximum(sq_x + sq_y - 2.0 * prod, 0.0))
 
 
-_SMALL_GEMM_FLOPS = 5e7
+_SMALL_GEMM_FLOPS = 1e8  # below it (about 1-2 ms on one core) threads cost more than they give
 
 
 def cpu_matmul(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -162,6 +172,7 @@ def sinkhorn_log(
     n_iters: int = 100,
     col_lengths: torch.Tensor | None = None,
     check_every: int = 10,
+    backend: str = "auto",
 ) -> torch.Tensor:
     """Entropic OT plans with uniform marginals, numerically stable for any ``cost / epsilon``, batched.
 
@@ -170,8 +181,9 @@ def sinkhorn_log(
     exact arithmetic. The iterates are kept as log-potentials ``f, g`` plus scaling vectors ``u, v``
     on the stabilised kernel ``exp(-C/eps + f_i + g_j)`` (log-domain stabilisation with absorption):
     most iterations are two batched mat-vecs; whenever ``u`` or ``v`` leave a safe range within a
-    block of ``check_every`` iterations, the block is redone with exact log-sum-exp updates and the
-    kernel is rebuilt, so nothing under- or overflows. The marginals are folded into the kernels
+    block of ``check_every`` iterations, they are absorbed into ``f, g`` and the block is redone on
+    a rebuilt kernel (or, if even a fresh kernel overflows, with exact log-sum-exp updates), so
+    nothing under- or overflows. The marginals are folded into the kernels
     (``n K`` and ``L_b K^T``); padded demo columns get a dummy row of ones in ``K^T`` so their ``v``
     stays finite, and their zero kernel columns keep them out of ``u`` and of the plan.
 
@@ -181,6 +193,7 @@ def sinkhorn_log(
     :param col_lengths: optional ``(B,)`` number of valid (leading) columns of each cost matrix,
         for demos of different lengths padded to ``m``; the column marginal is uniform over them
     :param check_every: iterations between range checks of the scaling vectors
+    :param backend: ``"numpy"`` (CPU only), ``"torch"`` (any device) or ``"auto"`` (NumPy on CPU)
     :return: transport plans of the same shape and type as ``cost``
     """
     if epsilon <= 0:
@@ -193,16 +206,18 @@ def sinkhorn_log(
     # -inf arithmetic of padded columns is intended; tiny mat-vecs run fastest on one BLAS thread
     blas = _BLAS.limit(limits=1, user_api="blas") if cost.device.type == "cpu" else contextlib.nullcontext()
     with np.errstate(divide="ignore", invalid="ignore"), blas:
-        plan = _sinkhorn(cost, epsilon, n_iters, col_lengths, check_every)
+        plan = _sinkhorn(cost, epsilon, n_iters, col_lengths, check_every, backend)
     return plan.squeeze(0) if squeeze else plan
 
 
-def _sinkhorn(cost: torch.Tensor, epsilon: float, n_iters: int, col_lengths, check_every: int) -> torch.Tensor:
+def _sinkhorn(
+    cost: torch.Tensor, epsilon: float, n_iters: int, col_lengths, check_every: int, backend: str
+) -> torch.Tensor:
     batch, n, m = cost.shape
     if col_lengths is None:
         col_lengths = torch.full((batch,), m)
     col_lengths = torch.as_tensor(col_lengths, device=cost.device)
-    ops = _Ops(cost)
+    ops = _Ops(cost, backend)
     valid_t = torch.arange(m, device=cost.device).unsqueeze(0) < col_lengths.unsqueeze(1)  # (B, m)
     valid = ops.asarray(valid_t)
     lengths = ops.asarray(col_lengths.to(cost.dtype)).reshape(-1, 1)
@@ -219,30 +234,45 @@ def _sinkhorn(cost: torch.Tensor, epsilon: float, n_iters: int, col_lengths, che
     def absorb(f, g, u, v):
         return f + ops.log(u[:, :, 0]), ops.where(valid, g + ops.log(v[:, :, 0]), -np.inf)
 
-    f, g = log_step(ops.ones((batch, n)) * log_a, None)
-    done = 1
+    # Iteration 1 exactly (from u = a) with two exponentials, giving the potentials and the kernel
+    # of the scaling phase: g = log b - log(K^T a), f = log a - log(K e^g), kernel = e^(log K + f + g).
+    col_max = ops.amax(log_k, 1)
+    g = ops.where(valid, log_b - log_a - (ops.log(ops.sum(ops.exp(log_k - col_max), 1)) + col_max)[:, 0, :], -np.inf)
+    shifted = log_k + g[:, None, :]
+    row_max = ops.amax(shifted, 2)
+    e2 = ops.exp(shifted - row_max)
+    row_sum = ops.sum(e2, 2)
+    f = log_a - (ops.log(row_sum) + row_max)[:, :, 0]
+    kernel = e2 * (1.0 / row_sum)  # = n * exp(log K + f + g): marginal a = 1/n folded in
+    done, plan = 1, None
     while done < n_iters:
-        kernel = ops.exp(log_k + f[:, :, None] + g[:, None, :])
-        kernel_t = ops.where(valid[:, :, None], kernel.transpose(0, 2, 1) if ops.numpy
-                             else kernel.transpose(1, 2), 1.0 / lengths[:, :, None]) * lengths[:, :, None]
-        kernel = kernel * n
+        if kernel is None:
+            kernel = ops.exp(log_k + f[:, :, None] + g[:, None, :]) * n
+        kernel_t = kernel.transpose(0, 2, 1) if ops.numpy else kernel.transpose(1, 2)
+        kernel_t = ops.where(valid[:, :, None], kernel_t * (lengths[:, :, None] / n), 1.0)  # L_b K^T, 1 if padded
         u, v = ops.ones((batch, n, 1)), ops.ones((batch, m, 1))
-        rebuilt = False
+        fresh, finished = True, True
         while done < n_iters:
             steps = min(check_every, n_iters - done)
             nu, nv = ops.scaling_steps(kernel, kernel_t, u, steps)
             if ops.all_in(nu, 1.0 / bound, bound) and ops.all_in(nv, 1.0 / bound, bound):
-                u, v, done = nu, nv, done + steps
+                u, v, done, fresh = nu, nv, done + steps, False
                 continue
-            f, g = absorb(f, g, u, v)
-            for _ in range(steps):
-                f, g = log_step(f, g)
-            done += steps
-            rebuilt = True
+            finished = False
+            if fresh:  # even a freshly rebuilt kernel leaves the safe range: exact log-domain block
+                for _ in range(steps):
+                    f, g = log_step(f, g)
+                done += steps
+            else:  # fold the progress so far into the potentials, rebuild, redo this block
+                f, g = absorb(f, g, u, v)
             break
-        if not rebuilt:
-            f, g = absorb(f, g, u, v)
-    return ops.to_torch(ops.exp(log_k + f[:, :, None] + g[:, None, :]))
+        if finished:  # plan = diag(u) K diag(v), no further exponential
+            v = ops.where(valid[:, :, None], v, 0.0)
+            plan = kernel * (u * (1.0 / n)) * (v.transpose(0, 2, 1) if ops.numpy else v.transpose(1, 2))
+        kernel = None
+    if plan is None:
+        plan = ops.exp(log_k + f[:, :, None] + g[:, None, :])
+    return ops.to_torch(plan)
 
 
 def pad_demos(features: Sequence[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:

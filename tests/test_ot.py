@@ -69,21 +69,23 @@ def test_cost_matrix_batched_and_bad_input():
     epsilon=st.sampled_from([0.01, 0.05, 0.5]),
     n_iters=st.sampled_from([1, 2, 7, 100]),
     seed=st.integers(0, 10_000),
+    backend=st.sampled_from(["numpy", "torch"]),
 )
-def test_sinkhorn_matches_pot(n, m, high, epsilon, n_iters, seed):
+def test_sinkhorn_matches_pot(n, m, high, epsilon, n_iters, seed, backend):
     cost = np.random.default_rng(seed).uniform(0, high, size=(n, m))
     expected = pot_plan(cost, epsilon, n_iters)
     if not np.isfinite(expected).all() or expected.sum() == 0:  # POT's plain kernel underflowed
         return
-    got = sinkhorn_log(torch.tensor(cost), epsilon, n_iters).numpy()
+    got = sinkhorn_log(torch.tensor(cost), epsilon, n_iters, backend=backend).numpy()
     np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-12 * expected.max())
 
 
-def test_sinkhorn_stable_where_plain_kernel_underflows():
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_sinkhorn_stable_where_plain_kernel_underflows(backend):
     """Costs/epsilon up to 2000: exp(-C/eps) is 0 in float64, the log-domain plan is still exact."""
     rng = np.random.default_rng(3)
     cost = rng.uniform(0, 20, size=(2, 12, 9))
-    plan = sinkhorn_log(torch.tensor(cost), 0.01, 300).numpy()
+    plan = sinkhorn_log(torch.tensor(cost), 0.01, 300, backend=backend).numpy()
     assert np.isfinite(plan).all()
     np.testing.assert_allclose(plan.sum(2), 1 / 12, rtol=1e-6)  # row marginal exact after a u-step
     log_ref = pot.sinkhorn(np.full(12, 1 / 12), np.full(9, 1 / 9), cost[1], 0.01, numItermax=300, stopThr=0.0,
@@ -91,13 +93,14 @@ def test_sinkhorn_stable_where_plain_kernel_underflows():
     np.testing.assert_allclose(plan[1], log_ref, rtol=1e-6, atol=1e-14)
 
 
-def test_sinkhorn_padded_columns_equal_unpadded():
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_sinkhorn_padded_columns_equal_unpadded(backend):
     rng = np.random.default_rng(4)
     lengths = [9, 5, 2]
     cost = np.full((3, 6, 9), np.inf)
     for b, length in enumerate(lengths):
         cost[b, :, :length] = rng.uniform(0, 1, size=(6, length))
-    plan = sinkhorn_log(torch.tensor(cost), 0.01, 100, torch.tensor(lengths)).numpy()
+    plan = sinkhorn_log(torch.tensor(cost), 0.01, 100, torch.tensor(lengths), backend=backend).numpy()
     for b, length in enumerate(lengths):
         np.testing.assert_allclose(plan[b, :, :length], pot_plan(cost[b, :, :length], 0.01, 100), rtol=1e-5)
         assert np.all(plan[b, :, length:] == 0)
@@ -116,6 +119,8 @@ def test_sinkhorn_rejects_bad_parameters():
         sinkhorn_log(torch.ones(2, 2), epsilon=0.0)
     with pytest.raises(ValueError, match="n_iters"):
         sinkhorn_log(torch.ones(2, 2), n_iters=0)
+    with pytest.raises(ValueError, match="backend"):
+        sinkhorn_log(torch.ones(2, 2), backend="jax")
 
 
 @settings(max_examples=25, deadline=None)
