@@ -146,6 +146,12 @@ class ADSCallback(BaseCallback):
                 "create the model with replay_buffer_class=ADSReplayBuffer (and replay_buffer_kwargs="
                 "dict(n_steps=...)). Other buffers would store the wrapper's placeholder rewards (0)."
             )
+        vec_normalize = getattr(model, "_vec_normalize_env", None)
+        if vec_normalize is not None and getattr(vec_normalize, "norm_reward", False):
+            raise ValueError(
+                "VecNormalize(norm_reward=True) normalises the replay rewards with statistics of the "
+                "wrapper's placeholder rewards (all 0): use VecNormalize(..., norm_reward=False) with ADS."
+            )
         if buf.info_key != self.info_key:
             raise ValueError(f"buffer info_key {buf.info_key!r} differs from the callback's {self.info_key!r}")
         model_n = int(getattr(model, "n_steps", 1))

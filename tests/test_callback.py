@@ -272,3 +272,21 @@ def test_missing_wrapper_is_reported():
         model.learn(10, callback=ADSCallback(FakeRecognizer()))
     with pytest.raises(AttributeError, match="ADSRewardWrapper"):
         make_model(TD3, env=env).learn(10, callback=ADSCallback())
+
+
+def test_single_gym_env_is_auto_wrapped_by_sb3():
+    env = FakeADSEnv(horizons=(6,), reward_scale=4.0)
+    model = make_model(TD3, env=env)  # SB3 adds Monitor and DummyVecEnv around the ADS env
+    cb = ADSCallback()  # make_recognizer and set_reward_scale are found through Monitor
+    model.learn(20, callback=cb)
+    assert isinstance(cb.recognizer, FakeRecognizer) and env.scale_calls == [4.0]  # broadcast once
+
+
+def test_reward_normalisation_is_refused():
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    model = make_model(TD3, env=VecNormalize(dummy(), norm_obs=False, norm_reward=True))
+    with pytest.raises(ValueError, match="norm_reward=False"):
+        model.learn(5, callback=ADSCallback(FakeRecognizer()))
+    model = make_model(TD3, env=VecNormalize(dummy(), norm_obs=True, norm_reward=False))
+    model.learn(12, callback=ADSCallback(FakeRecognizer()))
