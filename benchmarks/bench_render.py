@@ -10,8 +10,9 @@ Usage::
     python -m benchmarks.bench_render [--task basketball-v3] [--steps 100] [--rounds 3]
         [--out benchmarks/results/bench_render.json]
 
-The configurations are timed in interleaved rounds (each round runs every configuration once), and
-the median over rounds is reported, so that load from other processes biases no configuration.
+The configurations are timed in interleaved rounds (each round runs every configuration once), so
+that load from other processes biases no configuration; the best round (the least disturbed) is
+reported, the median is kept in the JSON too.
 """
 
 from __future__ import annotations
@@ -92,7 +93,7 @@ def run_benchmark(task: str, steps: int, rounds: int, img_size: int, warmup: int
     :param img_size: side of the agent frames
     :param warmup: untimed steps per configuration first (context creation, caches)
     :return: one row per configuration: its fields, ``steps``, ``rounds``, ``seconds`` (per round),
-        ``steps_per_s`` (median over rounds)
+        ``steps_per_s`` (best round), ``steps_per_s_median``
     """
     envs = [make_env(case, task, img_size) for case in CASES]
     rngs = [np.random.default_rng(i) for i in range(len(CASES))]
@@ -110,7 +111,8 @@ def run_benchmark(task: str, steps: int, rounds: int, img_size: int, warmup: int
             "steps": steps,
             "rounds": rounds,
             "seconds": secs,
-            "steps_per_s": float(np.median([steps / s for s in secs])),
+            "steps_per_s": float(max(steps / s for s in secs)),
+            "steps_per_s_median": float(np.median([steps / s for s in secs])),
         }
         for case, secs in zip(CASES, seconds)
     ]
@@ -137,11 +139,12 @@ def format_table(rows: list[dict]) -> str:
     :return: the table
     """
     base = next((r["steps_per_s"] for r in rows if r["name"] == "pixels default"), None)
-    lines = [f"{'configuration':32s} {'steps/s':>9s} {'ms/step':>9s} {'vs default':>11s}"]
+    lines = [f"{'configuration':32s} {'steps/s':>9s} {'ms/step':>9s} {'vs default':>11s} {'median/s':>9s}"]
     for row in rows:
         ratio = f"{row['steps_per_s'] / base:10.2f}x" if base else ""
         rate = row["steps_per_s"]
-        lines.append(f"{row['name']:32s} {rate:9.1f} {1000 / rate:9.2f} {ratio:>11s}")
+        median = row["steps_per_s_median"]
+        lines.append(f"{row['name']:32s} {rate:9.1f} {1000 / rate:9.2f} {ratio:>11s} {median:9.1f}")
     return "\n".join(lines)
 
 
@@ -169,7 +172,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="basketball-v3")
     parser.add_argument("--steps", type=int, default=100, help="timed agent steps per configuration")
-    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (median reported)")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (best reported)")
     parser.add_argument("--img-size", type=int, default=84)
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     return parser.parse_args(argv)
@@ -177,6 +180,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
+    load_before = os.getloadavg()[0]
     rows = run_benchmark(args.task, args.steps, args.rounds, args.img_size)
     print(format_table(rows))
     payload = {
@@ -189,6 +193,8 @@ def main(argv: list[str] | None = None) -> dict:
         "rounds": args.rounds,
         "mujoco_gl": os.environ.get("MUJOCO_GL"),
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
+        "load_average_1min": {"before": load_before, "after": os.getloadavg()[0]},
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
         "results": rows,
     }
     out = write_json_atomic(args.out, payload)
