@@ -71,12 +71,17 @@ RULES: dict[str, RecognizerRule] = {
 }
 
 
-def _aggregate(values: np.ndarray, how: str | float, axis: int | None = None) -> np.ndarray:
+def _aggregate(values: np.ndarray, how: str | float) -> np.ndarray:
+    """``max``, ``min`` or a percentile (NumPy's default linear interpolation) along axis 0."""
     if how == "max":
-        return np.max(values, axis=axis)
+        return np.max(values, axis=0)
     if how == "min":
-        return np.min(values, axis=axis)
-    return np.percentile(values, float(how), axis=axis)
+        return np.min(values, axis=0)
+    ordered = np.sort(values, axis=0)  # as np.percentile(values, how, axis=0), without its overhead
+    pos = float(how) / 100.0 * (len(ordered) - 1)
+    lo = int(np.floor(pos))
+    hi = min(lo + 1, len(ordered) - 1)
+    return ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)
 
 
 class ProgressRecognizer:
@@ -145,7 +150,7 @@ class ProgressRecognizer:
         table = prefix_lis_table(
             np.stack([costs[a, b] for a, b in pairs]), np.arange(1, self.horizon + 1)
         )  # (P, T)
-        return _aggregate(table.astype(np.float64), self.rule.ref_aggregate, axis=0)
+        return _aggregate(table.astype(np.float64), self.rule.ref_aggregate)
 
     def threshold(self, prefix: int) -> float:
         """Score the agent must reach at prefix length ``prefix``."""
@@ -185,7 +190,7 @@ class ProgressRecognizer:
         # every (episode, demo) pair in one batch: (episodes * N, q, q)
         stacked = np.concatenate([c[:, :last, :last] for c in group])
         scores = prefix_lis_table(stacked, prefixes).astype(np.float64)  # (episodes * N, Q)
-        agent_scores = _aggregate(scores, r.agent_aggregate, axis=0)  # (Q,)
+        agent_scores = _aggregate(scores, r.agent_aggregate)  # (Q,)
         for agent, prefix in zip(agent_scores.tolist(), prefixes.tolist()):
             self.last_agent_score = agent
             self.last_ref_score = float(self.ref_scores[prefix - 1])

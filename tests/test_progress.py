@@ -161,3 +161,12 @@ def test_bad_arguments():
         ProgressRecognizer(demos, speed=3)
     with pytest.raises(ValueError, match="cost matrix"):
         ProgressRecognizer(demos).update([np.zeros((2, 5, 6))])
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.integers(0, 50), min_size=1, max_size=40), st.sampled_from([0.0, 10.0, 50.0, 90.0, 100.0, 37.5]))
+def test_fast_percentile_equals_numpy(values, q):
+    from ads_wrappers.progress import _aggregate
+
+    arr = np.array(values, dtype=np.float64)[:, None].repeat(3, axis=1)
+    np.testing.assert_allclose(_aggregate(arr, q), np.percentile(arr, q, axis=0))
