@@ -166,6 +166,22 @@ def pairwise_costs(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor, m
     return finish_costs(cpu_matmul(x, y.T), metric, sq_x, sq_y)
 
 
+def rank_costs(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor, metric: Metric) -> np.ndarray:
+    """``(n, m)`` float64 scores with the same order along each row as :func:`pairwise_costs`.
+
+    Only nearest-neighbour indices (row-wise argmin) are read from these, and they are invariant to
+    per-row shifts and monotone maps: ``|y|^2 - 2 x.y`` orders like the Euclidean distance (no
+    square root, no ``|x|^2``), ``-x.y_hat`` like the cosine distance (no normalisation of ``x``).
+    """
+    _check_metric(metric)
+    x = np.asarray(x, dtype=np.float32).reshape(len(x), -1)
+    y = np.asarray(y, dtype=np.float32).reshape(len(y), -1)
+    if metric == "cosine":
+        y = y / np.maximum(np.linalg.norm(y, axis=1, keepdims=True), 1e-12)
+        return -cpu_matmul(x, y.T).astype(np.float64)
+    return np.square(y, dtype=np.float64).sum(1) - 2.0 * cpu_matmul(x, y.T)
+
+
 def sinkhorn_log(
     cost: torch.Tensor,
     epsilon: float = 0.01,
