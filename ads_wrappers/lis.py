@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from bisect import bisect_left
 from collections.abc import Sequence
+from functools import lru_cache
 
 import numpy as np
 
@@ -46,7 +47,7 @@ def batched_lis_length(
     :param seqs: ``(B, n)`` non-negative integers
     :param lengths: ``(B,)`` number of leading entries of each row to use (default: all ``n``)
     :param value_bounds: optional ``(B,)`` exclusive upper bounds of each row's used values (saves a
-        pass over the data when known, e.g. nearest-frame indices of a prefix are below its length)
+        pass over the data when known)
     :return: ``(B,)`` int64 LIS lengths
     """
     seqs = np.asarray(seqs)
@@ -62,20 +63,33 @@ def batched_lis_length(
     presorted = bool(np.all(np.diff(lengths) <= 0))
     order = np.arange(batch) if presorted else np.argsort(-lengths, kind="stable")
     sorted_lengths = lengths if presorted else lengths[order]
-    active = np.searchsorted(-sorted_lengths, -np.arange(n), side="left")  # rows with length > i
-    cols = (seqs if presorted else seqs[order]).T  # (n, B): step i reads row i
+    cols = np.ascontiguousarray((seqs if presorted else seqs[order]).T)  # (n, B): step i reads row i
     if value_bounds is None:
         row_max = np.where(np.arange(n)[:, None] < sorted_lengths[None, :], cols, 0).max(axis=0)
     else:
         row_max = np.maximum(np.asarray(value_bounds, dtype=np.int64)[order] - 1, 0)
-    row_words = row_max // 64 + 1  # words each row's values need
+    out = np.empty(batch, dtype=np.int64)
+    out[order] = _lis_of_sorted_columns(cols, sorted_lengths, row_max)
+    return out
+
+
+def _lis_of_sorted_columns(cols: np.ndarray, lengths: np.ndarray, row_max: np.ndarray) -> np.ndarray:
+    """Bit-parallel LIS of the columns of ``cols (n, B)``, whose lengths are non-increasing.
+
+    :param cols: ``(n, B)`` C-contiguous values; column ``b`` uses its first ``lengths[b]`` entries
+    :param lengths: ``(B,)`` non-increasing lengths
+    :param row_max: ``(B,)`` largest value each column uses (an upper bound is enough)
+    """
+    n, batch = cols.shape
+    active = np.searchsorted(-lengths, -np.arange(n), side="left")  # columns with length > i
+    row_words = row_max // 64 + 1  # words each column's values need
     n_words = int(row_words.max())
-    # word w is only updated for the leading rows that need it (when, as for prefix tables, rows
-    # sorted by length also need non-increasing word counts; otherwise all rows use every word)
+    # word w is only updated for the leading columns that need it (when, as for prefix tables, the
+    # word counts are non-increasing too; otherwise every active column uses every word)
     monotone = bool(np.all(np.diff(row_words) <= 0))
     word_rows = [int(np.sum(row_words > w)) if monotone else batch for w in range(n_words)]
     onehot = _onehot_table(int(row_max.max()) + 1, n_words)  # (V, W): bit x of word w
-    # (n, B) per word, one gather each; entries past a row's length are never read, so clip them
+    # (n, B) per word, one gather each; entries past a column's length are never read, so clip them
     masks = [np.take(onehot[:, w], cols, mode="clip") for w in range(n_words)]
     state = np.full((n_words, batch), np.uint64(0xFFFFFFFFFFFFFFFF))
     steps = [int(a) for a in active if a > 0]
@@ -90,16 +104,16 @@ def batched_lis_length(
     zeros = np.zeros(batch, dtype=np.int64)
     for w in range(n_words):
         zeros += np.bitwise_count(~state[w]).astype(np.int64)
-    out = np.empty(batch, dtype=np.int64)
-    out[order] = zeros
-    return out
+    return zeros
 
 
+@lru_cache(maxsize=16)
 def _onehot_table(n_values: int, n_words: int) -> np.ndarray:
-    """``table[x, w]`` = the uint64 word ``w`` of the bit mask ``1 << x``."""
+    """``table[x, w]`` = the uint64 word ``w`` of the bit mask ``1 << x`` (cached, read-only)."""
     table = np.zeros((n_values, n_words), dtype=np.uint64)
     x = np.arange(n_values)
     table[x, x >> 6] = np.left_shift(np.uint64(1), (x & 63).astype(np.uint64))
+    table.flags.writeable = False
     return table
 
 
@@ -152,18 +166,18 @@ def prefix_lis_table(cost: np.ndarray, prefixes: np.ndarray) -> np.ndarray:
     arg = np.argmin(head, axis=-1)  # (B, kmax): argmin over the first `first` columns
     best = np.take_along_axis(head, arg[..., None], axis=-1)[..., 0]
     n_q = len(wanted)
-    seqs = np.empty((n_q, batch, kmax), dtype=np.int64)  # longest prefix first: rows sorted by length
+    cols = np.empty((kmax, n_q, batch), dtype=np.int64)  # sequences as columns, longest prefix first
     slot = 0
     for j in range(first, kmax + 1):  # here arg = argmin over columns < j (first index on ties)
         if j == wanted[slot]:
-            seqs[n_q - 1 - slot] = arg
+            cols[:, n_q - 1 - slot] = arg.T
             slot += 1
         if j < kmax:
             column = cost[:, :kmax, j]
             better = column < best
             np.copyto(best, column, where=better)
             np.copyto(arg, j, where=better)
-    lengths = np.repeat(wanted[::-1], batch)
-    table = batched_lis_length(seqs.reshape(n_q * batch, kmax), lengths, value_bounds=lengths)
+    lengths = np.repeat(wanted[::-1], batch)  # values of a prefix-k sequence are below k
+    table = _lis_of_sorted_columns(cols.reshape(kmax, n_q * batch), lengths, lengths - 1)
     table = table.reshape(n_q, batch)[::-1].T  # (B, Q) in increasing prefix order
-    return np.ascontiguousarray(table[:, where])
+    return np.ascontiguousarray(table if len(where) == n_q and np.all(where == np.arange(n_q)) else table[:, where])
