@@ -1,0 +1,302 @@
+"""Plot the runs written by ``examples.train``: success rate, discount and progress k against frames.
+
+Usage::
+
+    python -m examples.plot runs/ [more_runs/ ...] [--out plots/] [--band std|minmax|none]
+                            [--tasks door-unlock-v3 ...] [--methods ot ot-ads ...]
+
+It reads every ``<logdir>/<task>/<method>/seed<k>/eval.csv`` and writes (atomically) into ``--out``
+(default ``<first logdir>/plots``):
+
+* ``success.png`` -- evaluation success rate vs environment frames, one panel per task, one line per
+  method: the mean over seeds, with a band (``std``: mean +- one standard deviation, clipped to
+  [0, 1]; ``minmax``: between the worst and best seed; ``none``);
+* ``gamma.png`` and ``progress_k.png`` -- the discount and ADS's progress k at each evaluation,
+  same layout (``ot`` runs keep gamma at 0.99 and track k without using it);
+* ``summary.csv`` -- per task and method: seeds, last frames, final success (mean, std), best mean
+  success, final gamma and k.
+
+Seeds are aggregated at equal frame counts (evaluations happen at the same frames for runs with the
+same ``--eval-freq``); a point averages the seeds that reached it, and the legend gives the number of
+seeds. The paths written are printed, one a line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import math
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from examples.common import atomic_write_text, find_runs, read_eval_csv
+
+__all__ = ["aggregate", "build_parser", "load_runs", "main", "plot_metric"]
+
+METRICS = {
+    "success_rate": ("success.png", "success rate"),
+    "gamma": ("gamma.png", "discount $\\gamma$"),
+    "k": ("progress_k.png", "progress k"),
+}
+
+
+class PlotError(ValueError):
+    """Nothing to plot, or bad arguments."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Command-line parser of ``python -m examples.plot``."""
+    parser = argparse.ArgumentParser(
+        prog="python -m examples.plot",
+        description="Plot success rate, gamma and progress k vs environment frames of examples.train runs.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("logdirs", nargs="+", type=Path, help="log directories (LOGDIR/TASK/METHOD/seedK/eval.csv)")
+    parser.add_argument("--out", type=Path, default=None, help="output directory (default: FIRST_LOGDIR/plots)")
+    parser.add_argument("--band", choices=("std", "minmax", "none"), default="std", help="spread over seeds")
+    parser.add_argument("--tasks", nargs="+", default=None, help="only these tasks")
+    parser.add_argument("--methods", nargs="+", default=None, help="only these methods (also sets their order)")
+    parser.add_argument("--dpi", type=int, default=120)
+    return parser
+
+
+# --------------------------------------------------------------------------------------------------
+# Data
+# --------------------------------------------------------------------------------------------------
+def load_runs(
+    logdirs: Sequence[str | os.PathLike[str]],
+    tasks: Sequence[str] | None = None,
+    methods: Sequence[str] | None = None,
+) -> dict[str, dict[str, list[list[dict]]]]:
+    """``{task: {method: [rows of seed 1, rows of seed 2, ...]}}`` of every run with at least one evaluation."""
+    data: dict[str, dict[str, list[list[dict]]]] = {}
+    for run in find_runs(logdirs):
+        if tasks is not None and run.task not in tasks:
+            continue
+        if methods is not None and run.method not in methods:
+            continue
+        try:
+            rows = read_eval_csv(run.path)
+        except (OSError, ValueError, csv.Error) as err:
+            print(f"skipping {run.path}: {err}", file=sys.stderr)
+            continue
+        if rows:
+            data.setdefault(run.task, {}).setdefault(run.method, []).append(rows)
+    return data
+
+
+def aggregate(seeds: Sequence[Sequence[dict]], key: str) -> dict[str, np.ndarray]:
+    """Mean, std, min, max and count over seeds of ``key`` at each frame count any seed reached.
+
+    :return: arrays ``frames``, ``mean``, ``std``, ``min``, ``max``, ``n`` (frames without a value are left out)
+    """
+    values: dict[int, list[float]] = {}
+    for rows in seeds:
+        for row in rows:
+            value = row.get(key)
+            if value is None or (isinstance(value, float) and math.isnan(value)):
+                continue
+            values.setdefault(int(row["frames"]), []).append(float(value))
+    frames = np.array(sorted(values), dtype=np.int64)
+    stacks = [np.asarray(values[f]) for f in frames]
+    return {
+        "frames": frames,
+        "mean": np.array([s.mean() for s in stacks]),
+        "std": np.array([s.std() for s in stacks]),
+        "min": np.array([s.min() for s in stacks]),
+        "max": np.array([s.max() for s in stacks]),
+        "n": np.array([len(s) for s in stacks]),
+    }
+
+
+# --------------------------------------------------------------------------------------------------
+# Figures
+# --------------------------------------------------------------------------------------------------
+def _method_order(data: dict[str, dict[str, list]], methods: Sequence[str] | None) -> list[str]:
+    found = sorted({m for per_task in data.values() for m in per_task})
+    if methods is None:
+        return found
+    return [m for m in methods if m in found]
+
+
+def _colors(methods: Sequence[str]) -> dict[str, tuple]:
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10"]
+    return {m: cmap(i % 10) for i, m in enumerate(methods)}
+
+
+def _savefig(fig, path: Path, dpi: int) -> Path:
+    """Save ``fig`` as PNG to a temporary file beside ``path`` and move it into place."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            fig.savefig(f, format="png", dpi=dpi)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def plot_metric(
+    data: dict[str, dict[str, list[list[dict]]]],
+    key: str,
+    path: Path,
+    *,
+    ylabel: str,
+    band: str = "std",
+    methods: Sequence[str] | None = None,
+    dpi: int = 120,
+) -> Path:
+    """One panel per task, one line per method (mean over seeds, optional band); saved atomically to ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter, MaxNLocator
+
+    tasks = sorted(data)
+    order = _method_order(data, methods)
+    colors = _colors(order)
+    ncols = min(3, len(tasks))
+    nrows = math.ceil(len(tasks) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.4 * nrows), squeeze=False)
+    try:
+        for ax in axes.flat[len(tasks) :]:
+            ax.set_visible(False)
+        for ax, task in zip(axes.flat, tasks):
+            for method in order:
+                seeds = data[task].get(method)
+                if not seeds:
+                    continue
+                agg = aggregate(seeds, key)
+                if agg["frames"].size == 0:
+                    continue
+                x, mean = agg["frames"], agg["mean"]
+                label = f"{method} ({len(seeds)} seed{'s' if len(seeds) != 1 else ''})"
+                color = colors[method]
+                style = "steps-post" if key in ("gamma", "k") else "default"  # both change at evaluations only
+                marker = "o" if x.size < 15 else None
+                ax.plot(x, mean, color=color, label=label, lw=1.8, marker=marker, ms=3, drawstyle=style)
+                if band != "none" and len(seeds) > 1:
+                    if band == "std":
+                        low, high = mean - agg["std"], mean + agg["std"]
+                        if key == "success_rate":
+                            low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
+                    else:
+                        low, high = agg["min"], agg["max"]
+                    step = "post" if style == "steps-post" else None
+                    ax.fill_between(x, low, high, color=color, alpha=0.2, lw=0, step=step)
+            ax.set_title(task)
+            ax.set_xlabel("environment frames")
+            ax.set_ylabel(ylabel)
+            ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+            ax.xaxis.set_major_locator(MaxNLocator(5))
+            ax.set_xlim(left=0)
+            if key == "success_rate":
+                ax.set_ylim(-0.03, 1.03)
+            if key == "k":
+                ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize="small", loc="best")
+        spread = {"std": "mean ± std over seeds", "minmax": "mean, min-max over seeds", "none": "mean over seeds"}
+        fig.suptitle(f"{ylabel} ({spread[band]})", fontsize="medium")
+        fig.tight_layout()
+        return _savefig(fig, path, dpi)
+    finally:
+        plt.close(fig)
+
+
+def _summary(data: dict[str, dict[str, list[list[dict]]]], methods: Sequence[str] | None) -> str:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(
+        [
+            "task",
+            "method",
+            "seeds",
+            "last_frames",
+            "final_success_mean",
+            "final_success_std",
+            "best_success_mean",
+            "final_gamma_mean",
+            "final_k_mean",
+        ]
+    )
+    for task in sorted(data):
+        for method in _method_order({task: data[task]}, methods):
+            seeds = data[task][method]
+            last = [rows[-1] for rows in seeds]
+            final = [r["success_rate"] for r in last if r.get("success_rate") is not None]
+            agg = aggregate(seeds, "success_rate")
+            gammas = [r["gamma"] for r in last if r.get("gamma") is not None]
+            ks = [r["k"] for r in last if r.get("k") is not None]
+            writer.writerow([
+                task, method, len(seeds), min(int(r["frames"]) for r in last),
+                f"{np.mean(final):.4f}" if final else "", f"{np.std(final):.4f}" if final else "",
+                f"{agg['mean'].max():.4f}" if agg["mean"].size else "",
+                f"{np.mean(gammas):.6f}" if gammas else "", f"{np.mean(ks):.2f}" if ks else "",
+            ])  # fmt: skip
+    return buf.getvalue()
+
+
+def make_plots(
+    logdirs: Sequence[str | os.PathLike[str]],
+    out: str | os.PathLike[str] | None = None,
+    *,
+    band: str = "std",
+    tasks: Sequence[str] | None = None,
+    methods: Sequence[str] | None = None,
+    dpi: int = 120,
+) -> list[Path]:
+    """Write ``success.png``, ``gamma.png``, ``progress_k.png`` and ``summary.csv``; return their paths.
+
+    :raises PlotError: when no run with an evaluation is found
+    """
+    logdirs = [Path(d) for d in logdirs]
+    missing = [str(d) for d in logdirs if not d.is_dir()]
+    if missing:
+        raise PlotError(f"not a directory: {', '.join(missing)}")
+    data = load_runs(logdirs, tasks, methods)
+    if not data:
+        raise PlotError(
+            f"no evaluations found under {', '.join(str(d) for d in logdirs)}: expected "
+            "LOGDIR/TASK/METHOD/seedK/eval.csv files with at least one row (written by examples.train)"
+        )
+    out_dir = Path(out) if out is not None else logdirs[0] / "plots"
+    written = []
+    for key, (filename, ylabel) in METRICS.items():
+        written.append(plot_metric(data, key, out_dir / filename, ylabel=ylabel, band=band, methods=methods, dpi=dpi))
+    written.append(atomic_write_text(out_dir / "summary.csv", _summary(data, methods)))
+    return written
+
+
+def main(argv: Sequence[str] | None = None) -> list[Path]:
+    """Command-line entry point; returns the files written. Errors exit with status 2 and a message."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        paths = make_plots(args.logdirs, args.out, band=args.band, tasks=args.tasks, methods=args.methods, dpi=args.dpi)
+    except PlotError as err:
+        parser.exit(2, f"{parser.prog}: error: {err}\n")
+    for path in paths:
+        print(path)
+    return paths
+
+
+if __name__ == "__main__":
+    main()

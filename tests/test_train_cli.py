@@ -1,0 +1,172 @@
+"""Smoke tests of ``examples.train``: tiny state and pixel runs, resume, and every bad-input error."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from examples.common import read_eval_csv
+from examples.train import main as train_main
+from examples.train import parse_method
+
+TASK = "door-unlock-v3"  # 125 env steps -> 63 agent steps per episode with action repeat 2
+TINY = [
+    "--task", TASK, "--eval-episodes", "1", "--num-demos", "2", "--batch-size", "32",
+    "--buffer-size", "2000", "--hidden", "32,32", "--learning-starts", "64", "--no-progress",
+    "--torch-threads", "1",
+]  # fmt: skip
+
+
+def _state_args(tmp: Path, *extra: str, frames: int = 256) -> list[str]:
+    return [
+        *TINY, "--obs", "state", "--method", "ot-ads", "--frames", str(frames), "--eval-freq", "126",
+        "--checkpoint-freq", "128", "--demo-dir", str(tmp / "demos"), "--logdir", str(tmp / "runs"), *extra,
+    ]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def state_run(tmp_path_factory):
+    """One tiny state run (records its demos on the fly): 256 frames = 128 agent steps."""
+    tmp = tmp_path_factory.mktemp("train_state")
+    directory = train_main(_state_args(tmp))
+    return tmp, directory
+
+
+def _error(capsys, argv: list[str]) -> str:
+    with pytest.raises(SystemExit) as info:
+        train_main(argv)
+    assert info.value.code == 2
+    return capsys.readouterr().err
+
+
+def test_state_smoke_writes_logs_checkpoint_and_eval_csv(state_run):
+    tmp, directory = state_run
+    assert directory == tmp / "runs" / TASK / "ot-ads" / "seed1"
+    assert (tmp / "demos" / f"{TASK}-state.npz").is_file()  # recorded and saved on the fly
+    config = json.loads((directory / "config.json").read_text())
+    assert config["args"]["task"] == TASK and config["frames_per_agent_step"] == 2
+    assert config["cost"] == {"encoder": "identity", "input": "observation", "metric": "euclidean"}
+    assert config["algo"] == "TD3" and config["hyperparameters"]["batch_size"] == 32
+    rows = read_eval_csv(directory / "eval.csv")
+    # eval every 126 frames = 63 agent steps: frames 126 and 252; frames = agent steps * action repeat
+    assert [r["frames"] for r in rows] == [126, 252]
+    assert all(r["frames"] == 2 * r["agent_steps"] for r in rows)
+    for row in rows:
+        assert 0.0 <= row["success_rate"] <= 1.0
+        assert 0.0 < row["gamma"] < 1.0 and row["k"] >= 1
+        assert np.isfinite(row["env_reward_mean"])
+    assert (directory / "progress.csv").stat().st_size > 0
+    assert list(directory.glob("events.out.tfevents.*"))
+    checkpoint = directory / "checkpoint"
+    for name in ("model.zip", "replay_buffer.pkl", "ads_state.pkl", "manifest.json", "train_state.json"):
+        assert (checkpoint / name).is_file(), name
+    assert json.loads((checkpoint / "train_state.json").read_text())["frames"] == 256
+    assert json.loads((checkpoint / "manifest.json").read_text())["num_timesteps"] == 128
+    assert not (directory / ".checkpoint.tmp").exists() and not (directory / ".checkpoint.old").exists()
+
+
+def test_resume_continues_from_the_saved_frame_count(state_run, capsys):
+    tmp, directory = state_run
+    before = json.loads((directory / "checkpoint" / "manifest.json").read_text())
+    # the settings must match: another eval count is refused before anything runs
+    err = _error(capsys, _state_args(tmp, "--resume", "--eval-episodes", "2", frames=384))
+    assert "settings differ" in err and "--eval-episodes: saved 1, now 2" in err
+    # starting again over an existing run without --resume is refused too
+    assert "already holds a run" in _error(capsys, _state_args(tmp, frames=384))
+
+    train_main(_state_args(tmp, "--resume", frames=384))
+    rows = read_eval_csv(directory / "eval.csv")
+    assert [r["frames"] for r in rows] == [126, 252, 378]  # first two kept, the third from the resumed run
+    after = json.loads((directory / "checkpoint" / "manifest.json").read_text())
+    assert after["num_timesteps"] == 192
+    assert after["reward_scale"] == before["reward_scale"]  # the first episode's scale is kept
+    assert after["k"] >= before["k"]
+    assert rows[2]["wall_time_s"] >= rows[1]["wall_time_s"]
+    with open(directory / "progress.csv", newline="") as f:
+        steps = [float(r["time/total_timesteps"]) for r in csv.DictReader(f) if r.get("time/total_timesteps")]
+    assert max(steps) > 128 and steps == sorted(steps)  # one continued progress.csv
+    # at the budget already: nothing to do
+    train_main(_state_args(tmp, "--resume", frames=384))
+    assert len(read_eval_csv(directory / "eval.csv")) == 3
+
+
+def test_pixel_smoke_identity_cost_encoder(tmp_path):
+    directory = train_main([
+        *TINY, "--obs", "pixels", "--method", "ot", "--cost-encoder", "identity", "--img-size", "32",
+        "--cost-view-size", "32", "--fast-render", "--frames", "128", "--eval-freq", "126",
+        "--buffer-size", "500", "--batch-size", "16", "--demo-dir", str(tmp_path / "demos"),
+        "--logdir", str(tmp_path / "runs"),
+    ])  # fmt: skip
+    config = json.loads((directory / "config.json").read_text())
+    assert config["algo"] == "DrQTD3" and config["cost"]["input"] == "cost_view"
+    assert config["cost"]["metric"] == "cosine"
+    rows = read_eval_csv(directory / "eval.csv")
+    assert [r["frames"] for r in rows] == [126]
+    assert rows[0]["gamma"] == pytest.approx(0.99)  # the OT baseline keeps its discount
+    assert (directory / "checkpoint" / "model.zip").is_file()
+    assert (tmp_path / "demos" / f"{TASK}-pixels.npz").is_file()
+
+
+def test_unknown_task_names_close_matches(tmp_path, capsys):
+    err = _error(capsys, _state_args(tmp_path, "--task", "door-unlok-v3"))
+    assert "Unknown Meta-World task 'door-unlok-v3'" in err and "door-unlock-v3" in err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_unknown_method(tmp_path, capsys):
+    err = _error(capsys, _state_args(tmp_path, "--method", "ot-adss"))
+    assert "Unknown method 'ot-adss'" in err and "'ot-ads'" in err
+    assert not (tmp_path / "runs").exists()
+    assert parse_method("ot-gamma0.9").fixed_gamma == pytest.approx(0.9)
+    assert parse_method("ot").fixed_gamma == pytest.approx(0.99) and parse_method("ot-ads").fixed_gamma is None
+
+
+def _save_demos(path: Path, task: str, obs_type: str) -> Path:
+    from ads_wrappers.demos import DemoSet
+
+    rng = np.random.default_rng(0)
+    demos = [rng.normal(size=(64, 39)).astype(np.float32) for _ in range(2)]
+    meta = {"task": task, "obs_type": obs_type, "action_repeat": 2, "episode_length": 125}
+    return DemoSet.from_arrays(demos, metadata=meta).save(path)
+
+
+def test_demos_of_another_task_are_refused(tmp_path, capsys):
+    path = _save_demos(tmp_path / "lock.npz", "door-lock-v3", "state")
+    err = _error(capsys, _state_args(tmp_path, "--demos", str(path)))
+    assert "recorded for task 'door-lock-v3', not 'door-unlock-v3'" in err
+    assert not (tmp_path / "runs" / TASK / "ot-ads" / "seed1" / "config.json").exists()
+
+
+def test_demos_of_another_obs_type_are_refused(tmp_path, capsys):
+    path = _save_demos(tmp_path / "px.npz", TASK, "pixels")
+    err = _error(capsys, _state_args(tmp_path, "--demos", str(path)))
+    assert "recorded for obs_type 'pixels', not 'state'" in err
+
+
+def test_demos_with_other_env_settings_or_missing_file_are_refused(tmp_path, capsys):
+    path = _save_demos(tmp_path / "ok.npz", TASK, "state")
+    err = _error(capsys, _state_args(tmp_path, "--demos", str(path), "--action-repeat", "4"))
+    assert "other environment settings" in err and "action_repeat=2 (run: 4)" in err
+    err = _error(capsys, _state_args(tmp_path, "--demos", str(tmp_path / "missing.npz")))
+    assert "does not exist" in err
+
+
+def test_unwritable_logdir(tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a directory")
+    err = _error(capsys, _state_args(tmp_path, "--logdir", str(blocker / "runs")))
+    assert "not writable" in err and "--logdir" in err
+
+
+def test_resume_without_a_run_and_missing_resnet_weights(tmp_path, capsys):
+    assert "holds no run" in _error(capsys, _state_args(tmp_path, "--resume"))
+    err = _error(capsys, [
+        *TINY, "--obs", "pixels", "--frames", "128", "--resnet-weights", str(tmp_path / "missing.pth"),
+        "--demo-dir", str(tmp_path / "demos"), "--logdir", str(tmp_path / "runs"),
+    ])  # fmt: skip
+    assert "missing.pth" in err and "--cost-encoder identity" in err
+    assert not (tmp_path / "demos").exists()  # failed before recording demos
