@@ -781,8 +781,16 @@ def train(args: argparse.Namespace) -> Path:
     import torch
 
     threads = args.torch_threads if args.torch_threads is not None else (1 if args.obs == "state" else 0)
+    previous_threads = torch.get_num_threads()
     if threads:
         torch.set_num_threads(threads)
+    try:
+        return _train(args, method, directory, saved_config)
+    finally:  # leave the process as found (matters when train() is called in-process, e.g. by tests)
+        torch.set_num_threads(previous_threads)
+
+
+def _train(args: argparse.Namespace, method: Method, directory: Path, saved_config: dict | None) -> Path:
     device = _device(args.device)
     encoder = _make_encoder(args, device)  # before the demos: missing weights fail fast
     demos, demo_path = _load_demos(args)
