@@ -188,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     run = parser.add_argument_group("run")
-    run.add_argument("--task", required=True, help="Meta-World v3 task, e.g. basketball-v3")
+    run.add_argument("--task", required=True, help="Meta-World v3 task, e.g. basketball-v3%(default).0s")
     run.add_argument(
         "--method",
         default="ot-ads",
@@ -212,7 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="torch CPU threads (default: 1 for state runs -- fastest for small networks; torch's default for pixels)",
     )
-    run.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
+    run.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar%(default).0s")
 
     demos = parser.add_argument_group("demonstrations")
     demos.add_argument("--demos", type=Path, default=None, help="demo .npz (default DEMO_DIR/TASK-OBS.npz)")
@@ -266,7 +266,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-save-buffer",
         dest="save_buffer",
         action="store_false",
-        help="do not save the replay buffer in checkpoints (smaller; a resumed run starts with an empty buffer)",
+        help="do not save the replay buffer in checkpoints (smaller; a resumed run starts with an empty buffer)"
+        "%(default).0s",
     )
 
     env = parser.add_argument_group("environment")
