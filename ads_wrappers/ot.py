@@ -266,6 +266,7 @@ def _sinkhorn(
             kernel = ops.exp(log_k + f[:, :, None] + g[:, None, :]) * n
         kernel_t = kernel.transpose(0, 2, 1) if ops.numpy else kernel.transpose(1, 2)
         kernel_t = ops.where(valid[:, :, None], kernel_t * (lengths[:, :, None] / n), 1.0)  # L_b K^T, 1 if padded
+        kernel_t = np.ascontiguousarray(kernel_t) if ops.numpy else kernel_t.contiguous()  # BLAS-friendly
         u, v = ops.ones((batch, n, 1)), ops.ones((batch, m, 1))
         fresh, finished = True, True
         while done < n_iters:
@@ -358,6 +359,8 @@ class OTRewarder:
         flat = self.demo_features.reshape(-1, self.feature_dim)
         if metric == "cosine":
             flat = torch.nn.functional.normalize(flat, dim=-1, eps=1e-12)
+        pad = (torch.arange(demos.shape[1]) >= lengths.unsqueeze(1)).unsqueeze(1).numpy()  # (N, 1, L)
+        self._pad = pad if pad.any() else None  # padded demo columns (demos shorter than the longest)
         self._flat_t = flat.t().contiguous()
         self._flat_sq = (flat.double() ** 2).sum(-1)
 
@@ -365,8 +368,12 @@ class OTRewarder:
     def num_demos(self) -> int:
         return int(self.demo_features.shape[0])
 
-    def costs(self, features: np.ndarray | torch.Tensor) -> torch.Tensor:
-        """Cost matrices ``(N, n, L)`` of an episode's ``(n, d)`` features against every demo."""
+    def costs(self, features: np.ndarray | torch.Tensor, pad_value: float = np.inf) -> torch.Tensor:
+        """Cost matrices ``(N, n, L)`` of an episode's ``(n, d)`` features against every demo.
+
+        :param features: ``(n, d)`` episode features
+        :param pad_value: value in the columns past each demo's length
+        """
         x = torch.as_tensor(features, dtype=torch.float32, device=self.device).reshape(len(features), -1)
         if x.shape[1] != self.feature_dim:
             raise ValueError(
@@ -374,7 +381,6 @@ class OTRewarder:
                 "use the same encoder and observation type for both."
             )
         n, (num, length) = len(x), self.demo_features.shape[:2]
-        pad = (torch.arange(length, device=self.device) >= self.demo_lengths.unsqueeze(1)).unsqueeze(1)
         if self.device.type == "cpu":
             xn = x.numpy()
             if self.metric == "cosine":
@@ -383,7 +389,9 @@ class OTRewarder:
             else:
                 sq_x = np.square(xn, dtype=np.float64).sum(1, keepdims=True)
                 c = finish_costs(cpu_matmul(xn, self._flat_t.numpy()), self.metric, sq_x, self._flat_sq.numpy())
-            c = np.where(pad.numpy(), np.inf, c.reshape(n, num, length).transpose(1, 0, 2))
+            c = np.ascontiguousarray(c.reshape(n, num, length).transpose(1, 0, 2))
+            if self._pad is not None:
+                np.copyto(c, pad_value, where=np.broadcast_to(self._pad, c.shape))
             return torch.from_numpy(c if self.dtype == torch.float64 else c.astype(np.float32))
         if self.metric == "cosine":
             prod = torch.nn.functional.normalize(x, dim=-1, eps=1e-12) @ self._flat_t  # (n, N*L)
@@ -391,7 +399,8 @@ class OTRewarder:
         else:
             sq = (x * x).sum(-1, keepdim=True) + self._flat_sq - 2.0 * (x @ self._flat_t)
             c = sq.to(self.dtype).clamp_(min=0.0).sqrt_()
-        return c.view(n, num, length).transpose(0, 1).masked_fill(pad, torch.inf)
+        pad = (torch.arange(length, device=self.device) >= self.demo_lengths.unsqueeze(1)).unsqueeze(1)
+        return c.view(n, num, length).transpose(0, 1).masked_fill(pad, pad_value)
 
     @torch.no_grad()
     def compute(self, features: np.ndarray | torch.Tensor) -> OTResult:
@@ -402,15 +411,13 @@ class OTRewarder:
         """
         if len(features) < 1:
             raise ValueError("An episode needs at least one frame to be rewarded.")
-        c = self.costs(features)
+        c = self.costs(features, pad_value=0.0)  # Sinkhorn masks padded columns by the demo lengths
         plan = sinkhorn_log(c, self.epsilon, self.n_iters, self.demo_lengths)
         c, plan = c.cpu().numpy(), plan.cpu().numpy()
-        per_frame = -(np.where(np.isinf(c), 0.0, c) * plan).sum(-1)  # (N, n)
+        per_frame = -np.einsum("bij,bij->bi", c, plan)  # (N, n): one fused pass
         scores = per_frame.sum(-1)
         best = int(np.argmax(scores))
-        return OTResult(
-            frame_rewards=per_frame[best],
-            demo_index=best,
-            demo_scores=scores,
-            costs=c.astype(np.float32),
-        )
+        costs = c.astype(np.float32)
+        if self._pad is not None:
+            np.copyto(costs, np.float32(np.inf), where=np.broadcast_to(self._pad, costs.shape))
+        return OTResult(frame_rewards=per_frame[best], demo_index=best, demo_scores=scores, costs=costs)
