@@ -107,8 +107,58 @@ class _Ops:
         mx = np.max(x, axis=axis, keepdims=True) if self.numpy else torch.amax(x, dim=axis, keepdim=True)
         return self.where(mx > -np.inf, mx, 0.0)
 
-    def sum(self, x, axis: int):
-        return np.sum(x, axis=axis, keepdims=True) if self.numpy else torch.sum(x, dim=axis, keepdim=True)
+    def log_kernel(self, cost, valid, epsilon: float):
+        """``-cost / epsilon``, ``-inf`` in padded columns."""
+        if not self.numpy:
+            return torch.where(valid[:, None, :], -cost / epsilon, -torch.inf)
+        log_k = np.multiply(cost.numpy(), -1.0 / epsilon)
+        if not valid.all():
+            np.copyto(log_k, -np.inf, where=~valid[:, None, :])
+        return log_k
+
+    def first_iteration(self, log_k, valid, log_a: float, log_b):
+        """Sinkhorn iteration 1 from ``u = a``, stably: ``g = log b - log(K^T a)``,
+        ``f = log a - log(K e^g)``, and the kernel ``n exp(log K + f + g)`` of the scaling phase.
+        In NumPy one buffer serves every step (fresh large temporaries cost page faults)."""
+        col_max = self.amax(log_k, 1)
+        if not self.numpy:
+            g = torch.where(valid, log_b - log_a - (torch.log(torch.exp(log_k - col_max).sum(1, keepdim=True))
+                                                    + col_max)[:, 0, :], -torch.inf)
+            shifted = log_k + g[:, None, :]
+            row_max = self.amax(shifted, 2)
+            e2 = torch.exp(shifted - row_max)
+            row_sum = e2.sum(2, keepdim=True)
+            return log_a - (torch.log(row_sum) + row_max)[:, :, 0], g, e2.mul_(1.0 / row_sum)
+        buf = np.subtract(log_k, col_max)
+        np.exp(buf, out=buf)
+        g = np.where(valid, log_b - log_a - (np.log(buf.sum(1, keepdims=True)) + col_max)[:, 0, :], -np.inf)
+        np.add(log_k, g[:, None, :], out=buf)
+        row_max = self.amax(buf, 2)
+        buf -= row_max
+        np.exp(buf, out=buf)
+        row_sum = buf.sum(2, keepdims=True)
+        buf *= 1.0 / row_sum
+        return log_a - (np.log(row_sum) + row_max)[:, :, 0], g, buf
+
+    def transposed_kernel(self, kernel, valid, lengths, n: int):
+        """``L_b K^T`` (C-contiguous for BLAS) from ``kernel = n K``, with a row of ones per padded column."""
+        factor = lengths[:, :, None] / n
+        if not self.numpy:
+            return torch.where(valid[:, :, None], kernel.transpose(1, 2) * factor, 1.0).contiguous()
+        out = np.empty((kernel.shape[0], kernel.shape[2], kernel.shape[1]), dtype=kernel.dtype)
+        np.multiply(kernel.transpose(0, 2, 1), factor, out=out)
+        if not valid.all():
+            np.copyto(out, 1.0, where=~valid[:, :, None])
+        return out
+
+    def plan_from_scaling(self, kernel, u, v, valid, n: int):
+        """``diag(u) K diag(v)`` from ``kernel = n K`` (in place in NumPy: the kernel is not needed after)."""
+        v = self.where(valid[:, :, None], v, 0.0)
+        if not self.numpy:
+            return kernel * (u * (1.0 / n)) * v.transpose(1, 2)
+        kernel *= u * (1.0 / n)
+        kernel *= v.transpose(0, 2, 1)
+        return kernel
 
     def scaling_steps(self, kernel, kernel_t, u, steps: int):
         """``steps`` iterations of ``v = 1 / (kernel_t u)``, ``u = 1 / (kernel v)``."""
@@ -237,7 +287,7 @@ def _sinkhorn(
     valid_t = torch.arange(m, device=cost.device).unsqueeze(0) < col_lengths.unsqueeze(1)  # (B, m)
     valid = ops.asarray(valid_t)
     lengths = ops.asarray(col_lengths.to(cost.dtype)).reshape(-1, 1)
-    log_k = ops.where(valid[:, None, :], ops.asarray(cost) * (-1.0 / epsilon), -np.inf)
+    log_k = ops.log_kernel(cost, valid, epsilon)
     log_a = -float(np.log(n))
     log_b = ops.where(valid, -ops.log(lengths), -np.inf)  # (B, m)
     bound = 1e50 if cost.dtype == torch.float64 else 1e12
@@ -250,23 +300,12 @@ def _sinkhorn(
     def absorb(f, g, u, v):
         return f + ops.log(u[:, :, 0]), ops.where(valid, g + ops.log(v[:, :, 0]), -np.inf)
 
-    # Iteration 1 exactly (from u = a) with two exponentials, giving the potentials and the kernel
-    # of the scaling phase: g = log b - log(K^T a), f = log a - log(K e^g), kernel = e^(log K + f + g).
-    col_max = ops.amax(log_k, 1)
-    g = ops.where(valid, log_b - log_a - (ops.log(ops.sum(ops.exp(log_k - col_max), 1)) + col_max)[:, 0, :], -np.inf)
-    shifted = log_k + g[:, None, :]
-    row_max = ops.amax(shifted, 2)
-    e2 = ops.exp(shifted - row_max)
-    row_sum = ops.sum(e2, 2)
-    f = log_a - (ops.log(row_sum) + row_max)[:, :, 0]
-    kernel = e2 * (1.0 / row_sum)  # = n * exp(log K + f + g): marginal a = 1/n folded in
+    f, g, kernel = ops.first_iteration(log_k, valid, log_a, log_b)  # exact iteration 1, two exponentials
     done, plan = 1, None
     while done < n_iters:
         if kernel is None:
             kernel = ops.exp(log_k + f[:, :, None] + g[:, None, :]) * n
-        kernel_t = kernel.transpose(0, 2, 1) if ops.numpy else kernel.transpose(1, 2)
-        kernel_t = ops.where(valid[:, :, None], kernel_t * (lengths[:, :, None] / n), 1.0)  # L_b K^T, 1 if padded
-        kernel_t = np.ascontiguousarray(kernel_t) if ops.numpy else kernel_t.contiguous()  # BLAS-friendly
+        kernel_t = ops.transposed_kernel(kernel, valid, lengths, n)
         u, v = ops.ones((batch, n, 1)), ops.ones((batch, m, 1))
         fresh, finished = True, True
         while done < n_iters:
@@ -283,9 +322,8 @@ def _sinkhorn(
             else:  # fold the progress so far into the potentials, rebuild, redo this block
                 f, g = absorb(f, g, u, v)
             break
-        if finished:  # plan = diag(u) K diag(v), no further exponential
-            v = ops.where(valid[:, :, None], v, 0.0)
-            plan = kernel * (u * (1.0 / n)) * (v.transpose(0, 2, 1) if ops.numpy else v.transpose(1, 2))
+        if finished:  # no further exponential
+            plan = ops.plan_from_scaling(kernel, u, v, valid, n)
         kernel = None
     if plan is None:
         plan = ops.exp(log_k + f[:, :, None] + g[:, None, :])
