@@ -89,7 +89,7 @@ def bench_relabel(dim: int, repeats: int, rng: np.random.Generator) -> dict:
     episode = torch.from_numpy(episode)
     rewarder = OTRewarder(demos, metric=metric)
     demo_tensors = [torch.from_numpy(d) for d in demos]
-    fast_t, fast = best_time(lambda: rewarder.compute(episode), repeats)
+    fast_t, fast = best_time(lambda: rewarder.compute(episode), repeats, min_time=0.5 if dim < 100352 else 0.0)
     naive_t, (best, naive_r) = best_time(lambda: per_demo_pot_relabel(episode, demo_tensors, metric), repeats)
     rel_err = float(np.abs(fast.frame_rewards - naive_r).max() / np.abs(naive_r).max())
     agree = fast.demo_index == best and rel_err < 1e-5
@@ -116,7 +116,7 @@ def bench_recognizer(repeats: int, rng: np.random.Generator) -> list[dict]:
             rec.k = k
             return rec.update(costs)
 
-        upd_fast_t, k_fast = best_time(fast_update, repeats)
+        upd_fast_t, k_fast = best_time(fast_update, repeats, min_time=0.5)  # sub-ms: many repeats
         naive = lambda k=start_k: naive_update(k, rec.horizon, ref, costs)  # noqa: E731
         upd_naive_t, k_naive = best_time(naive, max(1, repeats // 3))
         rows.append({"case": f"recognizer update (k {start_k}->{k_fast})", "fast_s": upd_fast_t,
