@@ -2,15 +2,34 @@
 
 ``ads_wrappers`` depends on numpy, torch, POT, Gymnasium and OpenCV only (never on an RL
 library): any learner can consume :class:`ADSRewardWrapper` through its ``info["ads"]`` contract.
+Names are imported lazily on first access, so ``import ads_wrappers.atomic`` (or plotting code)
+does not pay for torch.
 """
 
-from ads_wrappers.demos import DemoSet, DemoValidationError
-from ads_wrappers.encoders import IdentityEncoder, ResNet50Encoder, WeightsUnavailableError, make_encoder
-from ads_wrappers.lis import batched_lis_length, lis_length, prefix_lis_table
-from ads_wrappers.ot import OTRewarder, cost_matrix, sinkhorn_log
-from ads_wrappers.progress import ProgressRecognizer, gamma_from_progress
-from ads_wrappers.wrapper import INFO_KEY, ADSRewardWrapper, encode_frames
+from __future__ import annotations
 
+import importlib
+from typing import TYPE_CHECKING, Any
+
+_EXPORTS = {
+    "ADSRewardWrapper": "wrapper",
+    "INFO_KEY": "wrapper",
+    "encode_frames": "wrapper",
+    "DemoSet": "demos",
+    "DemoValidationError": "demos",
+    "IdentityEncoder": "encoders",
+    "ResNet50Encoder": "encoders",
+    "WeightsUnavailableError": "encoders",
+    "make_encoder": "encoders",
+    "batched_lis_length": "lis",
+    "lis_length": "lis",
+    "prefix_lis_table": "lis",
+    "OTRewarder": "ot",
+    "cost_matrix": "ot",
+    "sinkhorn_log": "ot",
+    "ProgressRecognizer": "progress",
+    "gamma_from_progress": "progress",
+}
 __all__ = [
     "ADSRewardWrapper",
     "DemoSet",
@@ -31,3 +50,23 @@ __all__ = [
     "sinkhorn_log",
 ]
 __version__ = "0.1.0"
+
+if TYPE_CHECKING:
+    from ads_wrappers.demos import DemoSet, DemoValidationError
+    from ads_wrappers.encoders import IdentityEncoder, ResNet50Encoder, WeightsUnavailableError, make_encoder
+    from ads_wrappers.lis import batched_lis_length, lis_length, prefix_lis_table
+    from ads_wrappers.ot import OTRewarder, cost_matrix, sinkhorn_log
+    from ads_wrappers.progress import ProgressRecognizer, gamma_from_progress
+    from ads_wrappers.wrapper import INFO_KEY, ADSRewardWrapper, encode_frames
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'ads_wrappers' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"ads_wrappers.{_EXPORTS[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -8,10 +8,8 @@ checked against an environment's observation space, and saved to / loaded from `
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import tempfile
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +19,8 @@ import cv2
 import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
+
+from ads_wrappers.atomic import atomic_write
 
 FORMAT_VERSION = 1
 """Version of the ``.npz`` layout written by :meth:`DemoSet.save`."""
@@ -148,22 +148,8 @@ class DemoSet:
             path = path.with_name(path.name + ".npz")
         path.parent.mkdir(parents=True, exist_ok=True)
         payload = self._to_payload()
-        mode = path.stat().st_mode & 0o777 if path.exists() else 0o644
-        fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                writer = np.savez_compressed if compressed else np.savez
-                writer(f, **payload)
-                f.flush()
-                os.fsync(f.fileno())
-            os.chmod(tmp_name, mode)
-            os.replace(tmp_name, path)
-        except BaseException:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp_name)
-            raise
-        _fsync_dir(path.parent)
-        return path
+        writer = np.savez_compressed if compressed else np.savez
+        return atomic_write(path, lambda f: writer(f, **payload))
 
     def _to_payload(self) -> dict[str, np.ndarray]:
         payload = {_OBS_KEY.format(i): demo for i, demo in enumerate(self.observations)}
@@ -481,16 +467,6 @@ def _read_payload(
             f"{path} is corrupted or incomplete ({type(e).__name__}: {e}); regenerate it with DemoSet.save()."
         ) from e
     return observations, views, metadata
-
-
-def _fsync_dir(directory: Path) -> None:
-    """Persist a rename on POSIX file systems (best effort, a no-op elsewhere)."""
-    with contextlib.suppress(OSError, AttributeError):
-        fd = os.open(directory, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
 
 
 def _json_default(value: Any) -> Any:

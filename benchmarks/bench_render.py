@@ -18,16 +18,15 @@ reported, the median is kept in the JSON too.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
-import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ads_wrappers.atomic import atomic_write_json
 from ads_wrappers.envs.metaworld import MetaWorldWrapper, make_metaworld_env, metaworld_cost_view
 
 DEFAULT_OUT = Path("benchmarks/results/bench_render.json")
@@ -148,26 +147,6 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def write_json_atomic(path: Path, payload: dict) -> Path:
-    """Write ``payload`` as JSON through a temporary file and ``os.replace``.
-
-    :param path: destination
-    :param payload: JSON-serialisable data
-    :return: ``path``
-    """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as handle:
-            json.dump(payload, handle, indent=2)
-            handle.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="basketball-v3")
@@ -197,7 +176,7 @@ def main(argv: list[str] | None = None) -> dict:
         "date": time.strftime("%Y-%m-%d %H:%M:%S"),
         "results": rows,
     }
-    out = write_json_atomic(args.out, payload)
+    out = atomic_write_json(args.out, payload)
     print(f"wrote {out}")
     return payload
 

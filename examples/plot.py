@@ -29,12 +29,12 @@ import io
 import math
 import os
 import sys
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from ads_wrappers.atomic import atomic_write
 from examples.common import atomic_write_text, find_runs, read_eval_csv
 
 __all__ = ["aggregate", "build_parser", "load_runs", "main", "plot_metric"]
@@ -133,23 +133,8 @@ def _colors(methods: Sequence[str]) -> dict[str, tuple]:
 
 
 def _savefig(fig, path: Path, dpi: int) -> Path:
-    """Save ``fig`` as PNG to a temporary file beside ``path`` and move it into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format="png", dpi=dpi)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
+    """Save ``fig`` as PNG atomically (never a half-written image)."""
+    return atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi))
 
 
 def plot_metric(

@@ -25,13 +25,12 @@ from __future__ import annotations
 import json
 import os
 import pickle
-import tempfile
-from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from ads_wrappers.atomic import atomic_write
 from sb3_integration.callback import ADSCallback
 
 __all__ = ["load_run", "save_run"]
@@ -41,32 +40,6 @@ BUFFER_FILE = "replay_buffer.pkl"
 STATE_FILE = "ads_state.pkl"
 MANIFEST_FILE = "manifest.json"
 _FORMAT = 1
-
-
-def _atomic_write(path: Path, write: Callable[[IO[bytes]], Any]) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    try:  # make the rename durable
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(dir_fd)
-    except OSError:
-        pass
-    finally:
-        os.close(dir_fd)
 
 
 def _wrapper_scales(env) -> list[float | None] | None:
@@ -99,18 +72,18 @@ def save_run(
     if gated is not None:
         model.gradient_steps = gated
     try:
-        _atomic_write(path / MODEL_FILE, model.save)
+        atomic_write(path / MODEL_FILE, model.save)
     finally:
         if gated is not None:
             model.gradient_steps = 0
     buffer = getattr(model, "replay_buffer", None)
     if save_replay_buffer:
-        _atomic_write(path / BUFFER_FILE, model.save_replay_buffer)
+        atomic_write(path / BUFFER_FILE, model.save_replay_buffer)
     elif (path / BUFFER_FILE).exists():
         os.unlink(path / BUFFER_FILE)  # a stale buffer from an older save must not be resumed
     state = callback.state_dict()
     state["num_timesteps"] = int(model.num_timesteps)
-    _atomic_write(path / STATE_FILE, lambda f: pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL))
+    atomic_write(path / STATE_FILE, lambda f: pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL))
     manifest = {
         "format": _FORMAT,
         "algo": type(model).__name__,
@@ -128,7 +101,7 @@ def save_run(
         "files": [MODEL_FILE, STATE_FILE] + ([BUFFER_FILE] if save_replay_buffer else []),
     }
     text = json.dumps(manifest, indent=2, default=float).encode()
-    _atomic_write(path / MANIFEST_FILE, lambda f: f.write(text))
+    atomic_write(path / MANIFEST_FILE, lambda f: f.write(text))
     return path
 
 
