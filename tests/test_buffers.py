@@ -20,16 +20,6 @@ from sb3_integration.buffers import (
     NoReadyTransitionsError,
 )
 
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """Tiny networks: one intra-op thread is much faster (and immune to CPU oversubscription)."""
-    n = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(n)
-
-
 # ---------------------------------------------------------------------------------------------
 # A fake ADS-wrapped env that emits exactly the DESIGN.md ``info["ads"]`` contract.
 # Observation = [t, T, terminates, env_tag]: the step index t, the length T of the running episode,

@@ -17,15 +17,6 @@ from tests.test_buffers import FakeADSEnv, FakeRecognizer, dummy, reference
 sb3_contrib = pytest.importorskip("sb3_contrib")
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """Tiny networks: one intra-op thread is much faster (and immune to CPU oversubscription)."""
-    n = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(n)
-
-
 class Capture(KVWriter):
     """Logger output format that keeps every dumped row."""
 

@@ -33,15 +33,6 @@ from sb3_integration.hyperparams import TABLE1, cpu_state_preset, drq_hyperparam
 SMALL_POLICY = dict(net_arch=[32, 32], feature_dim=16, features_extractor_kwargs=dict(n_filters=8))
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # Tiny networks: one thread is faster and avoids contention on shared CPUs.
-    previous = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(previous)
-
-
 class DotEnv(gym.Env):
     """Tiny pixel env: a bright dot on a dark (C, S, S) uint8 image moves with the action."""
 

@@ -23,15 +23,6 @@ from tests.test_callback import Capture
 HORIZON = 25
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """Tiny networks: one intra-op thread is much faster (and immune to CPU oversubscription)."""
-    n = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(n)
-
-
 GOAL = np.array([0.5, 0.5], dtype=np.float32)
 
 

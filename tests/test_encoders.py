@@ -29,15 +29,6 @@ def _random_encoder(**kwargs) -> ResNet50Encoder:
         return ResNet50Encoder(weights=None, **kwargs)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    """Small ResNet inputs run faster on one thread, notably on a busy 2-core machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.fixture(scope="module")
 def encoder() -> ResNet50Encoder:
     return _random_encoder()

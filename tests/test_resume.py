@@ -19,14 +19,6 @@ from sb3_integration.persistence import BUFFER_FILE, MANIFEST_FILE, MODEL_FILE, 
 from tests.test_e2e_training import PointMass, expert_demos, make_td3
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    n = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def demos():
     return expert_demos()
