@@ -297,9 +297,21 @@ class DrQCritic(BaseModel):
 
 
 class _DetachedEncoderMixin:
-    """Gives an actor read access to an encoder it neither owns nor trains."""
+    """Gives an actor read access to an encoder it neither owns nor trains, and its own trunk."""
 
     _encoder_ref: _EncoderRef
+
+    def _attach_encoder_and_trunk(self, encoder: nn.Module | None, features_dim: int, feature_dim: int) -> None:
+        """End of an actor's ``__init__``: keep an unregistered reference to ``encoder``, add the
+        trunk (``features_dim`` encoder features -> ``feature_dim``) and DrQ-v2-initialise the actor.
+
+        Orthogonal init on Linear layers only (gSDE's ``log_std`` parameter keeps its own init).
+        """
+        self._encoder_ref = _EncoderRef(encoder)
+        self.encoder_features_dim = features_dim
+        self.feature_dim = feature_dim
+        self.trunk = make_trunk(features_dim, feature_dim)
+        self.apply(drq_weight_init)  # type: ignore[attr-defined]
 
     @property
     def encoder(self) -> nn.Module:
@@ -311,6 +323,12 @@ class _DetachedEncoderMixin:
     def encode_detached(self, obs: th.Tensor) -> th.Tensor:
         with th.no_grad():
             return self.extract_features(obs, self.encoder)  # type: ignore[attr-defined]
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()  # type: ignore[misc]
+        data.pop("features_extractor", None)
+        data.update(features_dim=self.encoder_features_dim, feature_dim=self.feature_dim)
+        return data
 
 
 class DrQTD3Actor(_DetachedEncoderMixin, SB3TD3Actor):
@@ -337,17 +355,7 @@ class DrQTD3Actor(_DetachedEncoderMixin, SB3TD3Actor):
             activation_fn=activation_fn,
             normalize_images=normalize_images,
         )
-        self._encoder_ref = _EncoderRef(encoder)
-        self.encoder_features_dim = features_dim
-        self.feature_dim = feature_dim
-        self.trunk = make_trunk(features_dim, feature_dim)
-        self.apply(drq_weight_init)
-
-    def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()
-        data.pop("features_extractor", None)
-        data.update(features_dim=self.encoder_features_dim, feature_dim=self.feature_dim)
-        return data
+        self._attach_encoder_and_trunk(encoder, features_dim, feature_dim)
 
     def forward_features(self, features: th.Tensor) -> th.Tensor:
         """Action in ``[-1, 1]`` from encoder features; the features are detached first."""
@@ -390,18 +398,7 @@ class DrQSACActor(_DetachedEncoderMixin, SB3SACActor):
             clip_mean=clip_mean,
             normalize_images=normalize_images,
         )
-        self._encoder_ref = _EncoderRef(encoder)
-        self.encoder_features_dim = features_dim
-        self.feature_dim = feature_dim
-        self.trunk = make_trunk(features_dim, feature_dim)
-        # Orthogonal init on Linear layers only (gSDE's log_std parameter keeps its own init).
-        self.apply(drq_weight_init)
-
-    def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()
-        data.pop("features_extractor", None)
-        data.update(features_dim=self.encoder_features_dim, feature_dim=self.feature_dim)
-        return data
+        self._attach_encoder_and_trunk(encoder, features_dim, feature_dim)
 
     def get_action_dist_params_features(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
         latent_pi = self.latent_pi(self.trunk(features.detach()))
@@ -430,7 +427,99 @@ def _check_normalize_images(normalize_images: bool) -> None:
         )
 
 
-class DrQTD3Policy(TD3Policy):
+class _DrQPolicyMixin:
+    """What :class:`DrQTD3Policy` and :class:`DrQSACPolicy` share (put before SB3's policy class).
+
+    Constructor defaults (``net_arch``, no SB3 image scaling, separate feature extractors), the
+    critic, the actor on the critic's encoder, the critic target and the two optimisers.
+    ``_actor_class`` is the actor built by :meth:`make_actor`; ``_extra_actor_kwargs`` adds the
+    algorithm-specific actor arguments.
+    """
+
+    _actor_class: ClassVar[type[DrQTD3Actor] | type[DrQSACActor]]
+    feature_dim: int
+
+    def __init__(
+        self,
+        *args: Any,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        normalize_images: bool = False,
+        feature_dim: int = DEFAULT_FEATURE_DIM,
+        **kwargs: Any,
+    ):
+        _check_normalize_images(normalize_images)
+        # Read by _build(), which the SB3 policy's __init__ calls.
+        self.feature_dim = int(feature_dim)
+        super().__init__(  # type: ignore[call-arg]
+            *args,
+            net_arch=list(DEFAULT_NET_ARCH) if net_arch is None else net_arch,
+            normalize_images=False,
+            share_features_extractor=False,
+            **kwargs,
+        )
+
+    def _make_optimizer(self, module: nn.Module, lr_schedule: Schedule) -> th.optim.Optimizer:
+        return self.optimizer_class(  # type: ignore[attr-defined]
+            module.parameters(),
+            lr=lr_schedule(1),  # type: ignore[call-arg]
+            **self.optimizer_kwargs,  # type: ignore[attr-defined]
+        )
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        self.critic = self.make_critic()
+        self.critic_target = self.make_critic()
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.actor = self.make_actor(encoder=self.critic.features_extractor)
+
+        # The actor's parameters exclude the encoder, which only the critic optimiser updates.
+        self.actor.optimizer = self._make_optimizer(self.actor, lr_schedule)
+        self.critic.optimizer = self._make_optimizer(self.critic, lr_schedule)
+        self.critic_target.set_training_mode(False)
+
+    def _extra_actor_kwargs(self) -> dict[str, Any]:
+        return {}
+
+    def make_actor(
+        self, features_extractor: BaseFeaturesExtractor | None = None, encoder: nn.Module | None = None
+    ) -> DrQTD3Actor | DrQSACActor:
+        encoder = encoder if encoder is not None else features_extractor
+        if encoder is None:
+            raise ValueError("a DrQ actor needs the critic's encoder")
+        return self._actor_class(
+            observation_space=self.observation_space,  # type: ignore[attr-defined]
+            action_space=self.action_space,  # type: ignore[attr-defined]
+            net_arch=self.actor_kwargs["net_arch"],  # type: ignore[attr-defined]
+            features_dim=int(encoder.features_dim),  # type: ignore[arg-type]
+            activation_fn=self.activation_fn,  # type: ignore[attr-defined]
+            normalize_images=False,
+            feature_dim=self.feature_dim,
+            encoder=encoder,
+            **self._extra_actor_kwargs(),
+        ).to(self.device)  # type: ignore[attr-defined]
+
+    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> DrQCritic:
+        if features_extractor is None:
+            features_extractor = self.make_features_extractor()  # type: ignore[attr-defined]
+        return DrQCritic(
+            observation_space=self.observation_space,  # type: ignore[attr-defined]
+            action_space=self.action_space,  # type: ignore[attr-defined]
+            net_arch=self.critic_kwargs["net_arch"],  # type: ignore[attr-defined]
+            features_extractor=features_extractor,
+            features_dim=features_extractor.features_dim,
+            activation_fn=self.activation_fn,  # type: ignore[attr-defined]
+            normalize_images=False,
+            n_critics=self.critic_kwargs["n_critics"],  # type: ignore[attr-defined]
+            feature_dim=self.feature_dim,
+        ).to(self.device)  # type: ignore[attr-defined]
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()  # type: ignore[misc]
+        data.pop("share_features_extractor", None)
+        data["feature_dim"] = self.feature_dim
+        return data
+
+
+class DrQTD3Policy(_DrQPolicyMixin, TD3Policy):
     """TD3 policy with the DrQ-v2 architecture (see module docstring).
 
     :param net_arch: hidden sizes of the actor and critic MLPs after the trunk (list, or dict with
@@ -442,6 +531,7 @@ class DrQTD3Policy(TD3Policy):
     Other parameters as :class:`stable_baselines3.td3.policies.TD3Policy`.
     """
 
+    _actor_class = DrQTD3Actor
     actor: DrQTD3Actor  # type: ignore[assignment]
     actor_target: DrQTD3Actor  # type: ignore[assignment]
     critic: DrQCritic  # type: ignore[assignment]
@@ -462,92 +552,37 @@ class DrQTD3Policy(TD3Policy):
         n_critics: int = 2,
         feature_dim: int = DEFAULT_FEATURE_DIM,
     ):
-        _check_normalize_images(normalize_images)
-        # Read by _build(), which TD3Policy.__init__ calls.
-        self.feature_dim = int(feature_dim)
         super().__init__(
             observation_space,
             action_space,
             lr_schedule,
-            net_arch=list(DEFAULT_NET_ARCH) if net_arch is None else net_arch,
+            net_arch=net_arch,
             activation_fn=activation_fn,
             features_extractor_class=features_extractor_class,
             features_extractor_kwargs=features_extractor_kwargs,
-            normalize_images=False,
+            normalize_images=normalize_images,
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
             n_critics=n_critics,
-            share_features_extractor=False,
+            feature_dim=feature_dim,
         )
 
     def _build(self, lr_schedule: Schedule) -> None:
-        self.critic = self.make_critic()
-        self.critic_target = self.make_critic()
-        self.critic_target.load_state_dict(self.critic.state_dict())
-        self.actor = self.make_actor(encoder=self.critic.features_extractor)
+        super()._build(lr_schedule)
+        # The actor target reads the critic target's encoder.
         self.actor_target = self.make_actor(encoder=self.critic_target.features_extractor)
         self.actor_target.load_state_dict(self.actor.state_dict())
-
-        # The actor's parameters exclude the encoder, which only the critic optimiser updates.
-        self.actor.optimizer = self.optimizer_class(
-            self.actor.parameters(),
-            lr=lr_schedule(1),  # type: ignore[call-arg]
-            **self.optimizer_kwargs,
-        )
-        self.critic.optimizer = self.optimizer_class(
-            self.critic.parameters(),
-            lr=lr_schedule(1),  # type: ignore[call-arg]
-            **self.optimizer_kwargs,
-        )
         self.actor_target.set_training_mode(False)
-        self.critic_target.set_training_mode(False)
-
-    def make_actor(  # type: ignore[override]
-        self, features_extractor: BaseFeaturesExtractor | None = None, encoder: nn.Module | None = None
-    ) -> DrQTD3Actor:
-        encoder = encoder if encoder is not None else features_extractor
-        if encoder is None:
-            raise ValueError("a DrQ actor needs the critic's encoder")
-        return DrQTD3Actor(
-            observation_space=self.observation_space,
-            action_space=self.action_space,
-            net_arch=self.actor_kwargs["net_arch"],
-            features_dim=int(encoder.features_dim),  # type: ignore[arg-type]
-            activation_fn=self.activation_fn,
-            normalize_images=False,
-            feature_dim=self.feature_dim,
-            encoder=encoder,
-        ).to(self.device)
-
-    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> DrQCritic:
-        if features_extractor is None:
-            features_extractor = self.make_features_extractor()
-        return DrQCritic(
-            observation_space=self.observation_space,
-            action_space=self.action_space,
-            net_arch=self.critic_kwargs["net_arch"],
-            features_extractor=features_extractor,
-            features_dim=features_extractor.features_dim,
-            activation_fn=self.activation_fn,
-            normalize_images=False,
-            n_critics=self.critic_kwargs["n_critics"],
-            feature_dim=self.feature_dim,
-        ).to(self.device)
-
-    def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()
-        data.pop("share_features_extractor", None)
-        data["feature_dim"] = self.feature_dim
-        return data
 
 
-class DrQSACPolicy(SACPolicy):
+class DrQSACPolicy(_DrQPolicyMixin, SACPolicy):
     """SAC policy with the DrQ-v2 architecture (see module docstring).
 
     Same extra parameters as :class:`DrQTD3Policy`; the others as
     :class:`stable_baselines3.sac.policies.SACPolicy`.
     """
 
+    _actor_class = DrQSACActor
     actor: DrQSACActor  # type: ignore[assignment]
     critic: DrQCritic  # type: ignore[assignment]
     critic_target: DrQCritic  # type: ignore[assignment]
@@ -571,13 +606,11 @@ class DrQSACPolicy(SACPolicy):
         n_critics: int = 2,
         feature_dim: int = DEFAULT_FEATURE_DIM,
     ):
-        _check_normalize_images(normalize_images)
-        self.feature_dim = int(feature_dim)
         super().__init__(
             observation_space,
             action_space,
             lr_schedule,
-            net_arch=list(DEFAULT_NET_ARCH) if net_arch is None else net_arch,
+            net_arch=net_arch,
             activation_fn=activation_fn,
             use_sde=use_sde,
             log_std_init=log_std_init,
@@ -585,72 +618,15 @@ class DrQSACPolicy(SACPolicy):
             clip_mean=clip_mean,
             features_extractor_class=features_extractor_class,
             features_extractor_kwargs=features_extractor_kwargs,
-            normalize_images=False,
+            normalize_images=normalize_images,
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
             n_critics=n_critics,
-            share_features_extractor=False,
+            feature_dim=feature_dim,
         )
 
-    def _build(self, lr_schedule: Schedule) -> None:
-        self.critic = self.make_critic()
-        self.critic_target = self.make_critic()
-        self.critic_target.load_state_dict(self.critic.state_dict())
-        self.actor = self.make_actor(encoder=self.critic.features_extractor)
-
-        self.actor.optimizer = self.optimizer_class(
-            self.actor.parameters(),
-            lr=lr_schedule(1),  # type: ignore[call-arg]
-            **self.optimizer_kwargs,
-        )
-        self.critic.optimizer = self.optimizer_class(
-            self.critic.parameters(),
-            lr=lr_schedule(1),  # type: ignore[call-arg]
-            **self.optimizer_kwargs,
-        )
-        self.critic_target.set_training_mode(False)
-
-    def make_actor(  # type: ignore[override]
-        self, features_extractor: BaseFeaturesExtractor | None = None, encoder: nn.Module | None = None
-    ) -> DrQSACActor:
-        encoder = encoder if encoder is not None else features_extractor
-        if encoder is None:
-            raise ValueError("a DrQ actor needs the critic's encoder")
-        return DrQSACActor(
-            observation_space=self.observation_space,
-            action_space=self.action_space,
-            net_arch=self.actor_kwargs["net_arch"],
-            features_dim=int(encoder.features_dim),  # type: ignore[arg-type]
-            activation_fn=self.activation_fn,
-            use_sde=self.actor_kwargs["use_sde"],
-            log_std_init=self.actor_kwargs["log_std_init"],
-            use_expln=self.actor_kwargs["use_expln"],
-            clip_mean=self.actor_kwargs["clip_mean"],
-            normalize_images=False,
-            feature_dim=self.feature_dim,
-            encoder=encoder,
-        ).to(self.device)
-
-    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> DrQCritic:
-        if features_extractor is None:
-            features_extractor = self.make_features_extractor()
-        return DrQCritic(
-            observation_space=self.observation_space,
-            action_space=self.action_space,
-            net_arch=self.critic_kwargs["net_arch"],
-            features_extractor=features_extractor,
-            features_dim=features_extractor.features_dim,
-            activation_fn=self.activation_fn,
-            normalize_images=False,
-            n_critics=self.critic_kwargs["n_critics"],
-            feature_dim=self.feature_dim,
-        ).to(self.device)
-
-    def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()
-        data.pop("share_features_extractor", None)
-        data["feature_dim"] = self.feature_dim
-        return data
+    def _extra_actor_kwargs(self) -> dict[str, Any]:
+        return {key: self.actor_kwargs[key] for key in ("use_sde", "log_std_init", "use_expln", "clip_mean")}
 
 
 # --------------------------------------------------------------------------------------------
@@ -662,7 +638,76 @@ def _discounts(replay_data: ReplayBufferSamples, gamma: float) -> th.Tensor | fl
     return replay_data.discounts if replay_data.discounts is not None else gamma
 
 
-class DrQTD3(TD3):
+def _min_q(q_values: tuple[th.Tensor, ...]) -> th.Tensor:
+    """Element-wise minimum over the Q heads, shape ``(N, 1)``."""
+    return th.min(th.cat(q_values, dim=1), dim=1, keepdim=True)[0]
+
+
+def _optimizer_step(optimizer: th.optim.Optimizer, loss: th.Tensor) -> float:
+    """One gradient step on ``loss``; returns its value for logging."""
+    value = loss.item()
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+    return value
+
+
+class _DrQAlgorithmMixin:
+    """What :class:`DrQTD3` and :class:`DrQSAC` share (put before SB3's algorithm class).
+
+    The ``image_pad`` option and the :class:`RandomShift` module (not saved), the policy type
+    check, and the pieces of the train step that do not depend on the algorithm: augmenting a
+    batch, the TD target with the current discount, the twin-Q regression loss.
+    """
+
+    _drq_name: ClassVar[str]
+    _drq_policy_class: ClassVar[type[DrQTD3Policy] | type[DrQSACPolicy]]
+    critic: DrQCritic
+
+    def __init__(
+        self,
+        policy: str | type[DrQTD3Policy] | type[DrQSACPolicy],
+        env: Any,
+        *args: Any,
+        image_pad: int = 4,
+        _init_setup_model: bool = True,
+        **kwargs: Any,
+    ):
+        super().__init__(policy, env, *args, _init_setup_model=False, **kwargs)  # type: ignore[call-arg]
+        self.image_pad = int(image_pad)
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        super()._setup_model()  # type: ignore[misc]
+        policy = self.policy  # type: ignore[attr-defined]
+        if not isinstance(policy, self._drq_policy_class):
+            raise TypeError(f"{self._drq_name} needs a {self._drq_policy_class.__name__}, got {type(policy).__name__}")
+        self.augmentation = RandomShift(getattr(self, "image_pad", 4))
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "augmentation"]  # type: ignore[misc]
+
+    def _augment(self, obs: th.Tensor) -> th.Tensor:
+        return self.augmentation(obs)
+
+    def _augment_batch(self, replay_data: ReplayBufferSamples) -> tuple[th.Tensor, th.Tensor]:
+        """Independent random shifts for obs and next_obs (DrQ-v2); uint8 -> float here."""
+        return self._augment(replay_data.observations), self._augment(replay_data.next_observations)
+
+    def _td_target(self, replay_data: ReplayBufferSamples, next_q_values: th.Tensor) -> th.Tensor:
+        """``r + (1 - done) * discount * next_q``; reads the discount (``self.gamma``) now."""
+        discounts = _discounts(replay_data, self.gamma)  # type: ignore[attr-defined]
+        return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
+
+    def _critic_loss(self, features: th.Tensor, actions: th.Tensor, target_q_values: th.Tensor) -> th.Tensor:
+        current_q_values = self.critic.forward_features(features, actions)
+        loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
+        assert isinstance(loss, th.Tensor)
+        return loss
+
+
+class DrQTD3(_DrQAlgorithmMixin, TD3):
     """TD3 with DrQ-v2 augmentation and encoder handling; everything else is SB3's ``TD3``.
 
     :param policy: ``DrQTD3Policy`` (alias ``"DrQPolicy"``) or a subclass.
@@ -677,6 +722,8 @@ class DrQTD3(TD3):
     Other parameters as :class:`stable_baselines3.TD3`.
     """
 
+    _drq_name = "DrQTD3"
+    _drq_policy_class = DrQTD3Policy
     policy_aliases: ClassVar[dict[str, type[TD3Policy]]] = {  # type: ignore[assignment]
         "DrQPolicy": DrQTD3Policy,
         "CnnPolicy": DrQTD3Policy,
@@ -697,23 +744,10 @@ class DrQTD3(TD3):
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
-        super().__init__(policy, env, *args, _init_setup_model=False, **kwargs)
-        self.image_pad = int(image_pad)
+        super().__init__(policy, env, *args, image_pad=image_pad, _init_setup_model=False, **kwargs)
         self.drqv2_update = bool(drqv2_update)
         if _init_setup_model:
             self._setup_model()
-
-    def _setup_model(self) -> None:
-        super()._setup_model()
-        if not isinstance(self.policy, DrQTD3Policy):
-            raise TypeError(f"DrQTD3 needs a DrQTD3Policy, got {type(self.policy).__name__}")
-        self.augmentation = RandomShift(getattr(self, "image_pad", 4))
-
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "augmentation"]
-
-    def _augment(self, obs: th.Tensor) -> th.Tensor:
-        return self.augmentation(obs)
 
     def _target_noise(self, actions: th.Tensor) -> th.Tensor:
         noise = th.randn_like(actions) * self.target_policy_noise
@@ -721,7 +755,6 @@ class DrQTD3(TD3):
 
     def _target_q(self, replay_data: ReplayBufferSamples, next_obs: th.Tensor) -> th.Tensor:
         """TD target from (already augmented) next observations; reads the discount now."""
-        discounts = _discounts(replay_data, self.gamma)
         with th.no_grad():
             if self.drqv2_update:
                 next_features = self.critic.encode(next_obs)
@@ -730,15 +763,8 @@ class DrQTD3(TD3):
                 next_features = self.critic_target.encode(next_obs)
                 next_mu = self.actor_target.forward_features(next_features)
             next_actions = (next_mu + self._target_noise(next_mu)).clamp(-1, 1)
-            next_q_values = th.cat(self.critic_target.forward_features(next_features, next_actions), dim=1)
-            next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
-            return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
-
-    def _critic_loss(self, features: th.Tensor, actions: th.Tensor, target_q_values: th.Tensor) -> th.Tensor:
-        current_q_values = self.critic.forward_features(features, actions)
-        loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
-        assert isinstance(loss, th.Tensor)
-        return loss
+            next_q_values = _min_q(self.critic_target.forward_features(next_features, next_actions))
+            return self._td_target(replay_data, next_q_values)
 
     def _actor_loss(self, features: th.Tensor) -> th.Tensor:
         """Actor loss on detached features: no gradient ever reaches the encoder."""
@@ -746,8 +772,7 @@ class DrQTD3(TD3):
         actions_pi = self.actor.forward_features(features)
         if self.drqv2_update:
             actions_pi = (actions_pi + self._target_noise(actions_pi)).clamp(-1, 1)
-            q_values = th.cat(self.critic.forward_features(features, actions_pi), dim=1)
-            return -th.min(q_values, dim=1, keepdim=True)[0].mean()
+            return -_min_q(self.critic.forward_features(features, actions_pi)).mean()
         return -self.critic.q1_forward_features(features, actions_pi).mean()
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
@@ -758,25 +783,16 @@ class DrQTD3(TD3):
         for _ in range(gradient_steps):
             self._n_updates += 1
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
-            # Independent random shifts for obs and next_obs (DrQ-v2); uint8 -> float here.
-            obs = self._augment(replay_data.observations)
-            next_obs = self._augment(replay_data.next_observations)
+            obs, next_obs = self._augment_batch(replay_data)
 
             target_q_values = self._target_q(replay_data, next_obs)
 
             features = self.critic.encode(obs)  # encoded once, with gradient for the critic
             critic_loss = self._critic_loss(features, replay_data.actions, target_q_values)
-            critic_losses.append(critic_loss.item())
-            self.critic.optimizer.zero_grad()
-            critic_loss.backward()
-            self.critic.optimizer.step()
+            critic_losses.append(_optimizer_step(self.critic.optimizer, critic_loss))
 
             if self._n_updates % self.policy_delay == 0:
-                actor_loss = self._actor_loss(features)
-                actor_losses.append(actor_loss.item())
-                self.actor.optimizer.zero_grad()
-                actor_loss.backward()
-                self.actor.optimizer.step()
+                actor_losses.append(_optimizer_step(self.actor.optimizer, self._actor_loss(features)))
 
                 # critic -> critic_target covers encoder + trunk + heads; the actor's parameters
                 # exclude the (shared) encoder, so nothing is averaged twice.
@@ -791,7 +807,7 @@ class DrQTD3(TD3):
         self.logger.record("train/critic_loss", np.mean(critic_losses))
 
 
-class DrQSAC(SAC):
+class DrQSAC(_DrQAlgorithmMixin, SAC):
     """SAC with DrQ augmentation and encoder handling; everything else is SB3's ``SAC``.
 
     The next action and its log-probability come from the online actor on the online encoder's
@@ -803,6 +819,8 @@ class DrQSAC(SAC):
     Other parameters as :class:`stable_baselines3.SAC`.
     """
 
+    _drq_name = "DrQSAC"
+    _drq_policy_class = DrQSACPolicy
     policy_aliases: ClassVar[dict[str, type[SACPolicy]]] = {  # type: ignore[assignment]
         "DrQPolicy": DrQSACPolicy,
         "CnnPolicy": DrQSACPolicy,
@@ -821,22 +839,7 @@ class DrQSAC(SAC):
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
-        super().__init__(policy, env, *args, _init_setup_model=False, **kwargs)
-        self.image_pad = int(image_pad)
-        if _init_setup_model:
-            self._setup_model()
-
-    def _setup_model(self) -> None:
-        super()._setup_model()
-        if not isinstance(self.policy, DrQSACPolicy):
-            raise TypeError(f"DrQSAC needs a DrQSACPolicy, got {type(self.policy).__name__}")
-        self.augmentation = RandomShift(getattr(self, "image_pad", 4))
-
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "augmentation"]
-
-    def _augment(self, obs: th.Tensor) -> th.Tensor:
-        return self.augmentation(obs)
+        super().__init__(policy, env, *args, image_pad=image_pad, _init_setup_model=_init_setup_model, **kwargs)
 
     def _policy_sample(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Reparameterised action and log-prob from detached features."""
@@ -844,26 +847,20 @@ class DrQSAC(SAC):
         return actions_pi, log_prob.reshape(-1, 1)
 
     def _target_q(self, replay_data: ReplayBufferSamples, next_obs: th.Tensor, ent_coef: th.Tensor) -> th.Tensor:
-        discounts = _discounts(replay_data, self.gamma)
         with th.no_grad():
             next_actions, next_log_prob = self.actor.action_log_prob_features(self.critic.encode(next_obs))
-            next_q_values = th.cat(self.critic_target(next_obs, next_actions), dim=1)
-            next_q_values, _ = th.min(next_q_values, dim=1, keepdim=True)
+            next_q_values = _min_q(self.critic_target(next_obs, next_actions))
             next_q_values = next_q_values - ent_coef * next_log_prob.reshape(-1, 1)
-            return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
+            return self._td_target(replay_data, next_q_values)
 
     def _critic_loss(self, features: th.Tensor, actions: th.Tensor, target_q_values: th.Tensor) -> th.Tensor:
-        current_q_values = self.critic.forward_features(features, actions)
-        loss = 0.5 * sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
-        assert isinstance(loss, th.Tensor)
-        return loss
+        return 0.5 * super()._critic_loss(features, actions, target_q_values)
 
     def _actor_loss(
         self, features: th.Tensor, actions_pi: th.Tensor, log_prob: th.Tensor, ent_coef: th.Tensor
     ) -> th.Tensor:
         """Actor loss on detached features: no gradient ever reaches the encoder."""
-        q_values_pi = th.cat(self.critic.forward_features(features.detach(), actions_pi), dim=1)
-        min_qf_pi, _ = th.min(q_values_pi, dim=1, keepdim=True)
+        min_qf_pi = _min_q(self.critic.forward_features(features.detach(), actions_pi))
         return (ent_coef * log_prob - min_qf_pi).mean()
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
@@ -881,8 +878,7 @@ class DrQSAC(SAC):
             if self.use_sde:
                 self.actor.reset_noise()
 
-            obs = self._augment(replay_data.observations)
-            next_obs = self._augment(replay_data.next_observations)
+            obs, next_obs = self._augment_batch(replay_data)
             features = self.critic.encode(obs)
 
             actions_pi, log_prob = self._policy_sample(features)
@@ -892,29 +888,20 @@ class DrQSAC(SAC):
                 ent_coef = th.exp(self.log_ent_coef.detach())
                 assert isinstance(self.target_entropy, float)
                 ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
-                ent_coef_losses.append(ent_coef_loss.item())
             else:
                 ent_coef = self.ent_coef_tensor
             ent_coefs.append(ent_coef.item())
 
             if ent_coef_loss is not None and self.ent_coef_optimizer is not None:
-                self.ent_coef_optimizer.zero_grad()
-                ent_coef_loss.backward()
-                self.ent_coef_optimizer.step()
+                ent_coef_losses.append(_optimizer_step(self.ent_coef_optimizer, ent_coef_loss))
 
             target_q_values = self._target_q(replay_data, next_obs, ent_coef)
 
             critic_loss = self._critic_loss(features, replay_data.actions, target_q_values)
-            critic_losses.append(critic_loss.item())
-            self.critic.optimizer.zero_grad()
-            critic_loss.backward()
-            self.critic.optimizer.step()
+            critic_losses.append(_optimizer_step(self.critic.optimizer, critic_loss))
 
             actor_loss = self._actor_loss(features, actions_pi, log_prob, ent_coef)
-            actor_losses.append(actor_loss.item())
-            self.actor.optimizer.zero_grad()
-            actor_loss.backward()
-            self.actor.optimizer.step()
+            actor_losses.append(_optimizer_step(self.actor.optimizer, actor_loss))
 
             if gradient_step % self.target_update_interval == 0:
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
