@@ -42,23 +42,9 @@ import numpy as np  # noqa: E402
 from metaworld.env_dict import ALL_V3_ENVIRONMENTS  # noqa: E402
 from metaworld.policies import ENV_POLICY_MAP  # noqa: E402
 
-__all__ = [
-    "DEFAULT_CAMERA",
-    "DEFAULT_EPISODE_LENGTH",
-    "OBS_TYPES",
-    "PAPER_TASKS",
-    "UPSIDE_DOWN_CAMERAS",
-    "ExpertPolicy",
-    "MetaWorldWrapper",
-    "TaskSpec",
-    "expert_policy",
-    "find_metaworld_wrapper",
-    "list_tasks",
-    "make_metaworld_env",
-    "metaworld_cost_view",
-    "metaworld_env_fn",
-    "task_spec",
-]
+from ads_wrappers.envs import _METAWORLD_NAMES  # noqa: E402
+
+__all__ = list(_METAWORLD_NAMES)  # the one list of public names, shared with the lazy package
 
 ObsType = Literal["state", "pixels"]
 OBS_TYPES: tuple[str, ...] = ("state", "pixels")
