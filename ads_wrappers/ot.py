@@ -203,21 +203,8 @@ def cpu_matmul(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return (torch.from_numpy(np.ascontiguousarray(x)) @ torch.from_numpy(np.ascontiguousarray(y))).numpy()
 
 
-def pairwise_costs(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor, metric: Metric) -> np.ndarray:
-    """``(n, m)`` float64 costs between two feature sets on the CPU (float32 product, float64 after it)."""
-    _check_metric(metric)
-    x = np.asarray(x, dtype=np.float32).reshape(len(x), -1)
-    y = np.asarray(y, dtype=np.float32).reshape(len(y), -1)
-    if metric == "cosine":
-        x, y = (a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12) for a in (x, y))
-        return finish_costs(cpu_matmul(x, y.T), metric)
-    sq_x = np.square(x, dtype=np.float64).sum(1, keepdims=True)
-    sq_y = np.square(y, dtype=np.float64).sum(1)
-    return finish_costs(cpu_matmul(x, y.T), metric, sq_x, sq_y)
-
-
 def rank_costs(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor, metric: Metric) -> np.ndarray:
-    """``(n, m)`` float64 scores with the same order along each row as :func:`pairwise_costs`.
+    """``(n, m)`` float64 scores with the same order along each row as the ``metric`` costs.
 
     Only nearest-neighbour indices (row-wise argmin) are read from these, and they are invariant to
     per-row shifts and monotone maps: ``|y|^2 - 2 x.y`` orders like the Euclidean distance (no

@@ -158,18 +158,14 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     # ---------------------------------------------------------------------------- helpers
     def _encode(self, frames: np.ndarray, what: str) -> np.ndarray:
-        _check_finite(np.asarray(frames), what.replace("Features", "Frames"))
+        # frames are already finite: DemoSet validates demos, _record checks every episode frame
         feats = encode_frames(self.encoder, frames, self.encode_batch_size)
         _check_finite(feats, what)
         return feats
 
     def _record(self, obs: Any) -> None:
         frame = np.asarray(self.cost_view(self.env) if self.cost_view is not None else obs)
-        if np.issubdtype(frame.dtype, np.floating) and not np.isfinite(frame).all():
-            raise ValueError(
-                f"Observation at step {len(self._frames)} of the episode contains NaN or inf: the env "
-                "produced an invalid observation; fix or sanitise it before ADSRewardWrapper."
-            )
+        _check_finite(frame, f"The frame at step {len(self._frames)} of the episode")
         self._frames.append(np.array(frame, copy=True))
 
     def set_reward_scale(self, scale: float) -> None:
