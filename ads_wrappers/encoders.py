@@ -43,19 +43,36 @@ def _to_numpy(batch: Any) -> np.ndarray:
 class IdentityEncoder:
     """Flattens each observation of a batch: ``(B, *shape) -> float32 (B, prod(shape))``.
 
-    The cost encoder for state observations (Euclidean cost on the raw state).
+    The cost encoder for state observations (Euclidean cost on the raw state). With
+    ``last_channels=3`` it keeps only the newest RGB frame of a channels-first frame stack
+    (``(B, 9, 84, 84) -> (B, 3 * 84 * 84)``): raw pixels of the agent's own view, with no extra render.
+
+    :param last_channels: keep only the last ``last_channels`` channels (axis 1) before flattening
+        (``None``: all)
     """
+
+    def __init__(self, last_channels: int | None = None) -> None:
+        if last_channels is not None and int(last_channels) < 1:
+            raise ValueError(f"last_channels must be >= 1 or None, got {last_channels!r}.")
+        self.last_channels = None if last_channels is None else int(last_channels)
 
     def __call__(self, batch: ArrayLike) -> np.ndarray:
         """Flatten a batch.
 
         :param batch: numpy array or tensor of shape ``(B, *shape)``.
-        :return: float32 array ``(B, prod(shape))``.
+        :return: float32 array ``(B, prod(shape))`` (of the kept channels).
         """
         arr = _to_numpy(batch)
         if arr.ndim < 1:
             raise ValueError(f"IdentityEncoder expects a batch (B, *shape), got a scalar of shape {arr.shape}")
-        return arr.reshape(arr.shape[0], self.output_dim(arr.shape[1:])).astype(np.float32, copy=False)
+        if self.last_channels is not None:
+            if arr.ndim < 3 or arr.shape[1] < self.last_channels:
+                raise ValueError(
+                    f"IdentityEncoder(last_channels={self.last_channels}) expects channels-first frame stacks "
+                    f"(B, C, H, W) with C >= {self.last_channels}, got shape {arr.shape}."
+                )
+            arr = arr[:, -self.last_channels :]
+        return arr.reshape(arr.shape[0], int(np.prod(arr.shape[1:], dtype=np.int64))).astype(np.float32, copy=False)
 
     def encode(self, batch: ArrayLike, batch_size: int = 32) -> np.ndarray:
         """Same as calling the encoder (``batch_size`` is accepted for API parity and ignored)."""
@@ -66,9 +83,12 @@ class IdentityEncoder:
         """Feature size for one observation.
 
         :param obs_shape: shape of one observation.
-        :return: ``prod(obs_shape)``.
+        :return: ``prod(obs_shape)`` (with the channel axis cut to ``last_channels``).
         """
-        return int(np.prod(obs_shape, dtype=np.int64))
+        shape = tuple(obs_shape)
+        if self.last_channels is not None and shape:
+            shape = (min(self.last_channels, shape[0]),) + shape[1:]
+        return int(np.prod(shape, dtype=np.int64))
 
 
 # ---------------------------------------------------------------------- ResNet-50 building blocks
@@ -129,7 +149,7 @@ def _unavailable_message(reason: str) -> str:
         f"ImageNet ResNet-50 weights are unavailable: {reason}. Do one of: (1) `pip install torchvision` "
         f"(with internet access, the weights are downloaded once); (2) put the file {IMAGENET_V1_FILENAME} "
         f"(https://download.pytorch.org/models/{IMAGENET_V1_FILENAME}) in {hub}/ "
-        '(torch.hub.get_dir(), set by $TORCH_HOME); (3) pass a local checkpoint: '
+        "(torch.hub.get_dir(), set by $TORCH_HOME); (3) pass a local checkpoint: "
         'ResNet50Encoder(weights="/path/to/resnet50.pth"), or --resnet-weights /path/to/resnet50.pth with '
         "examples.train / ads-train."
     )

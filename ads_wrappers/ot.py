@@ -285,16 +285,59 @@ def unit_rows(x: np.ndarray) -> np.ndarray:
     return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
 
 
+_BLOCK_ELEMENTS = 1 << 23  # float64 row blocks of wide features (pixels, ResNet maps) stay below 64 MB
+
+
+def _row_blocks(n: int, d: int) -> range:
+    return range(0, n, max(1, _BLOCK_ELEMENTS // max(1, d)))
+
+
+def _squared_norms(a: np.ndarray) -> np.ndarray:
+    """Float64 ``|a_i|^2`` of every row, converting one block of rows at a time."""
+    out = np.empty(len(a), dtype=np.float64)
+    step = _row_blocks(len(a), a.shape[1]).step
+    for s in range(0, len(a), step):
+        block = np.asarray(a[s : s + step], dtype=np.float64)
+        out[s : s + step] = np.einsum("ij,ij->i", block, block)
+    return out
+
+
+def _wide_costs(x: np.ndarray, y: np.ndarray, metric: Metric) -> np.ndarray:
+    """Float64 costs of wide features from float64 products, one block of rows at a time.
+
+    With :math:`G = x y^T` (float64 accumulation of float64 copies of each block),
+    euclidean is :math:`\\sqrt{\\max(|x_i|^2 + |y_j|^2 - 2 G_{ij}, 0)}` and cosine
+    :math:`\\max(1 - G_{ij} / (|x_i| |y_j|), 0)` (norms floored at 1e-12). No float64 copy of a
+    whole input is made: 640 demo frames of a 224 px view (150528 values) are 0.4 GB in float32
+    and would be 0.8 GB more in float64.
+    """
+    n, m, d = len(x), len(y), x.shape[1]
+    xx, yy = _squared_norms(x), _squared_norms(y)
+    gram = np.empty((n, m), dtype=np.float64)
+    rows = _row_blocks(max(n, m), d).step
+    for i in range(0, n, rows):
+        xb = np.asarray(x[i : i + rows], dtype=np.float64)
+        for j in range(0, m, rows):
+            yb = np.asarray(y[j : j + rows], dtype=np.float64)
+            gram[i : i + rows, j : j + rows] = cpu_matmul(xb, yb.T)
+    if metric == "cosine":
+        norms = np.maximum(np.sqrt(xx), 1e-12)[:, None] * np.maximum(np.sqrt(yy), 1e-12)[None, :]
+        return np.maximum(1.0 - gram / norms, 0.0)
+    return np.sqrt(np.maximum(xx[:, None] + yy[None, :] - 2.0 * gram, 0.0))
+
+
 def pairwise_costs(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor, metric: Metric) -> np.ndarray:
     """``(n, m)`` costs between the rows of ``x (n, d)`` and ``y (m, d)``, in float64.
 
     Every nearest-neighbour decision of the library (the progress recognizer's arg-mins) and every
     OT cost is read from these values, so they are computed in float64 from the (float32) features:
 
-    * ``"euclidean"``: ``sqrt(sum_k (x_ik - y_jk)^2)`` from explicit differences for vectors of at
-      most 512 dimensions (state observations: no cancellation, the same value as a float64 brute
-      force), from ``|x|^2 + |y|^2 - 2 x.y`` in float64 above that (e.g. raw pixels);
-    * ``"cosine"``: ``max(1 - x_hat . y_hat, 0)`` with rows normalised in float64.
+    * up to 512 dimensions (state observations), ``"euclidean"`` is
+      ``sqrt(sum_k (x_ik - y_jk)^2)`` from explicit differences (no cancellation: the same value as a
+      float64 brute force) and ``"cosine"`` is ``max(1 - x_hat . y_hat, 0)`` with rows normalised in
+      float64;
+    * above that (raw pixels, ResNet features), both come from float64 products ``x . y`` and norms,
+      computed block by block so that no float64 copy of a whole input is held.
 
     :param x: ``(n, d)`` features (any float type)
     :param y: ``(m, d)`` features
@@ -302,25 +345,51 @@ def pairwise_costs(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor, m
     :return: float64 costs
     """
     check_metric(metric)
-    x = np.asarray(x, dtype=np.float64).reshape(len(x), -1)
-    y = np.asarray(y, dtype=np.float64).reshape(len(y), -1)
+    x = np.asarray(x).reshape(len(x), -1)
+    y = np.asarray(y).reshape(len(y), -1)
     if x.shape[1] != y.shape[1]:
         raise ValueError(
             f"Feature dimensions differ: {x.shape[1]} vs {y.shape[1]}. Encode episode and demos with the same encoder."
         )
-    if metric == "cosine":
-        return np.maximum(1.0 - cpu_matmul(unit_rows(x), unit_rows(y).T), 0.0)
     n, d = x.shape
     m = len(y)
     if d > _DIRECT_MAX_DIM:
-        sq = np.square(x).sum(1, keepdims=True) + np.square(y).sum(1) - 2.0 * cpu_matmul(x, y.T)
-        return np.sqrt(np.maximum(sq, 0.0))
+        return _wide_costs(x, y, metric)
+    x, y = x.astype(np.float64, copy=False), y.astype(np.float64, copy=False)
+    if metric == "cosine":
+        return np.maximum(1.0 - cpu_matmul(unit_rows(x), unit_rows(y).T), 0.0)
     out = np.empty((n, m), dtype=np.float64)
     rows = max(1, _CHUNK_ELEMENTS // max(1, m * d))
     for start in range(0, n, rows):
         diff = x[start : start + rows, None, :] - y[None, :, :]
         np.sqrt(np.einsum("ijk,ijk->ij", diff, diff), out=out[start : start + rows])
     return out
+
+
+def torch_pairwise_costs(x: torch.Tensor, y: torch.Tensor, metric: Metric) -> torch.Tensor:
+    """:func:`pairwise_costs` on ``x``'s device (e.g. CUDA), float64, same formulas and blocking."""
+    check_metric(metric)
+    x, y = x.reshape(len(x), -1), y.reshape(len(y), -1)
+    d = x.shape[1]
+    if d <= _DIRECT_MAX_DIM:
+        x, y = x.double(), y.double()
+        if metric == "cosine":
+            xn = torch.nn.functional.normalize(x, dim=-1, eps=1e-12)
+            yn = torch.nn.functional.normalize(y, dim=-1, eps=1e-12)
+            return (1.0 - xn @ yn.t()).clamp_(min=0.0)
+        return (x[:, None, :] - y[None, :, :]).pow_(2).sum(-1).sqrt_()
+    rows = _row_blocks(max(len(x), len(y)), d).step
+    xx = torch.cat([x[s : s + rows].double().pow(2).sum(-1) for s in range(0, len(x), rows)])
+    yy = torch.cat([y[s : s + rows].double().pow(2).sum(-1) for s in range(0, len(y), rows)])
+    gram = torch.empty((len(x), len(y)), dtype=torch.float64, device=x.device)
+    for i in range(0, len(x), rows):
+        xb = x[i : i + rows].double()
+        for j in range(0, len(y), rows):
+            gram[i : i + rows, j : j + rows] = xb @ y[j : j + rows].double().t()
+    if metric == "cosine":
+        norms = xx.sqrt().clamp(min=1e-12)[:, None] * yy.sqrt().clamp(min=1e-12)[None, :]
+        return (1.0 - gram / norms).clamp_(min=0.0)
+    return (xx[:, None] + yy[None, :] - 2.0 * gram).clamp_(min=0.0).sqrt_()
 
 
 def sinkhorn_log(
@@ -549,14 +618,14 @@ class OTRewarder:
         self.demo_features = demos.to(self.device)  # (N, L, d), float32
         self.demo_lengths = lengths.to(self.device)
         self.feature_dim = int(demos.shape[-1])
-        # one (n, d) x (d, N*L) cost computation per episode, in float64 (see pairwise_costs)
-        flat = self.demo_features.reshape(-1, self.feature_dim).double()
-        if metric == "cosine":
-            flat = torch.nn.functional.normalize(flat, dim=-1, eps=1e-12)
+        # one copy of the demo features (float32); costs are computed from it in float64 (pairwise_costs)
+        self._flat = self.demo_features.reshape(-1, self.feature_dim)  # (N*L, d) view
         pad = (torch.arange(demos.shape[1]) >= lengths.unsqueeze(1)).unsqueeze(1).numpy()  # (N, 1, L)
         self._pad = pad if pad.any() else None  # padded demo columns (demos shorter than the longest)
-        self._flat = flat  # (N*L, d) float64 on the device (unit rows for cosine)
-        self._flat_cpu = np.ascontiguousarray(flat.cpu().numpy())
+
+    def demo_feature_list(self) -> list[torch.Tensor]:
+        """Each demo's ``(T_i, d)`` float32 features, as views of the rewarder's one copy."""
+        return [self.demo_features[i, :n] for i, n in enumerate(self.demo_lengths.tolist())]
 
     @property
     def num_demos(self) -> int:
@@ -576,20 +645,12 @@ class OTRewarder:
             )
         n, (num, length) = len(x), self.demo_features.shape[:2]
         if self.device.type == "cpu":
-            c = pairwise_costs(x.numpy(), self._flat_cpu, self.metric)  # (n, N*L) float64
+            c = pairwise_costs(x.numpy(), self._flat.numpy(), self.metric)  # (n, N*L) float64
             c = np.ascontiguousarray(c.reshape(n, num, length).transpose(1, 0, 2))
             if self._pad is not None:
                 np.copyto(c, pad_value, where=np.broadcast_to(self._pad, c.shape))
             return torch.from_numpy(c if self.dtype == torch.float64 else c.astype(np.float32))
-        x = x.double()
-        if self.metric == "cosine":
-            c = (1.0 - torch.nn.functional.normalize(x, dim=-1, eps=1e-12) @ self._flat.t()).clamp_(min=0.0)
-        elif self.feature_dim <= _DIRECT_MAX_DIM:
-            c = (x[:, None, :] - self._flat[None, :, :]).pow_(2).sum(-1).sqrt_()
-        else:
-            sq = (x * x).sum(-1, keepdim=True) + (self._flat**2).sum(-1) - 2.0 * (x @ self._flat.t())
-            c = sq.clamp_(min=0.0).sqrt_()
-        c = c.to(self.dtype)
+        c = torch_pairwise_costs(x, self._flat, self.metric).to(self.dtype)
         pad = (torch.arange(length, device=self.device) >= self.demo_lengths.unsqueeze(1)).unsqueeze(1)
         return c.view(n, num, length).transpose(0, 1).masked_fill(pad, pad_value)
 

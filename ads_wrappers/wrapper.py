@@ -142,6 +142,10 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     :param reward: the reward source: ``"ot"`` (default; built with ``epsilon``, ``n_iters``, ``device``),
         ``"goal"``, ``"lis"``, another name of :data:`ads_wrappers.rewards.REWARD_SOURCES`, or a
         :class:`~ads_wrappers.rewards.RewardSource` instance
+    :param rewarder: the demo features and OT settings of another wrapper on the same demos, encoder
+        and cost input (``other.rewarder``), shared instead of encoding the demos again: one copy of
+        the features for a run's training and evaluation envs (``metric``, ``epsilon``, ``n_iters``
+        and ``device`` are then the rewarder's)
     """
 
     def __init__(
@@ -159,6 +163,7 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         info_key: str = INFO_KEY,
         on_unclaimed: OnUnclaimed = "warn",
         reward: str | RewardSource = "ot",
+        rewarder: OTRewarder | None = None,
         reward_scale: Any = _REMOVED,
         auto_scale_target: Any = _REMOVED,
     ) -> None:
@@ -172,9 +177,19 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if on_unclaimed not in _ON_UNCLAIMED:
             raise ValueError(f"on_unclaimed must be one of {_ON_UNCLAIMED}, got {on_unclaimed!r}.")
         gym.utils.RecordConstructorArgs.__init__(
-            self, demos=demos, encoder=encoder, cost_view=cost_view, metric=metric, epsilon=epsilon,
-            n_iters=n_iters, device=device, encode_batch_size=encode_batch_size, info_key=info_key,
-            on_unclaimed=on_unclaimed, reward=reward,
+            self,
+            demos=demos,
+            encoder=encoder,
+            cost_view=cost_view,
+            metric=metric,
+            epsilon=epsilon,
+            n_iters=n_iters,
+            device=device,
+            encode_batch_size=encode_batch_size,
+            info_key=info_key,
+            on_unclaimed=on_unclaimed,
+            reward=reward,
+            rewarder=rewarder,
         )
         gym.Wrapper.__init__(self, env)
         if not isinstance(env.observation_space, gym.spaces.Box):
@@ -208,8 +223,20 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.consumers: set[str] = set()
         self._checked_consumers = False
         self.num_demos = len(demos)
-        self.demo_features = [self._encode(frames, f"Features of demo {i}") for i, frames in enumerate(demo_frames)]
-        self.rewarder = OTRewarder(self.demo_features, metric=metric, epsilon=epsilon, n_iters=n_iters, device=device)
+        if rewarder is None:
+            features = [self._encode(frames, f"Features of demo {i}") for i, frames in enumerate(demo_frames)]
+            rewarder = OTRewarder(features, metric=metric, epsilon=epsilon, n_iters=n_iters, device=device)
+            del features  # the rewarder holds the one copy (below: views of it)
+        elif rewarder.num_demos != self.num_demos or rewarder.metric != metric:
+            raise ValueError(
+                f"The shared rewarder has {rewarder.num_demos} demos and the {rewarder.metric!r} metric, this "
+                f"wrapper {self.num_demos} demos and {metric!r}: share it only between wrappers of the same "
+                "demos, encoder and cost input."
+            )
+        self.rewarder = rewarder
+        self.metric = rewarder.metric
+        epsilon, n_iters, device = rewarder.epsilon, rewarder.n_iters, rewarder.device
+        self.demo_features = [f.cpu().numpy() for f in rewarder.demo_feature_list()]  # views on the CPU
         self.reward_source = make_reward_source(
             reward, epsilon=epsilon, n_iters=n_iters, device=device, dtype=self.rewarder.dtype
         )

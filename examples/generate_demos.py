@@ -34,7 +34,7 @@ from ads_wrappers.envs.metaworld import (
     task_spec,
 )
 
-__all__ = ["build_parser", "cli", "demo_path", "generate_demos", "main"]
+__all__ = ["build_parser", "cli", "default_fast_render", "demo_path", "generate_demos", "main"]
 
 
 def generate_demos(
@@ -111,6 +111,13 @@ def demo_path(path: str | Path) -> Path:
     return check_writable_file(path)
 
 
+def default_fast_render() -> bool:
+    """Fast rendering unless a CUDA GPU is present (without one, MuJoCo renders in software)."""
+    import torch
+
+    return not torch.cuda.is_available()
+
+
 def build_parser(prog: str = "python -m examples.generate_demos") -> argparse.ArgumentParser:
     """Command-line parser of this script."""
     parser = argparse.ArgumentParser(
@@ -122,7 +129,13 @@ def build_parser(prog: str = "python -m examples.generate_demos") -> argparse.Ar
     parser.add_argument("--obs", choices=OBS_TYPES, default="state", help="observation type")
     parser.add_argument("--out", type=Path, default=None, help="output .npz (default demos/<task>-<obs>.npz)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--fast-render", action="store_true", help="no shadows / reflections / multisampling")
+    parser.add_argument(
+        "--fast-render",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="render without shadows / reflections / multisampling (default: on without a CUDA GPU; "
+        "the agent must use the same setting)",
+    )
     parser.add_argument("--episode-length", type=int, default=None, help="env steps (default: task's)")
     parser.add_argument("--camera", default=None, help="camera (default: task's)")
     parser.add_argument("--max-attempts", type=int, default=None)
@@ -157,7 +170,7 @@ def main(argv: list[str] | None = None, prog: str = "python -m examples.generate
             args.num_demos,
             args.obs,
             args.seed,
-            fast_render=args.fast_render,
+            fast_render=default_fast_render() if args.fast_render is None else args.fast_render,
             episode_length=args.episode_length,
             camera=args.camera,
             cost_views=args.cost_views,

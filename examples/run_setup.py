@@ -27,11 +27,11 @@ from typing import Any
 import torch
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from ads_wrappers import ADSRewardWrapper
 from ads_wrappers.demos import DemoSet, DemoValidationError
-from ads_wrappers.encoders import ResNet50Encoder, WeightsUnavailableError
+from ads_wrappers.encoders import IdentityEncoder, ResNet50Encoder, WeightsUnavailableError
 from ads_wrappers.envs.metaworld import MetaWorldSettings, make_metaworld_env, metaworld_cost_view, task_spec
 from sb3_integration.bco import BCO, BCOPolicy
 from sb3_integration.buffers import ADSReplayBuffer
@@ -42,8 +42,8 @@ from sb3_integration.hyperparams import cpu_state_preset, drq_hyperparams
 from sb3_integration.methods import Method, UnknownMethodError, example_methods
 from sb3_integration.methods import parse_method as _registry_parse_method
 
+from .generate_demos import default_fast_render, generate_demos
 from .generate_demos import demo_path as checked_demo_path
-from .generate_demos import generate_demos
 from .monitor import EVAL_FILE, find_checkpoint
 
 __all__ = [
@@ -54,6 +54,7 @@ __all__ = [
     "TrainError",
     "algo",
     "check_writable",
+    "cost_metric",
     "env_seed",
     "env_settings",
     "file_digest",
@@ -70,6 +71,7 @@ __all__ = [
     "run_config",
     "torch_threads",
     "uses_cost_view",
+    "vec_env_class",
     "versions",
 ]
 
@@ -132,6 +134,8 @@ def resolve_args(args: argparse.Namespace) -> argparse.Namespace:
         args.episode_length = spec.episode_length
     if args.camera is None:
         args.camera = spec.camera
+    if getattr(args, "fast_render", False) is None:
+        args.fast_render = default_fast_render()
     if not 0.0 < args.ads_alpha < 1.0:
         raise TrainError(f"--ads-alpha must lie in (0, 1), got {args.ads_alpha}")
     if not 0.0 <= args.ads_lambda <= 1.0:
@@ -146,8 +150,17 @@ def resolve_args(args: argparse.Namespace) -> argparse.Namespace:
 
 
 def uses_cost_view(args: argparse.Namespace) -> bool:
-    """Whether the cost compares rendered views (pixels, or ResNet features) rather than raw states."""
-    return args.obs == "pixels" or args.cost_encoder == "resnet50"
+    """Whether the cost needs the separately rendered cost view (``--cost-view-size``, 224 px).
+
+    Only an image encoder does; the identity cost compares the agent's own observations (states, or
+    the newest 84 px frame of a pixel stack), so nothing more is rendered for it.
+    """
+    return args.cost_encoder != "identity"
+
+
+def cost_metric(args: argparse.Namespace) -> str:
+    """Cosine between image features or raw pixels, Euclidean between states (as the reference code)."""
+    return "cosine" if uses_cost_view(args) or args.obs == "pixels" else "euclidean"
 
 
 def env_settings(args: argparse.Namespace) -> MetaWorldSettings:
@@ -378,10 +391,10 @@ def check_same_demos(saved_config: dict[str, Any] | None, path: Path, digest: st
 # --------------------------------------------------------------------------------------------------
 # Cost encoder and environments
 # --------------------------------------------------------------------------------------------------
-def make_encoder(args: argparse.Namespace, device: str) -> ResNet50Encoder | None:
-    """The cost encoder of ``--cost-encoder`` (``None``: raw observations / cost views)."""
+def make_encoder(args: argparse.Namespace, device: str) -> ResNet50Encoder | IdentityEncoder | None:
+    """The cost encoder of ``--cost-encoder`` (``None``: raw state vectors; pixels: the newest frame)."""
     if args.cost_encoder == "identity":
-        return None
+        return IdentityEncoder(last_channels=3) if args.obs == "pixels" else None
     try:
         return ResNet50Encoder(args.resnet_weights, device=device, progress=args.progress)
     except (WeightsUnavailableError, FileNotFoundError, RuntimeError) as err:
@@ -394,8 +407,14 @@ def env_seed(seed: int, index: int, start_steps: int) -> int:
 
 
 def _make_vec_env(
-    args: argparse.Namespace, demos: DemoSet, encoder: Any, device: str, seeds: list[int]
-) -> DummyVecEnv:
+    args: argparse.Namespace,
+    demos: DemoSet,
+    encoder: Any,
+    device: str,
+    seeds: list[int],
+    shared: dict[str, Any],
+    training: bool,
+) -> DummyVecEnv | SubprocVecEnv:
     view = uses_cost_view(args)
     settings = env_settings(args)
     reward = parse_method(args.method).wrapper_reward  # "none" (zeros, costs only) for learner-side rewards
@@ -403,24 +422,38 @@ def _make_vec_env(
     def make(seed: int):
         def thunk():
             env = make_metaworld_env(args.task, args.obs, seed=seed, settings=settings, render_cost_view=view)
-            return ADSRewardWrapper(
+            wrapper = ADSRewardWrapper(
                 Monitor(env),
                 demos,
                 encoder=encoder,
                 cost_view=metaworld_cost_view if view else None,
-                metric="cosine" if view else "euclidean",
+                metric=cost_metric(args),
                 device=device,
                 reward=reward,
+                rewarder=shared.get("rewarder"),
             )
+            shared.setdefault("rewarder", wrapper.rewarder)  # in this process only (not SubprocVecEnv workers)
+            return wrapper
 
         return thunk
 
+    if vec_env_class(args) is SubprocVecEnv and training:
+        return SubprocVecEnv([make(seed) for seed in seeds])
     return DummyVecEnv([make(seed) for seed in seeds])
+
+
+def vec_env_class(args: argparse.Namespace) -> type[DummyVecEnv] | type[SubprocVecEnv]:
+    """``--vec-env``: ``auto`` is SubprocVecEnv for pixel runs with several envs (rendering spreads
+    over the cores), DummyVecEnv otherwise (state envs step faster than inter-process messages)."""
+    choice = getattr(args, "vec_env", "auto")
+    if choice == "auto":
+        choice = "subproc" if args.obs == "pixels" and args.n_envs > 1 else "dummy"
+    return SubprocVecEnv if choice == "subproc" else DummyVecEnv
 
 
 def make_envs(
     args: argparse.Namespace, demos: DemoSet, demo_path: Path, encoder: Any, device: str, start_steps: int
-) -> tuple[DummyVecEnv, DummyVecEnv]:
+) -> tuple[DummyVecEnv | SubprocVecEnv, DummyVecEnv]:
     """``(training envs, evaluation env)``: Meta-World wrapped by ``ADSRewardWrapper(Monitor(env), demos)``.
 
     The method's reward source (``--method``) relabels both; a truncating schedule later shortens the
@@ -428,8 +461,10 @@ def make_envs(
     """
     try:
         seeds = [env_seed(args.seed, i, start_steps) for i in range(args.n_envs)]
-        venv = _make_vec_env(args, demos, encoder, device, seeds)
-        eval_env = _make_vec_env(args, demos, encoder, device, [env_seed(args.seed, 10_000, start_steps)])
+        shared: dict[str, Any] = {}  # one copy of the demo features per process (train and eval envs)
+        venv = _make_vec_env(args, demos, encoder, device, seeds, shared, training=True)
+        eval_seed = [env_seed(args.seed, 10_000, start_steps)]
+        eval_env = _make_vec_env(args, demos, encoder, device, eval_seed, shared, training=False)
     except ValueError as err:  # e.g. demos that do not fit the observation space
         raise TrainError(f"Cannot build the environment with demos {demo_path}: {err}") from None
     return venv, eval_env
@@ -582,8 +617,8 @@ def run_config(
         "env": env_settings(args).as_dict(),
         "cost": {
             "encoder": args.cost_encoder,
-            "input": "cost_view" if view else "observation",
-            "metric": "cosine" if view else "euclidean",
+            "input": "cost_view" if view else ("newest_frame" if args.obs == "pixels" else "observation"),
+            "metric": cost_metric(args),
         },
         "demos": {"path": str(demo_path), "sha256": digest, "num_demos": len(demos), "lengths": demos.lengths},
         "algo": algo_class.__name__,

@@ -22,8 +22,8 @@ What a run does
   settings (action repeat, horizon, and for images: camera, sizes, fast rendering).
 * **Cost** (``--cost-encoder``): state runs compare raw state vectors with the Euclidean cost;
   pixel runs compare frozen ImageNet ResNet-50 features of the 224 px view of the same camera with
-  the cosine cost, as the reference code (``identity`` compares raw pixels of that view instead; use
-  it to smoke-test pixel runs without the ResNet weights).
+  the cosine cost, as the reference code (``identity`` compares the raw pixels of the agent's newest
+  84 px frame instead, so no cost view is rendered; use it to smoke-test pixel runs without weights).
 * **Methods** (``--method``, the registry :mod:`sb3_integration.methods`; ``--help`` lists them with
   their paper sections): a reward source (``ot``, ``goal``, ``lis``) times a schedule, e.g. ``ot`` --
   OT rewards, fixed discount 0.99 (the paper's OT baseline); ``ot-ads`` -- OT rewards with Automatic
@@ -235,7 +235,14 @@ def build_parser(prog: str = "python -m examples.train") -> argparse.ArgumentPar
         default=None,
         help="frames of random actions before learning (override the preset)",
     )
-    learner.add_argument("--n-envs", type=_positive_int, default=1, help="parallel training envs (DummyVecEnv)")
+    learner.add_argument("--n-envs", type=_positive_int, default=1, help="parallel training envs")
+    learner.add_argument(
+        "--vec-env",
+        choices=("auto", "dummy", "subproc"),
+        default="auto",
+        help="how the --n-envs envs run: auto = SubprocVecEnv (one process each, rendering in parallel) for "
+        "pixels with n-envs > 1, else DummyVecEnv (in this process)",
+    )
 
     evaluation = parser.add_argument_group("evaluation and checkpoints")
     evaluation.add_argument("--eval-freq", type=_positive_int, default=10_000, help="frames between evaluations")
@@ -261,7 +268,13 @@ def build_parser(prog: str = "python -m examples.train") -> argparse.ArgumentPar
     env.add_argument("--img-size", type=_positive_int, default=84, help="agent frames (pixels)")
     env.add_argument("--frame-stack", type=_positive_int, default=3, help="stacked frames (pixels)")
     env.add_argument("--cost-view-size", type=_positive_int, default=224, help="cost-encoder frames")
-    env.add_argument("--fast-render", action="store_true", help="no shadows / reflections / multisampling")
+    env.add_argument(
+        "--fast-render",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="render without shadows / reflections / multisampling (default: on without a CUDA GPU, where "
+        "software rendering makes it about 9x faster; demos must be recorded the same way)",
+    )
     return parser
 
 

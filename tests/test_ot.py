@@ -89,8 +89,9 @@ def test_sinkhorn_stable_where_plain_kernel_underflows(backend):
     plan = sinkhorn_log(torch.tensor(cost), 0.01, 300, backend=backend).numpy()
     assert np.isfinite(plan).all()
     np.testing.assert_allclose(plan.sum(2), 1 / 12, rtol=1e-6)  # row marginal exact after a u-step
-    log_ref = pot.sinkhorn(np.full(12, 1 / 12), np.full(9, 1 / 9), cost[1], 0.01, numItermax=300, stopThr=0.0,
-                           method="sinkhorn_log")
+    log_ref = pot.sinkhorn(
+        np.full(12, 1 / 12), np.full(9, 1 / 9), cost[1], 0.01, numItermax=300, stopThr=0.0, method="sinkhorn_log"
+    )
     np.testing.assert_allclose(plan[1], log_ref, rtol=1e-6, atol=1e-14)
 
 
@@ -158,8 +159,12 @@ def test_rewarder_matches_per_demo_pot_loop(metric, seed, dim, lengths, n_frames
     for k, demo in enumerate(demos):
         # explicit differences vs np.linalg.norm, float64 normalisation vs the quotient: a few ulps
         # of the cost (relative for Euclidean, absolute 1e-15 for cosine's 1 - cos)
-        np.testing.assert_allclose(result.costs[k, :, : len(demo)], naive_cost(episode, demo, metric),
-                                   rtol=1e-13, atol=1e-15 if metric == "cosine" else 0.0)
+        np.testing.assert_allclose(
+            result.costs[k, :, : len(demo)],
+            naive_cost(episode, demo, metric),
+            rtol=1e-13,
+            atol=1e-15 if metric == "cosine" else 0.0,
+        )
         assert np.isinf(result.costs[k, :, len(demo) :]).all()
 
 
@@ -205,3 +210,56 @@ def test_rewarder_errors():
     rewarder = OTRewarder([np.ones((3, 2))], metric="euclidean")
     with pytest.raises(ValueError, match="dimension 5"):
         rewarder.compute(np.ones((4, 5)))
+
+
+# ---------------------------------------------------------------- wide features: blockwise float64
+@pytest.mark.parametrize("metric", ["cosine", "euclidean"])
+@pytest.mark.parametrize("block_elements", [1 << 23, 1500])  # one block; many blocks of 2 rows
+def test_wide_costs_blockwise_equal_float64_brute_force(metric, block_elements, monkeypatch):
+    """Above 512 dims costs come from float64 products computed block by block (no whole float64 copy)."""
+    import ads_wrappers.ot as ot_module
+
+    monkeypatch.setattr(ot_module, "_BLOCK_ELEMENTS", block_elements)
+    rng = np.random.default_rng(3)
+    x = rng.integers(0, 256, size=(7, 600)).astype(np.float32)  # raw pixels: large norms, cancellation
+    y = rng.integers(0, 256, size=(11, 600)).astype(np.float32)
+    y[4] = x[2]  # an exact match: euclidean 0, cosine 0
+    got = pairwise_costs(x, y, metric)
+    want = naive_cost(x.astype(np.float64), y.astype(np.float64), metric)
+    assert got.dtype == np.float64 and got.shape == (7, 11)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
+    assert got[2, 4] <= 1e-6
+    torch_got = ot_module.torch_pairwise_costs(torch.from_numpy(x), torch.from_numpy(y), metric)
+    np.testing.assert_allclose(torch_got.numpy(), want, rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize("metric", ["cosine", "euclidean"])
+def test_torch_costs_equal_numpy_costs_for_small_dims(metric):
+    import ads_wrappers.ot as ot_module
+
+    rng = np.random.default_rng(4)
+    x, y = rng.normal(size=(5, 39)).astype(np.float32), rng.normal(size=(8, 39)).astype(np.float32)
+    want = pairwise_costs(x, y, metric)
+    got = ot_module.torch_pairwise_costs(torch.from_numpy(x), torch.from_numpy(y), metric).numpy()
+    np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)
+
+
+def test_rewarder_holds_one_float32_copy_of_the_demos():
+    rng = np.random.default_rng(5)
+    demos = [rng.normal(size=(n, 700)).astype(np.float32) for n in (6, 4)]
+    rewarder = OTRewarder(demos, metric="cosine")
+    assert rewarder.demo_features.dtype == torch.float32
+    views = rewarder.demo_feature_list()
+    assert [len(v) for v in views] == [6, 4]
+    for view, demo in zip(views, demos):
+        np.testing.assert_array_equal(view.numpy(), demo)
+        assert np.shares_memory(view.numpy(), rewarder.demo_features.numpy())
+    episode = rng.normal(size=(5, 700)).astype(np.float32)
+    costs = rewarder.costs(episode).numpy()
+    np.testing.assert_allclose(
+        costs[1, :, :4],
+        naive_cost(episode.astype(np.float64), demos[1].astype(np.float64), "cosine"),
+        rtol=1e-10,
+        atol=1e-12,
+    )
+    assert np.isinf(costs[1, :, 4:]).all()

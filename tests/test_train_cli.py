@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ads_wrappers.demos import DemoSet
 from examples.common import read_eval_csv
 from examples.train import main as train_main
 from examples.train import parse_method
@@ -107,8 +108,10 @@ def test_pixel_smoke_identity_cost_encoder(tmp_path):
         "--logdir", str(tmp_path / "runs"),
     ])  # fmt: skip
     config = json.loads((directory / "config.json").read_text())
-    assert config["algo"] == "DrQTD3" and config["cost"]["input"] == "cost_view"
+    assert config["algo"] == "DrQTD3" and config["cost"]["input"] == "newest_frame"  # no 224 px render
     assert config["cost"]["metric"] == "cosine"
+    demos = DemoSet.load(tmp_path / "demos" / f"{TASK}-pixels.npz")
+    assert demos.cost_views is None  # the identity cost reads the agent's frames: none recorded
     rows = read_eval_csv(directory / "eval.csv")
     assert [r["frames"] for r in rows] == [126]
     assert rows[0]["gamma"] == pytest.approx(0.99)  # the OT baseline keeps its discount
@@ -131,7 +134,6 @@ def test_unknown_method(tmp_path, capsys):
 
 
 def _save_demos(path: Path, task: str, obs_type: str) -> Path:
-    from ads_wrappers.demos import DemoSet
 
     rng = np.random.default_rng(0)
     demos = [rng.normal(size=(64, 39)).astype(np.float32) for _ in range(2)]
@@ -259,3 +261,35 @@ def test_registry_methods_run_and_resume(state_run, method):
         assert [r["frames"] for r in read_eval_csv(directory / "eval.csv")] == [126, 252, 378]
     else:
         assert all(0.0 < r["gamma"] < 1.0 for r in rows)
+
+
+def test_pixel_runs_render_in_parallel_workers(tmp_path):
+    """Pixel runs with several envs step them in SubprocVecEnv workers (one process each)."""
+    import argparse
+
+    from examples.run_setup import vec_env_class
+
+    ns = argparse.Namespace(obs="pixels", n_envs=2, vec_env="auto")
+    assert vec_env_class(ns).__name__ == "SubprocVecEnv"
+    assert vec_env_class(argparse.Namespace(obs="state", n_envs=2, vec_env="auto")).__name__ == "DummyVecEnv"
+    assert vec_env_class(argparse.Namespace(obs="pixels", n_envs=1, vec_env="auto")).__name__ == "DummyVecEnv"
+    directory = train_main([
+        *TINY, "--obs", "pixels", "--method", "ot-ads", "--cost-encoder", "identity", "--img-size", "32",
+        "--fast-render", "--frames", "256", "--eval-freq", "252", "--n-envs", "2",
+        "--buffer-size", "500", "--batch-size", "16", "--demo-dir", str(tmp_path / "demos"),
+        "--logdir", str(tmp_path / "runs"), "--checkpoint-freq", "0",
+    ])  # fmt: skip
+    rows = read_eval_csv(directory / "eval.csv")
+    assert [r["frames"] for r in rows] == [252]
+    assert rows[0]["k"] >= 12 and 0 < rows[0]["gamma"] < 1  # ADS columns filled from the workers' episodes
+
+
+def test_fast_render_defaults_to_on_without_a_gpu(monkeypatch):
+    import torch
+
+    from examples.generate_demos import default_fast_render
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert default_fast_render() is True
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert default_fast_render() is False

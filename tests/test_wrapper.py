@@ -41,8 +41,11 @@ def test_info_contract_and_alignment(demos):
     frames, rewards, info = run_episode(env)
     assert rewards == [0.0] * 20  # placeholders during the episode
     ads = check_payload(info[INFO_KEY])
-    assert set(ads) == set(PAYLOAD_KEYS) == {"rewards", "demo_index", "demo_scores", "costs", "demo_lengths",
-                                             "episode_length"}
+    assert (
+        set(ads)
+        == set(PAYLOAD_KEYS)
+        == {"rewards", "demo_index", "demo_scores", "costs", "demo_lengths", "episode_length"}
+    )
     assert ads["episode_length"] == 20 and ads["rewards"].shape == (20,) and ads["rewards"].dtype == np.float32
     assert ads["costs"].shape == (4, 21, 21) and ads["costs"].dtype == np.float64
     assert ads["demo_lengths"].tolist() == [21] * 4
@@ -166,8 +169,13 @@ def make_wrapped(demos):
 @pytest.mark.parametrize("vec_cls", [DummyVecEnv, SubprocVecEnv])
 def test_vec_envs(demos, vec_cls):
     short = [d[:16] for d in demos]
-    vec = make_vec_env(make_wrapped, n_envs=2, env_kwargs={"demos": short}, vec_env_cls=vec_cls,
-                       vec_env_kwargs={"start_method": "spawn"} if vec_cls is SubprocVecEnv else None)
+    vec = make_vec_env(
+        make_wrapped,
+        n_envs=2,
+        env_kwargs={"demos": short},
+        vec_env_cls=vec_cls,
+        vec_env_kwargs={"start_method": "spawn"} if vec_cls is SubprocVecEnv else None,
+    )
     vec.seed(0)
     vec.reset()
     ended = 0
@@ -186,3 +194,20 @@ def test_picklable(demos):
     env = ADSRewardWrapper(PointReach(), demos)
     clone = pickle.loads(pickle.dumps(env))
     assert clone.num_demos == 4 and clone.metric == "euclidean"
+
+
+def test_shared_rewarder_one_copy_same_payloads(demos):
+    """Wrappers of one run share the demo features through ``rewarder=`` and relabel exactly alike."""
+    first = ADSRewardWrapper(PointReach(), demos, on_unclaimed="ignore")
+    second = ADSRewardWrapper(PointReach(), demos, on_unclaimed="ignore", rewarder=first.rewarder)
+    alone = ADSRewardWrapper(PointReach(), demos, on_unclaimed="ignore")
+    assert second.rewarder is first.rewarder
+    for feats in (first.demo_features, second.demo_features):
+        assert all(np.shares_memory(f, first.rewarder.demo_features.numpy()) for f in feats)
+    action = np.full(alone.action_space.shape, 0.5, dtype=np.float32)
+    _, _, info_shared = run_episode(second, policy=lambda obs: action, seed=3)
+    _, _, info_alone = run_episode(alone, policy=lambda obs: action, seed=3)
+    for key in ("rewards", "costs", "demo_scores"):
+        np.testing.assert_array_equal(info_shared[INFO_KEY][key], info_alone[INFO_KEY][key])
+    with pytest.raises(ValueError, match="shared rewarder"):
+        ADSRewardWrapper(PointReach(), demos[:2], rewarder=first.rewarder)

@@ -1,0 +1,181 @@
+"""Frames per second of the whole pixel training loop, and where a frame's time goes.
+
+Each configuration is a real ``examples.train`` pixel run (DrQ-v2 TD3, the CPU preset unless
+``--preset paper``; 84 px frames stacked 3 deep) on door-unlock-v3 with 1 or 2 training envs (2:
+one SubprocVecEnv worker each). Timers are patched onto the parts of a frame:
+
+* ``render``: the agent's 84 px frame (and the 224 px cost view when the cost encoder needs it);
+* ``encoder``: cost features of each finished episode (``ADSRewardWrapper._encode``);
+* ``ot``: costs against the demos and the reward source (relabelling minus encoding);
+* ``update``: the learner's gradient steps (``train()`` minus sampling);
+* ``sampling``: the replay buffer's ``sample``;
+* ``other``: the rest (physics, SB3's loop, the callback, inter-process messages).
+
+Env-side parts run in the workers with 2 envs; the workers are forked so that they inherit the
+timers, and report their totals through ``env_method``. Their shares there are worker seconds
+divided by the loop's wall time, summed over workers (so shares can add up to more than 1: the
+workers run in parallel). The run has no evaluations (``--eval-freq`` past the end). The first
+half of the frames is collected with random actions (``--learning-starts``), the second half
+trains.
+
+Usage::
+
+    python -m benchmarks.bench_pixels [--frames 2000] [--n-envs 1 2] [--cost-encoder identity]
+        [--preset cpu] [--out benchmarks/results/bench_pixels.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import os
+import tempfile
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from stable_baselines3.common.base_class import BaseAlgorithm  # noqa: E402
+from stable_baselines3.common.vec_env import SubprocVecEnv  # noqa: E402
+
+import examples.run_setup as run_setup  # noqa: E402
+from ads_wrappers.envs.metaworld import MetaWorldWrapper  # noqa: E402
+from ads_wrappers.wrapper import ADSRewardWrapper  # noqa: E402
+from benchmarks.common import machine_info, print_table, write_json_atomic  # noqa: E402
+from examples.train import main as train_main  # noqa: E402
+from sb3_integration.drq import DrQSAC, DrQTD3  # noqa: E402
+from sb3_integration.frame_buffer import ADSFrameReplayBuffer  # noqa: E402
+
+DEFAULT_OUT = Path("benchmarks/results/bench_pixels.json")
+PARTS = ("render", "encoder", "ot", "update", "sampling")
+
+_TOTALS: dict[str, float] = defaultdict(float)  # seconds per timer key, in this process
+
+
+def _timed(key: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        start = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            _TOTALS[key] += time.perf_counter() - start
+
+    return wrapper
+
+
+def _worker_totals(self: Any) -> dict[str, float]:
+    return dict(_TOTALS)
+
+
+def _worker_reset(self: Any) -> None:
+    _TOTALS.clear()
+
+
+def _timed_learn(learn: Callable[..., Any]) -> Callable[..., Any]:
+    @functools.wraps(learn)
+    def wrapper(self: BaseAlgorithm, *args: Any, **kwargs: Any) -> Any:
+        env = self.get_env()
+        env.env_method("bench_reset")  # setup (demo encoding, buffer allocation) is not the loop
+        _TOTALS.clear()
+        start = time.perf_counter()
+        try:
+            return learn(self, *args, **kwargs)
+        finally:
+            _TOTALS["wall"] = time.perf_counter() - start
+            workers = env.env_method("bench_totals")
+            _TOTALS["workers"] = workers  # type: ignore[assignment]
+            _TOTALS["num_timesteps"] = float(self.num_timesteps)
+
+    return wrapper
+
+
+def install_timers() -> None:
+    """Patch the timers onto the classes (before the SubprocVecEnv workers are forked)."""
+    MetaWorldWrapper._observe = _timed("render", MetaWorldWrapper._observe)
+    MetaWorldWrapper.cost_view = _timed("render", MetaWorldWrapper.cost_view)
+    MetaWorldWrapper.bench_totals = _worker_totals
+    MetaWorldWrapper.bench_reset = _worker_reset
+    ADSRewardWrapper._encode = _timed("encoder", ADSRewardWrapper._encode)
+    ADSRewardWrapper.relabel = _timed("relabel", ADSRewardWrapper.relabel)
+    ADSFrameReplayBuffer.sample = _timed("sampling", ADSFrameReplayBuffer.sample)
+    for cls in (DrQTD3, DrQSAC):
+        cls.train = _timed("train", cls.train)
+        cls.learn = _timed_learn(cls.learn)
+    run_setup.SubprocVecEnv = functools.partial(SubprocVecEnv, start_method="fork")
+
+
+def run_case(n_envs: int, frames: int, cost_encoder: str, preset: str, demo_dir: Path, seed: int) -> dict[str, Any]:
+    """One timed training run; per-part seconds, shares of the wall time and frames per second."""
+    with tempfile.TemporaryDirectory(prefix="bench_pixels_") as logdir:
+        train_main(
+            [
+                "--task", "door-unlock-v3", "--method", "ot-ads", "--obs", "pixels", "--seed", str(seed),
+                "--frames", str(frames), "--learning-starts", str(frames // 2), "--n-envs", str(n_envs),
+                "--cost-encoder", cost_encoder, "--preset", preset, "--eval-freq", str(10 * frames),
+                "--checkpoint-freq", "0", "--no-save-buffer", "--no-progress", "--logdir", logdir,
+                "--demo-dir", str(demo_dir), "--fast-render",
+            ]
+        )  # fmt: skip
+    wall = _TOTALS["wall"]
+    steps = _TOTALS["num_timesteps"]
+    workers: list[dict[str, float]] = _TOTALS["workers"]  # type: ignore[assignment]
+    seconds = {
+        "render": sum(w.get("render", 0.0) for w in workers),
+        "encoder": sum(w.get("encoder", 0.0) for w in workers),
+        "ot": sum(w.get("relabel", 0.0) - w.get("encoder", 0.0) for w in workers),
+        "update": _TOTALS["train"] - _TOTALS["sampling"],
+        "sampling": _TOTALS["sampling"],
+    }
+    frames_done = steps * 2  # action repeat 2
+    in_loop = sum(seconds.values()) if n_envs == 1 else seconds["update"] + seconds["sampling"]
+    return {
+        "n_envs": n_envs,
+        "frames": frames_done,
+        "wall_s": wall,
+        "frames_per_s": frames_done / wall,
+        "ms_per_frame": {k: 1000.0 * v / frames_done for k, v in seconds.items()},
+        "share": {k: v / wall for k, v in seconds.items()},
+        "other_share": max(0.0, 1.0 - in_loop / wall),
+    }
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.bench_pixels", description=__doc__.split("\n")[0])
+    parser.add_argument("--frames", type=int, default=2000, help="frames per run (half random, half training)")
+    parser.add_argument("--n-envs", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--cost-encoder", default="identity", help="identity needs no weights")
+    parser.add_argument("--preset", choices=("cpu", "paper"), default="cpu")
+    parser.add_argument("--demo-dir", type=Path, default=Path("demos"), help="pixel demos (recorded if missing)")
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    args = build_parser().parse_args(argv)
+    install_timers()
+    results = [run_case(n, args.frames, args.cost_encoder, args.preset, args.demo_dir, args.seed) for n in args.n_envs]
+    headers = ["envs", "frames/s", *(f"{p} ms/frame" for p in PARTS), *(f"{p} share" for p in PARTS), "other share"]
+    rows = [
+        [r["n_envs"], r["frames_per_s"], *(r["ms_per_frame"][p] for p in PARTS), *(r["share"][p] for p in PARTS)]
+        + [r["other_share"]]
+        for r in results
+    ]
+    table = print_table(headers, rows)
+    payload = {
+        "machine": machine_info(),
+        "settings": {k: str(v) for k, v in vars(args).items()},
+        "results": results,
+        "table": table,
+    }
+    write_json_atomic(args.out, payload)
+    print(f"wrote {args.out}")
+    return payload
+
+
+if __name__ == "__main__":
+    main()
