@@ -190,6 +190,7 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             on_unclaimed=on_unclaimed,
             reward=reward,
             rewarder=rewarder,
+            _disable_deepcopy=True,  # a deep copy would duplicate the demos (and a shared rewarder)
         )
         gym.Wrapper.__init__(self, env)
         if not isinstance(env.observation_space, gym.spaces.Box):
