@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 import warnings
 from collections.abc import Callable, Sequence
 from typing import Any, Literal
@@ -218,6 +219,8 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._episode_horizon: int | None = None  # the limit of the running episode
         self._frames: list[np.ndarray] = []
         self._needs_reset = True
+        #: wall-clock seconds spent relabelling ended episodes (encoding, costs, reward source), cumulative
+        self.relabel_seconds = 0.0
 
     @property
     def demo_horizon(self) -> int:
@@ -321,7 +324,9 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if self._episode_horizon is not None and len(self._frames) - 1 >= self._episode_horizon and not terminated:
             truncated = True  # the truncation curriculum's horizon
         if terminated or truncated:
+            started = time.perf_counter()
             info[self.info_key] = self.relabel(self._frames, self._episode_horizon)
+            self.relabel_seconds += time.perf_counter() - started
             self._frames = []
             self._needs_reset = True
             if not self._checked_consumers:

@@ -6,7 +6,10 @@ Run directory layout (what ``train`` writes and ``plot`` reads)::
 
     <logdir>/<task>/<method>/seed<k>/
         config.json        the run's settings (resume refuses to continue a run whose settings differ)
-        eval.csv           frames, success_rate, env_reward_mean, proxy_reward_mean, gamma, k, sub-goal rates
+        eval.csv           frames, success_rate, env_reward_mean, proxy_reward_mean, gamma, k, sub-goal rates,
+                           horizon, relabel_s / recognizer_s (cumulative seconds; empty in older files)
+        last_eval.gif      the final evaluation's first episode beside its matched demo (examples.video)
+        gamma_k.png        the run's gamma and k at each evaluation (examples.plot.plot_run)
         progress.csv       SB3 logger (train/*, rollout/*, ads/*, eval/*, time/*)
         events.out.tfevents.*   TensorBoard (same keys)
         checkpoint/        sb3_integration.save_run: model.zip, replay_buffer.pkl, ads_state.pkl,
@@ -52,6 +55,8 @@ EVAL_FIELDS: tuple[str, ...] = (
     "near_object_rate",
     "grasp_rate",
     "horizon",
+    "relabel_s",
+    "recognizer_s",
 )
 
 _SEED_DIR = re.compile(r"^seed(-?\d+)$")

@@ -67,11 +67,16 @@ What it does
   flag is on for more than ``success_min_steps`` = 3 of its steps). In ``"eval"`` mode the last two
   describe the last evaluation (plus ``ads/eval_proxy_reward_mean``); in ``"episodes"`` mode the
   last ``stats_window`` training episodes.
+* Cost timers (always on, cumulative wall-clock seconds, kept across ``save_run`` / ``load_run``):
+  ``time/relabel_s`` (:meth:`ADSCallback.relabel_seconds`: the wrappers' end-of-episode relabelling,
+  training and eval envs summed) and ``time/recognizer_s`` (``recognizer_seconds``: the recognizer's
+  updates).
 """
 
 from __future__ import annotations
 
 import inspect
+import time
 import warnings
 from collections import deque
 from collections.abc import Iterator, Sequence
@@ -302,6 +307,8 @@ class ADSCallback(BaseCallback):
         self._pending_learner_reward_state: dict[str, Any] | None = None
         self._rollout_steps = 0  # env steps (summed over envs) of the running rollout
         self.n_learner_reward_steps = 0  # learner_reward.train_steps taken through this callback
+        self.recognizer_seconds = 0.0  # wall-clock seconds in recognizer.update, cumulative
+        self._relabel_offset = 0.0  # relabelling seconds of the run before a load_state_dict
 
     def _resolve_update_mode(self, update_mode: str | None, recognizer: Any, eval_env: Any) -> str:
         rule = getattr(recognizer, "rule_name", None) if recognizer is not None else None
@@ -583,7 +590,9 @@ class ADSCallback(BaseCallback):
 
     def _update_recognizer(self, costs: list[np.ndarray]) -> None:
         old_k = self.k
+        started = time.perf_counter()
         self.recognizer.update(costs)
+        self.recognizer_seconds += time.perf_counter() - started
         self.n_updates += 1
         self._apply_schedule()
         if self.verbose >= 1 and self.k != old_k:
@@ -627,8 +636,20 @@ class ADSCallback(BaseCallback):
         return dict(self.last_eval)
 
     # ------------------------------------------------------------------ logging
+    def relabel_seconds(self) -> float:
+        """Wall-clock seconds the wrappers of the training and eval envs spent relabelling episodes (cumulative)."""
+        total = self._relabel_offset
+        model = getattr(self, "model", None)  # set by init_callback / attach
+        envs = (model.get_env() if model is not None else None, self._eval_vec)
+        for vec in dict.fromkeys(v for v in envs if v is not None):
+            if vec.has_attr("relabel_seconds"):
+                total += float(sum(vec.get_attr("relabel_seconds")))
+        return total
+
     def _record(self) -> None:
         record = self.logger.record
+        record("time/relabel_s", self.relabel_seconds())
+        record("time/recognizer_s", self.recognizer_seconds)
         record("ads/gamma", self.gamma)
         horizon = self.horizon if self.horizon is not None else self.demo_horizon
         if horizon is not None:
@@ -703,6 +724,8 @@ class ADSCallback(BaseCallback):
                 else None if self.learner_reward is None else self.learner_reward.state_dict()
             ),
             "n_learner_reward_steps": self.n_learner_reward_steps,
+            "relabel_s": self.relabel_seconds(),
+            "recognizer_s": self.recognizer_seconds,
         }  # fmt: skip
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -722,6 +745,8 @@ class ADSCallback(BaseCallback):
         self._env_returns.extend(state.get("env_returns", []))
         self._successes.extend(state.get("successes", []))
         self.n_learner_reward_steps = int(state.get("n_learner_reward_steps", 0))
+        self._relabel_offset = float(state.get("relabel_s", 0.0))
+        self.recognizer_seconds = float(state.get("recognizer_s", 0.0))
         if state.get("learner_reward") is not None:
             if self.learner_reward is not None and getattr(self.learner_reward, "model", None) is not None:
                 self.learner_reward.load_state_dict(state["learner_reward"])
