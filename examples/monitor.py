@@ -1,8 +1,9 @@
 """What ``examples.train`` writes while it learns: progress bar, ``eval.csv``, logs and checkpoints.
 
 * :class:`RunMonitor` -- an SB3 callback: progress bar (stderr), one ``eval.csv`` row and ``eval/*``
-  log entries after each evaluation of the :class:`~sb3_integration.callback.ADSCallback`, and a
-  checkpoint every ``--checkpoint-freq`` frames;
+  log entries after each evaluation of the :class:`~sb3_integration.callback.ADSCallback`, a
+  checkpoint every ``--checkpoint-freq`` frames, ``last_eval.gif`` of the final evaluation
+  (:mod:`examples.video`) and ``gamma_k.png`` at the end of training;
 * :func:`make_logger` -- SB3 logger writing ``progress.csv`` (continued on ``--resume`` by
   :class:`ResumableCSVOutputFormat`) and TensorBoard events, nothing on stdout;
 * :func:`save_checkpoint` / :func:`find_checkpoint` / :func:`clean_stale_checkpoints` -- ``checkpoint/``
@@ -31,6 +32,7 @@ from sb3_integration.callback import ADSCallback
 from sb3_integration.persistence import save_run
 
 from .common import EVAL_FIELDS, atomic_write_text, write_eval_csv, write_json
+from .video import FinalEvalVideo
 
 __all__ = [
     "CHECKPOINT_DIR",
@@ -48,6 +50,7 @@ __all__ = [
 EVAL_FILE = "eval.csv"
 CHECKPOINT_DIR = "checkpoint"
 TRAIN_STATE_FILE = "train_state.json"
+GAMMA_K_FILE = "gamma_k.png"
 TMP_CHECKPOINT = ".checkpoint.tmp"
 OLD_CHECKPOINT = ".checkpoint.old"
 
@@ -153,6 +156,7 @@ class RunMonitor(BaseCallback):
     :param total_frames: the frame budget (progress bar)
     :param rows: ``eval.csv`` rows so far (appended to)
     :param wall_offset: wall time of the run before this process (resume)
+    :param video: records the first episode of the final evaluation (``None``: no video)
     """
 
     def __init__(
@@ -163,8 +167,10 @@ class RunMonitor(BaseCallback):
         total_frames: int,
         rows: list[dict[str, Any]],
         wall_offset: float,
+        video: FinalEvalVideo | None = None,
     ) -> None:
         super().__init__()
+        self.video = video
         self.ads = ads_callback
         self.directory = directory
         self.args = args
@@ -202,6 +208,15 @@ class RunMonitor(BaseCallback):
             smoothing=0.05,
             file=sys.stderr,
         )
+        self._arm_video()
+
+    def _arm_video(self) -> None:
+        """Arm the video recorder when the ADSCallback's next evaluation is the run's last one."""
+        if self.video is None or self.video.armed:
+            return
+        next_eval, total = self.ads.next_eval_step, self.total_frames // self.action_repeat
+        if next_eval is not None and next_eval <= total < next_eval + self.ads.eval_freq:
+            self.video.arm()
 
     def _on_step(self) -> bool:
         if self.pbar is not None:
@@ -209,6 +224,9 @@ class RunMonitor(BaseCallback):
         if self.ads.n_evals != self.seen_evals:
             self.seen_evals = self.ads.n_evals
             self._log_eval()
+            if self.video is not None and self.video.armed:
+                self.video.finish()
+            self._arm_video()
         return True
 
     def _log_eval(self) -> None:
@@ -225,10 +243,13 @@ class RunMonitor(BaseCallback):
             "near_object_rate": last.get("near_object_rate"),
             "grasp_rate": last.get("grasp_success_rate"),
             "horizon": self.ads.horizon,  # agent steps of training episodes (empty: the task's full horizon)
+            "relabel_s": round(self.ads.relabel_seconds(), 4),  # cumulative, also logged as time/relabel_s
+            "recognizer_s": round(self.ads.recognizer_seconds, 4),
         }
         self.rows.append(row)
         write_eval_csv(self.directory / EVAL_FILE, self.rows)
-        for key in (k for k in EVAL_FIELDS[2:] if k not in ("wall_time_s",)):  # success_rate .. sub-goal rates
+        timers = ("wall_time_s", "relabel_s", "recognizer_s")  # time/*, logged by the ADSCallback
+        for key in (k for k in EVAL_FIELDS[2:] if k not in timers):  # success_rate .. sub-goal rates, horizon
             if row[key] is not None:
                 self.logger.record(f"eval/{key}", row[key])
         self.logger.record("time/frames", self.frames)
@@ -273,3 +294,9 @@ class RunMonitor(BaseCallback):
         if self.pbar is not None:
             self.pbar.update(self.frames - self.pbar.n)
         self.close_progress_bar()
+        if self.video is not None:
+            self.video.disarm()  # an evaluation that never came
+        if self.rows:
+            from .plot import plot_run  # matplotlib: imported only here
+
+            plot_run(self.rows, self.directory / GAMMA_K_FILE, title=f"{self.args.task} {self.args.method}")

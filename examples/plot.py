@@ -41,7 +41,7 @@ from ads_wrappers.atomic import atomic_write
 
 from .common import atomic_write_text, find_runs, read_eval_csv
 
-__all__ = ["aggregate", "build_parser", "cli", "load_runs", "main", "plot_metric"]
+__all__ = ["aggregate", "build_parser", "cli", "load_runs", "main", "plot_metric", "plot_run"]
 
 METRICS = {
     "success_rate": ("success.png", "success rate"),
@@ -139,6 +139,46 @@ def _savefig(fig, path: Path, dpi: int) -> Path:
     return atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi))
 
 
+def _style_axis(ax, key: str, title: str, ylabel: str) -> None:
+    """Title, labels, frame ticks, limits and grid of one panel of ``key``."""
+    ax.set_title(title)
+    ax.set_xlabel("environment frames")
+    ax.set_ylabel(ylabel)
+    ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+    ax.xaxis.set_major_locator(MaxNLocator(5))
+    ax.set_xlim(left=0)
+    if key == "success_rate":
+        ax.set_ylim(-0.03, 1.03)
+    if key == "k":
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.grid(True, alpha=0.3)
+
+
+def plot_run(rows: Sequence[dict], path: str | os.PathLike[str], *, title: str = "", dpi: int = 100) -> Path | None:
+    """Gamma and k at each evaluation of one run (its ``eval.csv`` rows), two panels; saved atomically to ``path``.
+
+    :return: the path, or ``None`` when no row has a gamma or k
+    """
+    series = {}
+    for key in ("gamma", "k"):
+        points = [(int(r["frames"]), float(r[key])) for r in rows if r.get(key) is not None]
+        if points:
+            series[key] = np.array(points)
+    if not series:
+        return None
+    fig = Figure(figsize=(4.6 * len(series), 3.2))
+    axes = fig.subplots(1, len(series), squeeze=False)[0]
+    try:
+        for ax, (key, points) in zip(axes, series.items()):
+            marker = "o" if len(points) < 15 else None
+            ax.plot(points[:, 0], points[:, 1], lw=1.8, marker=marker, ms=3, drawstyle="steps-post")
+            _style_axis(ax, key, f"{title} {METRICS[key][1]}".strip(), METRICS[key][1])
+        fig.tight_layout()
+        return _savefig(fig, Path(path), dpi)
+    finally:
+        fig.clear()
+
+
 def plot_metric(
     data: dict[str, dict[str, list[list[dict]]]],
     key: str,
@@ -184,17 +224,7 @@ def plot_metric(
                         low, high = agg["min"], agg["max"]
                     step = "post" if style == "steps-post" else None
                     ax.fill_between(x, low, high, color=color, alpha=0.2, lw=0, step=step)
-            ax.set_title(task)
-            ax.set_xlabel("environment frames")
-            ax.set_ylabel(ylabel)
-            ax.xaxis.set_major_formatter(EngFormatter(sep=""))
-            ax.xaxis.set_major_locator(MaxNLocator(5))
-            ax.set_xlim(left=0)
-            if key == "success_rate":
-                ax.set_ylim(-0.03, 1.03)
-            if key == "k":
-                ax.yaxis.set_major_locator(MaxNLocator(integer=True))
-            ax.grid(True, alpha=0.3)
+            _style_axis(ax, key, task, ylabel)
             ax.legend(fontsize="small", loc="best")
         spread = {"std": "mean ± std over seeds", "minmax": "mean, min-max over seeds", "none": "mean over seeds"}
         fig.suptitle(f"{ylabel} ({spread[band]})", fontsize="medium")

@@ -88,6 +88,7 @@ RESUME_EXEMPT = frozenset(
         "demos",
         "demo_dir",
         "logdir",
+        "video",
     }
 )
 

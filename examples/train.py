@@ -65,10 +65,12 @@ TensorBoard events (SB3 logger; stdout stays quiet, a progress bar on stderr sho
 ``checkpoint/`` (:func:`sb3_integration.persistence.save_run`: model, replay buffer, recognizer,
 gamma, reward scale; written to ``.checkpoint.tmp/`` and swapped in, every ``--checkpoint-freq``
 frames and at the end; a save cut short by a kill leaves ``.checkpoint.tmp/``, which is removed, never
-resumed from, when the run starts or resumes). ``--resume`` reloads ``checkpoint/`` and continues to
+resumed from, when the run starts or resumes), ``last_eval.gif`` (the final evaluation's first episode
+beside its matched demo, :mod:`examples.video`; ``--no-video``: none) and ``gamma_k.png`` (gamma and k
+at each evaluation). ``--resume`` reloads ``checkpoint/`` and continues to
 ``--frames`` with the same gamma, k, reward scale, replay buffer and frame counter; it refuses when the settings in
 ``config.json`` differ (only ``--frames``, ``--device``, ``--checkpoint-freq``, ``--torch-threads``,
-the progress bar and the path spelling of ``--demos`` / ``--logdir`` may change).
+the progress bar, ``--no-video`` and the path spelling of ``--demos`` / ``--logdir`` may change).
 
 This file reads top to bottom: the arguments, then :func:`train` (run directory, demos, environment,
 learner, loop). Setup and validation are in :mod:`examples.run_setup`; the progress bar, ``eval.csv``,
@@ -123,6 +125,7 @@ from .run_setup import (
     run_config,
     torch_threads,
 )
+from .video import VIDEO_FILE, FinalEvalVideo
 
 __all__ = ["METHODS", "Method", "TrainError", "build_parser", "cli", "main", "parse_method", "train"]
 
@@ -262,6 +265,13 @@ def build_parser(prog: str = "python -m examples.train") -> argparse.ArgumentPar
     env.add_argument("--frame-stack", type=_positive_int, default=3, help="stacked frames (pixels)")
     env.add_argument("--cost-view-size", type=_positive_int, default=224, help="cost-encoder frames")
     env.add_argument("--fast-render", action="store_true", help="no shadows / reflections / multisampling")
+    env.add_argument(
+        "--no-video",
+        dest="video",
+        action="store_false",
+        help="do not write RUN_DIR/last_eval.gif (the final evaluation's first episode beside its matched demo)"
+        "%(default).0s",
+    )
     return parser
 
 
@@ -347,8 +357,9 @@ def _train(args: argparse.Namespace, method: Method, device: str, directory: Pat
 
     # Loop: SB3's learn(), with ADS (gamma, k, evaluations) and the monitor (eval.csv, checkpoints)
     model.set_logger(make_logger(directory, resume_step))
+    video = FinalEvalVideo(eval_env, demos, directory / VIDEO_FILE) if args.video else None
     monitor = RunMonitor(
-        ads_callback, directory, args, total_steps * action_repeat, rows, start_state.get("wall_time_s", 0.0)
+        ads_callback, directory, args, total_steps * action_repeat, rows, start_state.get("wall_time_s", 0.0), video
     )
     try:
         model.learn(

@@ -1,0 +1,284 @@
+"""The per-run video of ``examples.train``: the last evaluation's first episode beside its matched demo.
+
+``RUN_DIR/last_eval.gif`` shows, frame by frame, the task camera of the first episode of the run's final
+evaluation (left) beside the demo that episode matched best (right: the demo with the largest OT score,
+``info["ads"]["demo_index"]``), with a caption (frame index, success so far, demo index). Off with
+``--no-video``.
+
+* Agent side: :class:`EpisodeRecorder`, a Gymnasium wrapper put around the eval env's first env for the
+  final evaluation only (:class:`FinalEvalVideo` arms it and takes it off again), renders the reset frame
+  and every step of one episode with its own small renderer (``size`` px, no shadows or reflections).
+  State runs render nothing else, so only that episode (about 64 frames) pays for rendering.
+* Demo side (:func:`demo_frames`): the demos' stored cost views (pixel demos), resized; else, for demos
+  recorded by the scripted expert (``examples.generate_demos``: ``metadata["seed"]``, attempt ``a`` reset
+  with ``seed + a``), a replay: the attempt whose reset observation equals the demo's first one is reset
+  again and the expert replayed and rendered (the replayed observations are checked against the demo's).
+  Where neither is possible the GIF holds the agent side alone and the reason is logged.
+
+The GIF is written atomically (:func:`ads_wrappers.atomic.atomic_write`, Pillow).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import gymnasium as gym
+import numpy as np
+
+from ads_wrappers.atomic import atomic_write
+from ads_wrappers.contract import INFO_KEY
+from ads_wrappers.demos import DemoSet
+
+__all__ = ["VIDEO_FILE", "EpisodeRecorder", "FinalEvalVideo", "compose", "demo_frames", "read_gif", "write_gif"]
+
+VIDEO_FILE = "last_eval.gif"
+CAPTION_HEIGHT = 16
+
+
+def _log(message: str) -> None:
+    print(f"video: {message}", file=sys.stderr)
+
+
+class EpisodeRecorder(gym.Wrapper):
+    """Renders the task camera after the next reset and every step of that one episode.
+
+    :param env: an env made by :func:`~ads_wrappers.envs.metaworld.make_metaworld_env`, wrapped or not
+    :param size: side of the rendered frames (pixels)
+    """
+
+    def __init__(self, env: gym.Env, size: int = 128) -> None:
+        from ads_wrappers.envs.metaworld import CameraRenderer, find_metaworld_wrapper
+
+        super().__init__(env)
+        self._world = find_metaworld_wrapper(env)
+        self._renderer = CameraRenderer(self._world.unwrapped.model, self._world.camera, size, fast=True)
+        self.frames: list[np.ndarray] = []
+        self.successes: list[bool] = []  # info["success"] after each frame (False at the reset)
+        self.final_info: dict[str, Any] | None = None  # the info of the episode's last step
+        self._recording = False
+
+    @property
+    def done(self) -> bool:
+        """Whether the recorded episode has ended."""
+        return self.final_info is not None
+
+    def _render(self) -> np.ndarray:
+        return self._renderer.render(self._world.unwrapped.data)
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(**kwargs)
+        if not self.done:
+            self._recording = True
+            self.frames, self.successes = [self._render()], [False]
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if self._recording:
+            self.frames.append(self._render())
+            self.successes.append(bool(info.get("success", False)))
+            if terminated or truncated:
+                self._recording = False
+                self.final_info = dict(info)
+        return obs, reward, terminated, truncated, info
+
+    def close_renderer(self) -> None:
+        """Free the render context (the wrapped env stays open)."""
+        self._renderer.close()
+
+
+# --------------------------------------------------------------------------------------------------
+# The demo side
+# --------------------------------------------------------------------------------------------------
+def _resize(frames: np.ndarray, size: int) -> np.ndarray:
+    return np.stack([cv2.resize(np.asarray(f), (size, size), interpolation=cv2.INTER_AREA) for f in frames])
+
+
+def demo_frames(demos: DemoSet, index: int, size: int = 128) -> tuple[np.ndarray | None, str]:
+    """Frames ``(L, size, size, 3)`` uint8 of demo ``index`` and how they were obtained (or why not: ``None``).
+
+    :param demos: the run's demos (their metadata as written by ``examples.generate_demos``)
+    :param index: the demo
+    :param size: side of the frames
+    """
+    if demos.cost_views is not None:
+        views = np.asarray(demos.cost_views[index])
+        if views.ndim == 4 and views.shape[-1] == 3:
+            return _resize(views, size), "stored cost views"
+    meta = demos.metadata
+    if meta.get("source") != "policy" or meta.get("seed") is None or "task" not in meta:
+        return None, "the demo file has no cost views and no record of the expert's reset seeds"
+    try:
+        from ads_wrappers.envs.metaworld import (
+            CameraRenderer,
+            MetaWorldSettings,
+            expert_policy,
+            make_metaworld_env,
+        )
+
+        fields = {f.name for f in dataclasses.fields(MetaWorldSettings)}
+        settings = MetaWorldSettings(**{k: v for k, v in meta.items() if k in fields})
+        env = make_metaworld_env(meta["task"], "state", settings=settings, render_cost_view=False)
+    except (ImportError, ValueError, TypeError) as err:
+        return None, f"cannot rebuild the demos' environment ({err})"
+    try:
+        target = np.asarray(demos.observations[index])
+        attempts = int(meta.get("attempts", len(demos)))
+        policy = expert_policy(meta["task"])
+        state_obs = meta.get("obs_type", "state") == "state"
+        # demo i was kept at attempt i or later: the attempt whose reset state is the demo's first one
+        # (pixel demos: only when every attempt was kept, then attempt i)
+        candidates = range(index, attempts) if state_obs else range(index, index + int(meta.get("success_rate") == 1.0))
+        for attempt in candidates:
+            obs, info = env.reset(seed=int(meta["seed"]) + attempt)
+            if not state_obs or np.allclose(obs, target[0], atol=1e-6):
+                break
+        else:
+            return None, f"no recorded reset seed is known to reproduce demo {index}"
+        renderer = CameraRenderer(env.unwrapped.model, settings.for_task(meta["task"]).camera, size, fast=True)
+        try:
+            frames, states = [renderer.render(env.unwrapped.data)], [obs]
+            for _ in range(len(target) - 1):
+                obs, _, terminated, truncated, info = env.step(policy(info["state"]))
+                frames.append(renderer.render(env.unwrapped.data))
+                states.append(obs)
+                if terminated or truncated:
+                    break
+        finally:
+            renderer.close()
+    finally:
+        env.close()
+    how = f"replayed from reset seed {int(meta['seed']) + attempt}"
+    if state_obs:
+        gap = float(np.abs(np.stack(states) - target[: len(states)]).max()) if len(states) == len(target) else np.inf
+        if not gap <= 1e-4:
+            how += f" (diverges from the recorded demo: max |state diff| {gap:.3g})"
+    return np.stack(frames), how
+
+
+# --------------------------------------------------------------------------------------------------
+# Composition and GIF files
+# --------------------------------------------------------------------------------------------------
+def _caption(width: int, text: str) -> np.ndarray:
+    strip = np.zeros((CAPTION_HEIGHT, width, 3), dtype=np.uint8)
+    cv2.putText(strip, text, (3, CAPTION_HEIGHT - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1, cv2.LINE_AA)
+    return strip
+
+
+def compose(
+    agent: Sequence[np.ndarray],
+    successes: Sequence[bool],
+    demo: np.ndarray | None,
+    demo_index: int | None,
+) -> list[np.ndarray]:
+    """One image per agent frame: agent | demo (its frame at the same index, the last one past its end), captioned.
+
+    :param agent: the episode's frames ``(H, W, 3)``
+    :param successes: ``info["success"]`` after each frame
+    :param demo: the demo's frames (same size), or ``None`` for the agent side alone
+    :param demo_index: the matched demo (caption)
+    """
+    out = []
+    seen = False
+    for t, frame in enumerate(agent):
+        seen = seen or bool(successes[t])
+        panels = [np.asarray(frame)]
+        if demo is not None:
+            panels.append(np.asarray(demo[min(t, len(demo) - 1)]))
+        image = np.concatenate(panels, axis=1)
+        text = f"agent t {t}/{len(agent) - 1} success {'yes' if seen else 'no'}"
+        if demo_index is not None:
+            text += f"  | demo {demo_index}" + ("" if demo is not None else " (not shown)")
+        out.append(np.concatenate([image, _caption(image.shape[1], text)], axis=0))
+    return out
+
+
+def write_gif(path: str | Path, frames: Sequence[np.ndarray], fps: float = 20.0) -> Path:
+    """Write RGB uint8 frames as a looping GIF, atomically."""
+    from PIL import Image
+
+    images = [Image.fromarray(np.ascontiguousarray(f)) for f in frames]
+    duration = max(20, int(round(1000.0 / fps)))
+
+    def write(f) -> None:
+        images[0].save(f, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0)
+
+    return atomic_write(path, write)
+
+
+def read_gif(path: str | Path) -> np.ndarray:
+    """All frames of a GIF as ``(n, H, W, 3)`` uint8."""
+    from PIL import Image, ImageSequence
+
+    with Image.open(path) as image:
+        return np.stack([np.asarray(frame.convert("RGB")) for frame in ImageSequence.Iterator(image)])
+
+
+# --------------------------------------------------------------------------------------------------
+# The final evaluation
+# --------------------------------------------------------------------------------------------------
+class FinalEvalVideo:
+    """Records the first episode of one evaluation on env 0 of a ``DummyVecEnv`` and writes the GIF.
+
+    :param eval_env: the evaluation ``DummyVecEnv`` (other VecEnvs: nothing is recorded, said once)
+    :param demos: the run's demos
+    :param path: the GIF to write
+    :param size: side of each panel (pixels)
+    :param fps: GIF frame rate
+    """
+
+    def __init__(self, eval_env: Any, demos: DemoSet, path: str | Path, size: int = 128, fps: float = 20.0) -> None:
+        self.eval_env, self.demos, self.path = eval_env, demos, Path(path)
+        self.size, self.fps = int(size), float(fps)
+        self.recorder: EpisodeRecorder | None = None
+        self._disabled = False
+
+    @property
+    def armed(self) -> bool:
+        """Whether the next evaluation's first episode is (being) recorded."""
+        return self.recorder is not None
+
+    def arm(self) -> bool:
+        """Record the next episode of env 0; ``False`` (logged once) when this env cannot be recorded."""
+        if self.recorder is not None or self._disabled:
+            return self.recorder is not None
+        envs = getattr(self.eval_env, "envs", None)
+        try:
+            if envs is None:
+                raise AttributeError(f"{type(self.eval_env).__name__} is not a DummyVecEnv")
+            self.recorder = EpisodeRecorder(envs[0], self.size)
+        except (AttributeError, ImportError) as err:
+            self._disabled = True
+            _log(f"not recorded: {err}")
+            return False
+        envs[0] = self.recorder
+        return True
+
+    def disarm(self) -> None:
+        """Take the recorder off the eval env (nothing is written)."""
+        if self.recorder is not None:
+            self.eval_env.envs[0] = self.recorder.env
+            self.recorder.close_renderer()
+            self.recorder = None
+
+    def finish(self) -> Path | None:
+        """Disarm and write the GIF of the recorded episode (``None`` when none ended)."""
+        recorder = self.recorder
+        self.disarm()
+        if recorder is None or not recorder.done:
+            return None
+        payload = recorder.final_info.get(INFO_KEY) or {}
+        index = payload.get("demo_index")
+        if index is None:
+            demo, how = None, "no info['ads'] payload"
+        else:
+            demo, how = demo_frames(self.demos, int(index), self.size)
+        if demo is None:
+            _log(f"the agent side alone in {self.path.name}: {how}")
+        frames = compose(recorder.frames, recorder.successes, demo, None if index is None else int(index))
+        return write_gif(self.path, frames, self.fps)
