@@ -14,7 +14,10 @@ It reads every ``DIR/TASK/METHOD/seedK/eval.csv`` (``DIR:LABEL`` names that dire
   do); the sub-goal rates Meta-World reports (``near_object``, ``grasp_success``) when the runs logged
   them; wall-clock per 100k frames; each with a 95 % stratified-bootstrap interval over seeds. Then the
   probability that ``--reference`` (OT+ADS) beats every other method on a seed (by mean success), the
-  interquartile mean over all tasks, and every seed's numbers;
+  interquartile mean over all tasks, and every seed's numbers; where the runs logged the cost timers
+  (``eval.csv`` columns ``relabel_s`` / ``recognizer_s``), the share of the wall-clock spent in reward
+  relabelling and in the recognizer; and each run's ``last_eval.gif`` (the final evaluation's first
+  episode beside its matched demo) and ``gamma_k.png``, embedded when present;
 * ``report.json`` -- the same numbers;
 * ``curves_success.png`` (mean over seeds with a 95 % bootstrap band), ``curves_gamma.png``,
   ``curves_k.png`` and, when logged, ``curves_grasp.png`` / ``curves_near.png``: one panel per task, one
@@ -28,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -45,7 +49,7 @@ from benchmarks.stats import (
 )
 from examples.common import find_runs, read_eval_csv
 
-__all__ = ["build_parser", "collect", "main", "summarise"]
+__all__ = ["build_parser", "collect", "cost_shares", "main", "run_media", "summarise"]
 
 SUBGOALS = {"near_object_rate": "near object", "grasp_rate": "grasp"}
 CURVES = {
@@ -78,6 +82,54 @@ def _wall_per_100k(rows: list[dict]) -> float:
     last = rows[-1]
     wall, frames = last.get("wall_time_s"), last.get("frames")
     return float(wall) / float(frames) * 1e5 if wall and frames else math.nan
+
+
+def cost_shares(data: dict) -> list[dict]:
+    """Per task and method: mean over seeds of the shares of the wall-clock in relabelling and in the recognizer.
+
+    Only seeds whose last ``eval.csv`` row has both timers count (older runs have none).
+    """
+    out = []
+    for task in sorted(data):
+        for method in sorted(data[task]):
+            shares = []
+            for rows in data[task][method].values():
+                last = rows[-1]
+                wall = last.get("wall_time_s")
+                if wall and last.get("relabel_s") is not None and last.get("recognizer_s") is not None:
+                    shares.append((last["relabel_s"] / wall, last["recognizer_s"] / wall))
+            if shares:
+                relabel, recognizer = np.mean(shares, axis=0)
+                out.append({"task": task, "method": method, "seeds": len(shares), "relabel_share": float(relabel),
+                            "recognizer_share": float(recognizer)})  # fmt: skip
+    return out
+
+
+def run_media(directories: Sequence[str | Path], out: Path) -> list[dict]:
+    """Each run's ``last_eval.gif`` / ``gamma_k.png`` that exist, as paths relative to ``out`` (for Markdown)."""
+    media = []
+    for entry in directories:
+        path, _, label = str(entry).partition(":")
+        for run in find_runs([Path(path)]):
+            files = {}
+            for key, name in (("video", "last_eval.gif"), ("gamma_k", "gamma_k.png")):
+                candidate = run.path.parent / name
+                if candidate.is_file():
+                    files[key] = Path(os.path.relpath(candidate.resolve(), Path(out).resolve())).as_posix()
+            if files:
+                method = f"{label}/{run.method}" if label else run.method
+                media.append({"task": run.task, "method": method, "seed": run.seed, **files})
+    return media
+
+
+def _media_markdown(media: Sequence[dict]) -> list[str]:
+    lines = ["", "Last evaluation of each run (first episode | its matched demo) and its gamma and k:", ""]
+    for m in media:
+        parts = [f"![{m['task']} {m['method']} seed {m['seed']}]({m['video']})"] if "video" in m else []
+        if "gamma_k" in m:
+            parts.append(f"[gamma and k]({m['gamma_k']})")
+        lines.append(f"* {m['task']} {m['method']} seed {m['seed']}: " + " ".join(parts))
+    return lines
 
 
 def _median(values: np.ndarray) -> float:
@@ -126,7 +178,14 @@ def summarise(data: dict, reference: str = "ot-ads", threshold: float = 0.5, rep
     for method, per_task in auc.items():
         est, low, high = stratified_bootstrap_ci(per_task, interquartile_mean, reps=reps)
         iqm[method] = {"estimate": est, "low": low, "high": high, "tasks": sorted(per_task)}
-    return {"reference": reference, "threshold": threshold, "table": table, "improvement": improvement, "iqm": iqm}
+    return {
+        "reference": reference,
+        "threshold": threshold,
+        "table": table,
+        "improvement": improvement,
+        "iqm": iqm,
+        "cost_shares": cost_shares(data),
+    }
 
 
 def _fmt(cell: dict, digits: int = 2, scale: float = 1.0) -> str:
@@ -154,8 +213,12 @@ def to_markdown(summary: dict) -> str:
         )
     ref = summary["reference"]
     if summary["improvement"]:
-        lines += ["", f"Probability that {ref} beats each method on a seed (mean success over evaluations; a "
-                  f"labelled {ref} against its own group):", ""]
+        lines += [
+            "",
+            f"Probability that {ref} beats each method on a seed (mean success over evaluations; a "
+            f"labelled {ref} against its own group):",
+            "",
+        ]
         lines += ["| other method | tasks | P(improvement) [95% CI] |", "|---|---|---|"]
         for other, cell in summary["improvement"].items():
             lines.append(f"| {other} | {', '.join(cell['tasks'])} | {_fmt(cell)} |")
@@ -173,6 +236,17 @@ def to_markdown(summary: dict) -> str:
             )
         ]
         lines.append(f"* {e['task']} {e['method']}: " + "; ".join(cells))
+    if summary.get("cost_shares"):
+        title = "Share of the wall-clock (whole run, mean over seeds) in reward relabelling and in the recognizer:"
+        lines += ["", title, ""]
+        lines += ["| task | method | seeds | relabelling | recognizer |", "|---|---|---|---|---|"]
+        for c in summary["cost_shares"]:
+            lines.append(
+                f"| {c['task']} | {c['method']} | {c['seeds']} | {100 * c['relabel_share']:.2f} % | "
+                f"{100 * c['recognizer_share']:.2f} % |"
+            )
+    if summary.get("media"):
+        lines += _media_markdown(summary["media"])
     return "\n".join(lines) + "\n"
 
 
@@ -235,8 +309,10 @@ def build_parser() -> argparse.ArgumentParser:
     """Command-line parser of ``python -m benchmarks.report``."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks.report", description=__doc__.split("\n")[0])
     parser.add_argument(
-        "directories", nargs="+", help="study directories (DIR/TASK/METHOD/seedK/eval.csv); DIR:LABEL prefixes "
-        "that directory's method names with LABEL/"
+        "directories",
+        nargs="+",
+        help="study directories (DIR/TASK/METHOD/seedK/eval.csv); DIR:LABEL prefixes "
+        "that directory's method names with LABEL/",
     )
     parser.add_argument("--out", type=Path, default=None, help="where to write (default: the first directory)")
     parser.add_argument("--reference", default="ot-ads", help="method compared against every other one")
@@ -253,6 +329,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         raise SystemExit(f"no runs with evaluations under {args.directories} (expected TASK/METHOD/seedK/eval.csv)")
     out = args.out or Path(args.directories[0].partition(":")[0])
     summary = summarise(data, args.reference, args.threshold, args.reps)
+    summary["media"] = run_media(args.directories, out)
     markdown = to_markdown(summary)
     atomic_write_text(out / "report.md", markdown)
     atomic_write_text(out / "report.json", json.dumps(summary, indent=2, default=float) + "\n")
