@@ -91,6 +91,7 @@ def run_method(method: str, args: argparse.Namespace, logdir: Path) -> dict[str,
     argv = [
         "--task", args.task, "--method", method, "--obs", "state", "--frames", str(args.frames),
         "--seed", str(args.seed), "--logdir", str(logdir), "--demo-dir", str(args.demo_dir),
+        "--num-demos", str(args.num_demos),
         "--eval-freq", str(args.eval_freq), "--eval-episodes", str(args.eval_episodes),
         "--checkpoint-freq", "0", "--no-save-buffer", "--no-progress", "--no-video", "--torch-threads", "1",
     ]  # fmt: skip
@@ -124,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--eval-episodes", type=int, default=2)
     parser.add_argument("--learning-starts", type=int, default=None, help="frames (default: the preset's 4000)")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--num-demos", type=int, default=10)
     parser.add_argument("--demo-dir", type=Path, default=Path("demos"), help="demos kept (recorded when missing)")
     parser.add_argument("--quick", action="store_true", help="tiny runs (a smoke test of the script)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)

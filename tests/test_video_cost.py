@@ -131,6 +131,29 @@ def test_segment_costs_uses_the_steady_state_evaluations():
         segment_costs(rows[:3], learning_starts_frames=4000, eval_freq=2000)
 
 
+def test_bench_cost_quick_run_writes_the_table(tmp_path, video_run):
+    from benchmarks import bench_cost
+
+    out = tmp_path / "bench_cost.json"
+    argv = [
+        "--quick",
+        "--methods",
+        "ot",
+        "--num-demos",
+        "2",
+        "--demo-dir",
+        str(video_run[0] / "demos"),
+        "--out",
+        str(out),
+    ]
+    payload = bench_cost.main(argv)
+    (result,) = payload["results"]
+    steady = result["steady"]
+    assert result["method"] == "ot" and (steady["from_frames"], steady["to_frames"]) == (1000, 1500)
+    assert 0 < steady["relabel_share"] < 1 and 0 <= steady["recognizer_share"] < 1
+    assert steady["wall_per_100k_frames_s"] > 0 and out.is_file()
+
+
 def test_callback_timers_survive_a_state_dict_round_trip():
     from sb3_integration.callback import ADSCallback
 
