@@ -16,6 +16,9 @@ It reads every ``<logdir>/<task>/<method>/seed<k>/eval.csv`` and writes (atomica
 * ``summary.csv`` -- per task and method: seeds, last frames, final success (mean, std), best mean
   success, final gamma and k.
 
+:func:`plot_run` draws one run's gamma and k (``examples.train`` writes it as ``RUN_DIR/gamma_k.png`` at the
+end of training).
+
 Seeds are aggregated at equal frame counts (evaluations happen at the same frames for runs with the
 same ``--eval-freq``); a point averages the seeds that reached it, and the legend gives the number of
 seeds. The paths written are printed, one a line.
