@@ -2,7 +2,7 @@
 
 ``RUN_DIR/last_eval.gif`` shows, frame by frame, the task camera of the first episode of the run's final
 evaluation (left) beside the demo that episode matched best (right: the demo with the largest OT score,
-``info["ads"]["demo_index"]``), with a caption (frame index, success so far, demo index). Off with
+``info["ads"]["demo_index"]``; :func:`matched_demo`), with a caption (frame index, success so far, demo index). Off with
 ``--no-video``.
 
 * Agent side: :class:`EpisodeRecorder`, a Gymnasium wrapper put around the eval env's first env for the
@@ -34,7 +34,16 @@ from ads_wrappers.atomic import atomic_write
 from ads_wrappers.contract import INFO_KEY
 from ads_wrappers.demos import DemoSet
 
-__all__ = ["VIDEO_FILE", "EpisodeRecorder", "FinalEvalVideo", "compose", "demo_frames", "read_gif", "write_gif"]
+__all__ = [
+    "VIDEO_FILE",
+    "EpisodeRecorder",
+    "FinalEvalVideo",
+    "compose",
+    "demo_frames",
+    "matched_demo",
+    "read_gif",
+    "write_gif",
+]
 
 VIDEO_FILE = "last_eval.gif"
 CAPTION_HEIGHT = 16
@@ -161,6 +170,20 @@ def demo_frames(demos: DemoSet, index: int, size: int = 128) -> tuple[np.ndarray
     return np.stack(frames), how
 
 
+def matched_demo(payload: dict[str, Any] | None) -> int | None:
+    """The demo an episode matched best: the payload's ``demo_index``; when every demo scored alike (the wrapper
+    of a learner-side reward such as GAIfO's scores nothing), the OT match computed from the payload's costs.
+    """
+    if not payload:
+        return None
+    scores = np.asarray(payload.get("demo_scores", []), dtype=np.float64)
+    if scores.size > 1 and np.all(scores == scores[0]):
+        from ads_wrappers.rewards import make_reward_source
+
+        return int(make_reward_source("ot")(payload["costs"], payload["demo_lengths"]).demo_index)
+    return int(payload["demo_index"])
+
+
 # --------------------------------------------------------------------------------------------------
 # Composition and GIF files
 # --------------------------------------------------------------------------------------------------
@@ -272,8 +295,7 @@ class FinalEvalVideo:
         self.disarm()
         if recorder is None or not recorder.done:
             return None
-        payload = recorder.final_info.get(INFO_KEY) or {}
-        index = payload.get("demo_index")
+        index = matched_demo(recorder.final_info.get(INFO_KEY))
         if index is None:
             demo, how = None, "no info['ads'] payload"
         else:

@@ -13,7 +13,7 @@ from benchmarks.bench_cost import segment_costs
 from examples.common import EVAL_FIELDS, read_eval_csv
 from examples.plot import plot_run
 from examples.train import main as train_main
-from examples.video import CAPTION_HEIGHT, VIDEO_FILE, compose, demo_frames, read_gif
+from examples.video import CAPTION_HEIGHT, VIDEO_FILE, compose, demo_frames, matched_demo, read_gif
 
 TASK = "door-unlock-v3"  # 63 agent steps per episode: 64 frames with the reset frame
 TINY = [
@@ -74,6 +74,16 @@ def test_demo_replay_reproduces_the_recorded_demo(video_run):
     demos.metadata.pop("seed")
     frames, how = demo_frames(demos, 1, size=32)
     assert frames is None and "seed" in how
+
+
+def test_matched_demo_is_the_payload_index_or_the_ot_match_of_a_scoreless_payload():
+    t = np.linspace(0.0, 1.0, 6)
+    costs = np.stack([np.abs(t[:, None] - t[None, :]), np.abs(t[:, None] - t[::-1][None, :])])  # demo 0 is the match
+    payload = {"demo_index": 1, "demo_scores": np.array([-3.0, -1.0]), "costs": costs, "demo_lengths": np.array([6, 6])}
+    assert matched_demo(payload) == 1  # the wrapper's own choice
+    assert matched_demo({**payload, "demo_index": 0, "demo_scores": np.zeros(2)}) == 0
+    assert matched_demo({**payload, "demo_index": 1, "demo_scores": np.zeros(2)}) == 0  # "none" source: OT decides
+    assert matched_demo(None) is None
 
 
 def test_compose_without_demo_is_the_agent_panel_alone():
