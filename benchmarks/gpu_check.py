@@ -8,9 +8,10 @@ the others still run):
   the same seeded episode and demos, for the state cost (Euclidean, 39 dims) and the pixel cost (cosine on
   2048-dim features): costs, transport plans (``sinkhorn_log``), per-frame rewards, demo scores and the
   matched demo. Both sides iterate in float64, so they differ only by the order of floating-point
-  reductions (cuBLAS / torch vs BLAS / NumPy): costs agree to ~1e-15 relative, and ``epsilon = 0.01``
-  scales a cost error by ``cost / epsilon`` (~100) in the plan's exponent; the checks use ``rtol 1e-9``
-  on rewards and scores, ``1e-9`` of the plan's largest entry on plans, and require the same demo.
+  reductions (cuBLAS / torch vs BLAS / NumPy): costs agree to ~1e-15 of the largest cost (the check:
+  ``1e-12``), and ``epsilon = 0.01`` scales a cost error by ``1 / epsilon`` (100) in the plan's exponent,
+  over 100 iterations; the checks use ``rtol 1e-9`` on rewards and scores, ``1e-9`` of the plan's largest
+  entry on plans, and require the same matched demo.
 * ``encoder`` -- :class:`ads_wrappers.encoders.ResNet50Encoder` with ``weights=None`` (random, seeded,
   the same weights copied to both devices) on seeded uint8 224 px frames: features and their cosine
   cost matrix. Float32 convolutions summed in another order differ by ~1e-6 relative; TF32 (on by
@@ -109,7 +110,9 @@ def check_sinkhorn(device: str, quick: bool, budget: float) -> dict[str, Any]:
             "demos": n_demos,
             "frames": length - 1,
             "dim": dim,
-            "cost_max_rel": _max_rel(costs_cpu.numpy(), costs_dev.cpu().numpy()),
+            "cost_max_gap_over_max": float(
+                np.abs(costs_cpu.numpy() - costs_dev.cpu().numpy()).max() / np.abs(costs_cpu.numpy()).max()
+            ),
             "plan_max_gap_over_max": plan_gap,
             "reward_max_rel": _max_rel(a.frame_rewards, b.frame_rewards),
             "score_max_rel": _max_rel(a.demo_scores, b.demo_scores),
@@ -119,7 +122,7 @@ def check_sinkhorn(device: str, quick: bool, budget: float) -> dict[str, Any]:
         }
         row["ok"] = bool(
             row["same_demo"]
-            and row["cost_max_rel"] <= 1e-12
+            and row["cost_max_gap_over_max"] <= 1e-12
             and row["plan_max_gap_over_max"] <= 1e-9
             and row["reward_max_rel"] <= 1e-9
             and row["score_max_rel"] <= 1e-9
