@@ -90,6 +90,7 @@ RESUME_EXEMPT = frozenset(
         "demos",
         "demo_dir",
         "logdir",
+        "video",
     }
 )
 
