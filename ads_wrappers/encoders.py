@@ -1,9 +1,11 @@
-"""Feature encoders for the OT cost: identity (state observations) and a frozen ImageNet ResNet-50.
+"""Feature encoders for the OT cost: identity (state observations), a frozen ResNet-50, and R3M.
 
-:class:`ResNet50Encoder` is a pure-PyTorch ResNet-50 trunk (torchvision v1.5 layout) whose
-parameter and buffer names equal those of ``torchvision.models.resnet50().state_dict()``, so
-torchvision checkpoints load with strict key matching (``fc.*`` ignored) and torchvision itself
-is only needed to download the ImageNet weights.
+:class:`ResNet50Trunk` is a pure-PyTorch ResNet-50 trunk (torchvision v1.5 layout) whose parameter
+and buffer names equal those of ``torchvision.models.resnet50().state_dict()``, so torchvision
+checkpoints load with strict key matching (``fc.*`` ignored) and torchvision itself is only needed to
+download the ImageNet weights. :class:`ResNet50Encoder` is that trunk frozen, with the cost's
+preprocessing (ImageNet weights, a local file, e.g. one written by ``examples.finetune_encoder``);
+:class:`R3MEncoder` loads R3M's published ResNet-50 from its ``model.pt``.
 """
 
 from __future__ import annotations
@@ -129,7 +131,7 @@ def _unavailable_message(reason: str) -> str:
         f"ImageNet ResNet-50 weights are unavailable: {reason}. Do one of: (1) `pip install torchvision` "
         f"(with internet access, the weights are downloaded once); (2) put the file {IMAGENET_V1_FILENAME} "
         f"(https://download.pytorch.org/models/{IMAGENET_V1_FILENAME}) in {hub}/ "
-        '(torch.hub.get_dir(), set by $TORCH_HOME); (3) pass a local checkpoint: '
+        "(torch.hub.get_dir(), set by $TORCH_HOME); (3) pass a local checkpoint: "
         'ResNet50Encoder(weights="/path/to/resnet50.pth"), or --resnet-weights /path/to/resnet50.pth with '
         "examples.train / ads-train."
     )
@@ -157,11 +159,26 @@ def imagenet_state_dict(progress: bool = True) -> Mapping[str, torch.Tensor]:
         raise WeightsUnavailableError(_unavailable_message(f"the download failed ({type(e).__name__}: {e})")) from e
 
 
+def resnet50_state_dict(weights: str | os.PathLike[str], progress: bool = True) -> Mapping[str, torch.Tensor]:
+    """The torchvision-style state_dict that ``weights`` names.
+
+    :param weights: ``"imagenet"`` (see :func:`imagenet_state_dict`) or the path of a state_dict file
+        (or of a checkpoint dict with a ``"state_dict"`` key).
+    :param progress: show the download progress bar for ``"imagenet"``.
+    :raises WeightsUnavailableError: for ``"imagenet"`` when the weights can be neither found nor downloaded.
+    :raises FileNotFoundError: when the file is missing.
+    :raises RuntimeError: when the file cannot be read or holds no state_dict.
+    """
+    if isinstance(weights, str) and weights.lower() == "imagenet":
+        return imagenet_state_dict(progress=progress)
+    return _load_file(Path(weights))
+
+
 def _load_file(path: Path) -> Mapping[str, torch.Tensor]:
     if not path.is_file():
         raise FileNotFoundError(
             f"ResNet-50 weights file not found: {path}. Pass an existing torchvision-style state_dict "
-            '(.pth), or weights="imagenet".'
+            '(.pth), or weights="imagenet" (examples.train / ads-train: --resnet-weights PATH|imagenet).'
         )
     try:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
@@ -187,38 +204,61 @@ def _trunk_keys(state_dict: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-# ---------------------------------------------------------------------- encoder
-class ResNet50Encoder(nn.Module):
-    """Frozen ResNet-50 trunk (conv1 ... layer4, no pooling) applied to the last RGB frame of a stack.
+R3M_PREFIX = "module.convnet."
+"""Prefix of the ResNet-50 keys in the ``"r3m"`` state_dict of R3M's ``model.pt``."""
 
-    Input: a batch of frame stacks, ``(B, 3 * k, H, W)`` (channels first) or ``(B, H, W, 3 * k)``
-    (channels last), numpy or torch. Only the last 3 channels (the newest RGB frame) are encoded.
-    Integer input (uint8) is divided by 255; float input must already lie in ``[0, 1]``. The frame is
-    then normalised with the ImageNet mean/std. Output: flattened ``layer4`` features,
-    ``2048 * ceil(H / 32) * ceil(W / 32)`` values (100352 for 224 px).
 
-    The module stays in eval mode (frozen BatchNorm statistics) and its parameters never need gradients.
+def r3m_state_dict(path: str | os.PathLike[str]) -> dict[str, torch.Tensor]:
+    """The ResNet-50 of R3M's published ``model.pt`` as a torchvision-style state_dict.
 
-    :param weights: ``"imagenet"`` (torchvision's IMAGENET1K_V1, as the reference implementation's
-        ``pretrained=True``), a path to a torchvision-style state_dict file (or a checkpoint dict with
-        a ``"state_dict"`` key), or None for random initialisation (tests only; warns).
-    :param channels_last: layout of the input; None auto-detects per batch: of axes 1 and 3, those
-        whose size is a multiple of 3 are candidates, and the smaller candidate is the channel axis
-        (e.g. ``(B, 9, 84, 84)`` is channels first, ``(B, 84, 84, 9)`` channels last); an ambiguous
-        shape (no candidate, or both of equal size) raises ``ValueError``.
-    :param device: device to put the module on.
-    :param progress: show the download progress bar for ``weights="imagenet"``.
+    R3M's file holds a dict whose ``"r3m"`` entry is the (DataParallel) state_dict of the whole model:
+    ``module.convnet.*`` (a torchvision ResNet-50 whose ``fc`` is the identity) plus language and
+    reward heads, which are dropped here. The file is read with ``weights_only=True``.
+
+    :param path: R3M's ``model.pt`` (e.g. from the ``r3m_50`` release).
+    :raises FileNotFoundError: when the file is missing (the message names ``--resnet-weights``).
+    :raises RuntimeError: when the file is unreadable or holds no R3M ResNet-50.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"R3M weights file not found: {path}. Download R3M's ResNet-50 model.pt (the r3m_50 release) "
+            'and pass its path: R3MEncoder(weights="/path/to/model.pt"), or with examples.train / ads-train '
+            "--cost-encoder r3m --resnet-weights /path/to/model.pt."
+        )
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise RuntimeError(f"cannot read R3M weights from {path} ({type(e).__name__}: {e})") from e
+    state = checkpoint.get("r3m") if isinstance(checkpoint, Mapping) else None
+    if not isinstance(state, Mapping):
+        found = sorted(checkpoint)[:5] if isinstance(checkpoint, Mapping) else type(checkpoint).__name__
+        raise RuntimeError(f"{path} is not R3M's model.pt: expected a dict with an 'r3m' state_dict, found {found}.")
+    trunk = {}
+    for key, value in state.items():
+        for prefix in (R3M_PREFIX, R3M_PREFIX.removeprefix("module.")):
+            if key.startswith(prefix):
+                trunk[key.removeprefix(prefix)] = value
+    if not trunk:
+        raise RuntimeError(
+            f"{path}: the 'r3m' state_dict holds no {R3M_PREFIX}* (ResNet-50) keys; is it a ResNet-18/34 R3M "
+            "or another model?"
+        )
+    return trunk
+
+
+# ---------------------------------------------------------------------- trunk
+class ResNet50Trunk(nn.Module):
+    """Trainable ResNet-50 conv1 ... layer4 (no pooling, no ``fc``) with torchvision's parameter names.
+
+    Input: ImageNet-normalised ``(B, 3, H, W)`` float images; output: ``(B, 2048, ceil(H/32), ceil(W/32))``.
+    Initialised as torchvision does (Kaiming-normal convolutions, unit/zero BatchNorm affine). It is
+    the network that :mod:`ads_wrappers.byol` fine-tunes; its ``state_dict()`` loads into
+    :class:`ResNet50Encoder` and into ``torchvision.models.resnet50`` (``strict=False`` for ``fc``).
     """
 
-    def __init__(
-        self,
-        weights: str | os.PathLike[str] | None = "imagenet",
-        channels_last: bool | None = None,
-        device: torch.device | str = "cpu",
-        progress: bool = True,
-    ) -> None:
+    def __init__(self) -> None:
         super().__init__()
-        self.channels_last = channels_last
         self.conv1 = nn.Conv2d(3, 64, kernel_size=7, stride=2, padding=3, bias=False)
         self.bn1 = nn.BatchNorm2d(64)
         self.relu = nn.ReLU(inplace=True)
@@ -227,27 +267,12 @@ class ResNet50Encoder(nn.Module):
         for i, (planes, blocks) in enumerate(zip((64, 128, 256, 512), _LAYERS), start=1):
             setattr(self, f"layer{i}", _make_layer(inplanes, planes, blocks, stride=1 if i == 1 else 2))
             inplanes = planes * Bottleneck.expansion
-        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
         _init_weights(self)
-        self._load_weights(weights, progress)
-        self.requires_grad_(False)
-        self.to(device)
-        self.eval()
 
-    def _load_weights(self, weights: str | os.PathLike[str] | None, progress: bool) -> None:
-        if weights is None:
-            warnings.warn(
-                "ResNet50Encoder(weights=None) is randomly initialised: use it for tests only; pass "
-                'weights="imagenet" or a checkpoint path for meaningful OT costs.',
-                stacklevel=3,
-            )
-            return
-        if isinstance(weights, str) and weights.lower() == "imagenet":
-            state_dict = imagenet_state_dict(progress=progress)
-        else:
-            state_dict = _load_file(Path(weights))
-        self.load_torchvision_state_dict(state_dict)
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """conv1 ... layer4 on normalised ``(B, 3, H, W)`` input: ``(B, 2048, H/32, W/32)``."""
+        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        return self.layer4(self.layer3(self.layer2(self.layer1(x))))
 
     def load_torchvision_state_dict(self, state_dict: Mapping[str, Any]) -> None:
         """Load a torchvision ``resnet50`` state_dict with strict key matching.
@@ -272,6 +297,61 @@ class ResNet50Encoder(nn.Module):
             )
         self.load_state_dict(trunk, strict=True)
 
+
+# ---------------------------------------------------------------------- encoder
+class ResNet50Encoder(ResNet50Trunk):
+    """Frozen ResNet-50 trunk (conv1 ... layer4) applied to the last RGB frame of a stack.
+
+    Input: a batch of frame stacks, ``(B, 3 * k, H, W)`` (channels first) or ``(B, H, W, 3 * k)``
+    (channels last), numpy or torch. Only the last 3 channels (the newest RGB frame) are encoded.
+    Integer input (uint8) is divided by 255; float input must already lie in ``[0, 1]``. The frame is
+    then normalised with the ImageNet mean/std. Output: flattened ``layer4`` features,
+    ``2048 * ceil(H / 32) * ceil(W / 32)`` values (100352 for 224 px), or with ``pool=True`` their
+    spatial average (2048 values, the representation R3M and BYOL use).
+
+    The module stays in eval mode (frozen BatchNorm statistics) and its parameters never need gradients.
+
+    :param weights: ``"imagenet"`` (torchvision's IMAGENET1K_V1, as the reference implementation's
+        ``pretrained=True``), a path to a torchvision-style state_dict file (or a checkpoint dict with
+        a ``"state_dict"`` key; e.g. the output of ``examples.finetune_encoder``), or None for random
+        initialisation (tests and baselines; warns).
+    :param channels_last: layout of the input; None auto-detects per batch: of axes 1 and 3, those
+        whose size is a multiple of 3 are candidates, and the smaller candidate is the channel axis
+        (e.g. ``(B, 9, 84, 84)`` is channels first, ``(B, 84, 84, 9)`` channels last); an ambiguous
+        shape (no candidate, or both of equal size) raises ``ValueError``.
+    :param device: device to put the module on.
+    :param progress: show the download progress bar for ``weights="imagenet"``.
+    :param pool: average the ``layer4`` map over space (``(B, 2048)`` output) instead of flattening it.
+    """
+
+    def __init__(
+        self,
+        weights: str | os.PathLike[str] | None = "imagenet",
+        channels_last: bool | None = None,
+        device: torch.device | str = "cpu",
+        progress: bool = True,
+        pool: bool = False,
+    ) -> None:
+        super().__init__()
+        self.channels_last = channels_last
+        self.pool = bool(pool)
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self._load_weights(weights, progress)
+        self.requires_grad_(False)
+        self.to(device)
+        self.eval()
+
+    def _load_weights(self, weights: str | os.PathLike[str] | None, progress: bool) -> None:
+        if weights is None:
+            warnings.warn(
+                "ResNet50Encoder(weights=None) is randomly initialised: use it for tests only; pass "
+                'weights="imagenet" or a checkpoint path for meaningful OT costs.',
+                stacklevel=3,
+            )
+            return
+        self.load_torchvision_state_dict(resnet50_state_dict(weights, progress=progress))
+
     def train(self, mode: bool = True) -> ResNet50Encoder:
         """Kept for nn.Module compatibility: the encoder always stays in eval mode."""
         del mode
@@ -286,9 +366,11 @@ class ResNet50Encoder(nn.Module):
         """Feature size for one frame stack.
 
         :param obs_shape: ``(3k, H, W)`` or ``(H, W, 3k)``.
-        :return: ``2048 * ceil(H / 32) * ceil(W / 32)``.
+        :return: ``2048 * ceil(H / 32) * ceil(W / 32)`` (2048 with ``pool=True``).
         """
         _, height, width = self._chw(tuple(obs_shape))
+        if self.pool:
+            return RESNET50_FEATURE_CHANNELS
         return RESNET50_FEATURE_CHANNELS * -(-height // _STRIDE) * -(-width // _STRIDE)
 
     def _is_channels_last(self, shape: tuple[int, ...]) -> bool:
@@ -342,8 +424,7 @@ class ResNet50Encoder(nn.Module):
 
     def trunk(self, x: torch.Tensor) -> torch.Tensor:
         """ResNet-50 conv1 ... layer4 on normalised ``(B, 3, H, W)`` input: ``(B, 2048, H/32, W/32)``."""
-        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
-        return self.layer4(self.layer3(self.layer2(self.layer1(x))))
+        return ResNet50Trunk.forward(self, x)
 
     def forward(self, batch: ArrayLike) -> torch.Tensor:
         """Encode a batch (no chunking; use :meth:`encode` for large batches).
@@ -351,7 +432,8 @@ class ResNet50Encoder(nn.Module):
         :param batch: frame stacks (see :meth:`preprocess`).
         :return: ``(B, D)`` float32 features on the module's device.
         """
-        return self.trunk(self.preprocess(batch)).flatten(1)
+        features = self.trunk(self.preprocess(batch))
+        return features.mean(dim=(2, 3)) if self.pool else features.flatten(1)
 
     def encode(self, batch: ArrayLike, batch_size: int = 32) -> np.ndarray:
         """Encode a batch in chunks without gradients.
@@ -369,14 +451,51 @@ class ResNet50Encoder(nn.Module):
         return np.concatenate(chunks).astype(np.float32, copy=False)
 
 
-_ENCODERS = {"identity": IdentityEncoder, "resnet50": ResNet50Encoder}
+class R3MEncoder(ResNet50Encoder):
+    """R3M's ResNet-50 (Nair et al., 2022) from its published ``model.pt``, as a frozen cost encoder.
+
+    As R3M itself: the newest RGB frame scaled to ``[0, 1]`` (uint8 input divided by 255), ImageNet
+    mean/std normalisation, the 2048-d average-pooled ``layer4`` output. R3M resizes frames that are
+    not 224 px (resize 256, centre crop 224); this encoder takes the cost view as it is (224 px by
+    default, R3M's own input size). Inputs, layouts and :meth:`encode` are those of
+    :class:`ResNet50Encoder`.
+
+    :param weights: path of R3M's ``model.pt`` (see :func:`r3m_state_dict`); required.
+    :param channels_last: see :class:`ResNet50Encoder`.
+    :param device: device to put the module on.
+    :param progress: unused (nothing is downloaded); accepted for API parity.
+    :param pool: keep ``True`` (R3M's representation); ``False`` gives the flattened ``layer4`` map.
+    """
+
+    def __init__(
+        self,
+        weights: str | os.PathLike[str] | None = None,
+        channels_last: bool | None = None,
+        device: torch.device | str = "cpu",
+        progress: bool = True,
+        pool: bool = True,
+    ) -> None:
+        super().__init__(weights, channels_last=channels_last, device=device, progress=progress, pool=pool)
+
+    def _load_weights(self, weights: str | os.PathLike[str] | None, progress: bool) -> None:
+        del progress
+        if weights is None or (isinstance(weights, str) and weights.lower() == "imagenet"):
+            raise ValueError(
+                f"R3MEncoder needs the path of R3M's model.pt, got weights={weights!r} (examples.train / "
+                "ads-train: --cost-encoder r3m --resnet-weights /path/to/model.pt)."
+            )
+        self.load_torchvision_state_dict(r3m_state_dict(weights))
+
+
+_ENCODERS = {"identity": IdentityEncoder, "resnet50": ResNet50Encoder, "r3m": R3MEncoder}
 
 
 def make_encoder(name: str, **kwargs: Any) -> IdentityEncoder | ResNet50Encoder:
     """Build a cost encoder by name.
 
-    :param name: ``"identity"`` or ``"resnet50"`` (case-insensitive).
-    :param kwargs: passed to the encoder's constructor (e.g. ``weights``, ``device`` for resnet50).
+    :param name: ``"identity"``, ``"resnet50"`` or ``"r3m"`` (case-insensitive).
+    :param kwargs: passed to the encoder's constructor (e.g. ``weights``, ``device``; ``r3m`` needs
+        ``weights="/path/to/model.pt"``).
     """
     key = name.lower()
     if key not in _ENCODERS:

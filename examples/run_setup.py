@@ -31,7 +31,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from ads_wrappers import ADSRewardWrapper
 from ads_wrappers.demos import DemoSet, DemoValidationError
-from ads_wrappers.encoders import ResNet50Encoder, WeightsUnavailableError
+from ads_wrappers.encoders import R3MEncoder, ResNet50Encoder, WeightsUnavailableError
 from ads_wrappers.envs.metaworld import MetaWorldSettings, make_metaworld_env, metaworld_cost_view, task_spec
 from sb3_integration.bco import BCO, BCOPolicy
 from sb3_integration.buffers import ADSReplayBuffer
@@ -126,6 +126,8 @@ def resolve_args(args: argparse.Namespace) -> argparse.Namespace:
     parse_method(args.method)
     if args.cost_encoder is None:
         args.cost_encoder = "resnet50" if args.obs == "pixels" else "identity"
+    if args.cost_encoder == "r3m" and str(args.resnet_weights).lower() == "imagenet":
+        raise TrainError("--cost-encoder r3m needs --resnet-weights /path/to/model.pt (R3M's ResNet-50 checkpoint)")
     if args.preset is None:
         args.preset = "paper" if args.obs == "pixels" else "cpu"
     if args.episode_length is None:
@@ -147,7 +149,7 @@ def resolve_args(args: argparse.Namespace) -> argparse.Namespace:
 
 def uses_cost_view(args: argparse.Namespace) -> bool:
     """Whether the cost compares rendered views (pixels, or ResNet features) rather than raw states."""
-    return args.obs == "pixels" or args.cost_encoder == "resnet50"
+    return args.obs == "pixels" or args.cost_encoder in ("resnet50", "r3m")
 
 
 def env_settings(args: argparse.Namespace) -> MetaWorldSettings:
@@ -379,13 +381,17 @@ def check_same_demos(saved_config: dict[str, Any] | None, path: Path, digest: st
 # Cost encoder and environments
 # --------------------------------------------------------------------------------------------------
 def make_encoder(args: argparse.Namespace, device: str) -> ResNet50Encoder | None:
-    """The cost encoder of ``--cost-encoder`` (``None``: raw observations / cost views)."""
+    """The cost encoder of ``--cost-encoder`` / ``--resnet-weights`` (``None``: raw observations / cost views)."""
     if args.cost_encoder == "identity":
         return None
+    cls = R3MEncoder if args.cost_encoder == "r3m" else ResNet50Encoder
     try:
-        return ResNet50Encoder(args.resnet_weights, device=device, progress=args.progress)
-    except (WeightsUnavailableError, FileNotFoundError, RuntimeError) as err:
-        raise TrainError(f"{err} (or pass --cost-encoder identity to smoke-test without weights)") from None
+        return cls(args.resnet_weights, device=device, progress=args.progress)
+    except (WeightsUnavailableError, FileNotFoundError, RuntimeError, ValueError) as err:
+        raise TrainError(
+            f"--resnet-weights {args.resnet_weights}: {err} (or pass --cost-encoder identity to smoke-test "
+            "without weights)"
+        ) from None
 
 
 def env_seed(seed: int, index: int, start_steps: int) -> int:

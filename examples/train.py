@@ -23,7 +23,9 @@ What a run does
 * **Cost** (``--cost-encoder``): state runs compare raw state vectors with the Euclidean cost;
   pixel runs compare frozen ImageNet ResNet-50 features of the 224 px view of the same camera with
   the cosine cost, as the reference code (``identity`` compares raw pixels of that view instead; use
-  it to smoke-test pixel runs without the ResNet weights).
+  it to smoke-test pixel runs without the ResNet weights). ``--resnet-weights`` takes a local file
+  instead of the ImageNet weights, e.g. one fine-tuned on the demos by ``examples.finetune_encoder``
+  (BYOL); ``--cost-encoder r3m --resnet-weights model.pt`` uses R3M's pooled ResNet-50 features.
 * **Methods** (``--method``, the registry :mod:`sb3_integration.methods`; ``--help`` lists them with
   their paper sections): a reward source (``ot``, ``goal``, ``lis``) times a schedule, e.g. ``ot`` --
   OT rewards, fixed discount 0.99 (the paper's OT baseline); ``ot-ads`` -- OT rewards with Automatic
@@ -207,12 +209,18 @@ def build_parser(prog: str = "python -m examples.train") -> argparse.ArgumentPar
     cost = parser.add_argument_group("reward and schedule")
     cost.add_argument(
         "--cost-encoder",
-        choices=("identity", "resnet50"),
+        choices=("identity", "resnet50", "r3m"),
         default=None,
         help="cost features (default: identity for state, resnet50 for pixels); resnet50 encodes the "
-        "224 px cost view; identity on pixels compares raw cost-view pixels (no weights needed)",
+        "224 px cost view (layer4); r3m: R3M's ResNet-50 (2048-d pooled), --resnet-weights = its model.pt; "
+        "identity on pixels compares raw cost-view pixels (no weights needed)",
     )
-    cost.add_argument("--resnet-weights", default="imagenet", help="'imagenet' or a torchvision resnet50 .pth")
+    cost.add_argument(
+        "--resnet-weights",
+        default="imagenet",
+        help="resnet50: 'imagenet' or a torchvision resnet50 .pth (e.g. from examples.finetune_encoder); "
+        "r3m: the path of R3M's model.pt (required)",
+    )
     cost.add_argument("--ads-lambda", type=float, default=0.9, help="strictness lambda of the progress test")
     cost.add_argument("--ads-alpha", type=float, default=0.2, help="gamma = alpha ** (1 / k)")
 

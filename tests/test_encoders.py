@@ -17,9 +17,11 @@ from ads_wrappers.encoders import (
     IMAGENET_STD,
     IMAGENET_V1_FILENAME,
     IdentityEncoder,
+    R3MEncoder,
     ResNet50Encoder,
     WeightsUnavailableError,
     make_encoder,
+    r3m_state_dict,
 )
 
 
@@ -321,5 +323,67 @@ def test_make_encoder():
     assert isinstance(make_encoder("identity"), IdentityEncoder)
     with pytest.warns(UserWarning):
         assert isinstance(make_encoder("resnet50", weights=None), ResNet50Encoder)
-    with pytest.raises(ValueError, match="identity.*resnet50"):
+    with pytest.raises(ValueError, match="identity.*r3m.*resnet50"):
+        make_encoder("clip")
+    with pytest.raises(ValueError, match="R3MEncoder needs the path of R3M's model.pt.*--resnet-weights"):
         make_encoder("r3m")
+
+
+# ---------------------------------------------------------------------- pooling, R3M
+def test_pooled_output_is_the_spatial_mean(encoder, tmp_path):
+    torch.save(encoder.state_dict(), tmp_path / "w.pth")
+    pooled = ResNet50Encoder(weights=tmp_path / "w.pth", pool=True)
+    x = _frames(3, 64, seed=11)
+    assert pooled.output_dim((64, 64, 3)) == 2048 and pooled.encode(x).shape == (3, 2048)
+    expected = encoder(x).view(3, 2048, 2, 2).mean(dim=(2, 3))
+    torch.testing.assert_close(pooled(x), expected)
+
+
+def _fake_r3m_checkpoint(encoder: ResNet50Encoder, path, prefix: str = "module.convnet.") -> None:
+    """R3M's model.pt layout: {"r3m": DataParallel state_dict of convnet + language heads, "optimizer": ...}."""
+    state = {f"{prefix}{k}": v.clone() for k, v in encoder.state_dict().items()}
+    state["module.lang_enc.modelgenerator.weight"] = torch.zeros(4, 4)
+    state["module.lang_rew.0.weight"] = torch.zeros(1024, 2048 * 2 + 768)
+    state["module.lang_rew.0.bias"] = torch.zeros(1024)
+    optimizer = {"state": {}, "param_groups": [{"lr": 1e-4, "params": [0, 1]}]}
+    torch.save({"r3m": state, "optimizer": optimizer}, path)
+
+
+def test_r3m_loads_the_convnet_and_pools(encoder, tmp_path):
+    _fake_r3m_checkpoint(encoder, tmp_path / "model.pt")
+    r3m = make_encoder("r3m", weights=tmp_path / "model.pt")
+    assert isinstance(r3m, R3MEncoder) and r3m.pool
+    x = _frames(2, 64, stack=3, seed=12)  # frame stacks: the newest frame is encoded, as for ResNet50Encoder
+    assert r3m.output_dim(x.shape[1:]) == 2048
+    expected = encoder.trunk(encoder.preprocess(x)).mean(dim=(2, 3))
+    torch.testing.assert_close(r3m(x), expected)
+    np.testing.assert_allclose(r3m.encode(x, batch_size=1), expected.numpy(), rtol=1e-4, atol=1e-4)
+    state = r3m_state_dict(tmp_path / "model.pt")
+    assert set(state) == set(encoder.state_dict()) and not any("lang" in k for k in state)
+    _fake_r3m_checkpoint(encoder, tmp_path / "plain.pt", prefix="convnet.")  # saved without DataParallel
+    assert torch.equal(R3MEncoder(weights=str(tmp_path / "plain.pt"))(x), r3m(x))
+
+
+def test_r3m_errors_name_the_flag_and_the_problem(encoder, tmp_path):
+    with pytest.raises(FileNotFoundError, match="nothere.pt.*--cost-encoder r3m --resnet-weights"):
+        R3MEncoder(weights=tmp_path / "nothere.pt")
+    with pytest.raises(ValueError, match="--resnet-weights /path/to/model.pt"):
+        R3MEncoder(weights="imagenet")
+    torch.save(encoder.state_dict(), tmp_path / "torchvision.pth")
+    with pytest.raises(RuntimeError, match="not R3M's model.pt.*'r3m'"):
+        R3MEncoder(weights=tmp_path / "torchvision.pth")
+    torch.save({"r3m": {"module.lang_rew.0.weight": torch.zeros(1)}}, tmp_path / "heads.pt")
+    with pytest.raises(RuntimeError, match=r"no module\.convnet\.\* \(ResNet-50\) keys"):
+        R3MEncoder(weights=tmp_path / "heads.pt")
+    small = {f"module.convnet.{k}": v for k, v in encoder.state_dict().items() if not k.startswith("layer4")}
+    torch.save({"r3m": small}, tmp_path / "r18.pt")
+    with pytest.raises(RuntimeError, match="not a torchvision ResNet-50.*missing keys"):
+        R3MEncoder(weights=tmp_path / "r18.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(RuntimeError, match="cannot read R3M weights"):
+        R3MEncoder(weights=tmp_path / "junk.pt")
+
+
+def test_missing_weights_file_names_the_cli_flag(tmp_path):
+    with pytest.raises(FileNotFoundError, match="--resnet-weights PATH"):
+        ResNet50Encoder(weights=tmp_path / "nothere.pth")
