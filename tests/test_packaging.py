@@ -31,7 +31,7 @@ def _env(*paths: Path) -> dict[str, str]:
 
 def test_entry_points_are_declared_and_importable():
     points = _entry_points()
-    assert set(points) == {"ads-train", "ads-demos", "ads-plot"}
+    assert set(points) == {"ads-train", "ads-demos", "ads-plot", "ads-finetune-encoder"}
     mapping = dict(line.split(" = ") for line in _lines("options", "package_dir"))
     assert mapping == {"ads_examples": "examples"}  # installed under a name of its own, not ``examples``
     assert "examples" not in _lines("options", "packages") and "ads_examples" in _lines("options", "packages")
@@ -56,7 +56,10 @@ def test_examples_import_and_run_under_the_installed_name(tmp_path):
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ads_examples.train"
-    for module, prog in (("train", "ads-train"), ("generate_demos", "ads-demos"), ("plot", "ads-plot")):
+    for module, prog in (
+        ("train", "ads-train"), ("generate_demos", "ads-demos"), ("plot", "ads-plot"),
+        ("finetune_encoder", "ads-finetune-encoder"),
+    ):  # fmt: skip
         code = f"import sys; sys.argv = ['{prog}', '--help']; from ads_examples.{module} import cli; cli()"
         out = subprocess.run(
             [sys.executable, "-c", code], cwd=tmp_path, env=_env(tmp_path, REPO_ROOT), capture_output=True, text=True
