@@ -14,8 +14,10 @@ paper's setting) needs the ImageNet weights (torch hub cache or torchvision down
 without them use ``--init random`` or ``--init /path/to/resnet50.pth``. ``--img-size`` resizes the
 cost views (default: their own size; 64 px runs on a CPU in minutes). Every ``--checkpoint-every``
 steps the whole state (networks, optimiser, step, random generator) goes to ``OUT.ckpt``;
-``--resume`` continues from it and ends with the same weights as an uninterrupted run. The
-checkpoint is removed once the weights are written (``--keep-checkpoint`` keeps it).
+``--resume`` continues from it and ends with the same weights as an uninterrupted run (on the same
+machine and torch thread count, as any run of a seed). The checkpoint is removed once the weights
+are written (``--keep-checkpoint`` keeps it). Augmentations are BYOL's (``ads_wrappers.byol.augment``);
+``--crop-min-scale`` and ``--flip-prob`` make them milder for a fixed-camera scene.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ CHECKPOINT_FORMAT = 1
 #: options that must be equal to resume a checkpoint (anything else would change the result)
 RESUME_KEYS = (
     "demos", "steps", "batch_size", "img_size", "lr", "weight_decay", "seed", "init", "hidden_dim",
-    "projection_dim", "tau",
+    "projection_dim", "tau", "crop_min_scale", "flip_prob",
 )  # fmt: skip
 
 
@@ -59,6 +61,8 @@ def build_parser(prog: str = "python -m examples.finetune_encoder") -> argparse.
     parser.add_argument("--tau", type=float, default=0.99, help="base target decay (cosine schedule to 1)")
     parser.add_argument("--hidden-dim", type=int, default=4096, help="projector / predictor hidden width")
     parser.add_argument("--projection-dim", type=int, default=256, help="projector / predictor output size")
+    parser.add_argument("--crop-min-scale", type=float, default=0.08, help="smallest crop area (BYOL: 0.08)")
+    parser.add_argument("--flip-prob", type=float, default=0.5, help="horizontal flip probability (BYOL: 0.5)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--init", default="imagenet", help="'imagenet', 'random' or a torchvision resnet50 .pth")
     parser.add_argument("--device", default="auto", help="'auto' (cuda when available), 'cpu', 'cuda', ...")
@@ -125,6 +129,12 @@ def main(argv: list[str] | None = None, prog: str = "python -m examples.finetune
         _error(parser, f"--img-size must be >= 32 (ResNet-50 downsamples 32x), got {args.img_size}")
     if not args.lr > 0 or not 0.0 <= args.tau <= 1.0:
         _error(parser, f"--lr must be > 0 and --tau in [0, 1], got {args.lr} and {args.tau}")
+    if not 0.0 < args.crop_min_scale <= 1.0 or not 0.0 <= args.flip_prob <= 1.0:
+        _error(
+            parser,
+            f"--crop-min-scale must lie in (0, 1] and --flip-prob in [0, 1], got {args.crop_min_scale} and "
+            f"{args.flip_prob}",
+        )
     if args.resume and args.overwrite:
         _error(parser, "--resume and --overwrite exclude each other")
     if args.init not in ("imagenet", "random") and not Path(args.init).is_file():
@@ -181,14 +191,20 @@ def main(argv: list[str] | None = None, prog: str = "python -m examples.finetune
         generator.set_state(state["generator"].cpu())
         start, losses = int(state["step"]), list(state["losses"])
         print(f"resuming {ckpt} at step {start}/{args.steps}", file=sys.stderr)
+    elif args.resume:
+        print(f"--resume: no checkpoint at {ckpt}, starting at step 0", file=sys.stderr)
 
     # ------------------------------------------------------------------ loop
+    crop_scale = (args.crop_min_scale, 1.0)
     t0 = time.perf_counter()
     bar = tqdm(range(start, args.steps), initial=start, total=args.steps, desc="BYOL", disable=args.no_progress)
     for step in bar:
         index = torch.randperm(len(frames), generator=generator, device=device)[: args.batch_size]
         x = frames[index].float() / 255.0
-        loss = model.loss(augment(x, generator, **VIEW1), augment(x, generator, **VIEW2))
+        views = [
+            augment(x, generator, **view, crop_scale=crop_scale, flip_prob=args.flip_prob) for view in (VIEW1, VIEW2)
+        ]
+        loss = model.loss(*views)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()

@@ -160,6 +160,8 @@ def test_checkpoint_guards(demo_file, tmp_path, capsys, monkeypatch):
     assert "byol.pth.ckpt exists" in err and "--resume" in err and "--overwrite" in err
     err = _usage_error(capsys, _argv(demo_file, out, "--resume", "--lr", "1e-3"))
     assert "cannot resume" in err and "--lr (0.0003 -> 0.001)" in err
+    err = _usage_error(capsys, _argv(demo_file, out, "--resume", "--flip-prob", "0"))
+    assert "--flip-prob (0.5 -> 0.0)" in err
     assert "exclude" in _usage_error(capsys, _argv(demo_file, out, "--resume", "--overwrite"))
 
 
@@ -223,6 +225,8 @@ def test_bad_inputs_are_usage_errors(demo_file, tmp_path, capsys):
     assert "--init" in err and "nothere.pth" in err and "'random'" in err
     assert "--batch-size must be >= 2" in _usage_error(capsys, _argv(demo_file, out, "--batch-size", "1"))
     assert "--img-size must be >= 32" in _usage_error(capsys, _argv(demo_file, out, "--img-size", "16"))
+    assert "--crop-min-scale must lie in (0, 1]" in _usage_error(capsys, _argv(demo_file, out, "--crop-min-scale", "0"))
+    assert "--flip-prob in [0, 1]" in _usage_error(capsys, _argv(demo_file, out, "--flip-prob", "2"))
     (tmp_path / "dir.pth").mkdir()
     assert "--out" in _usage_error(capsys, _argv(demo_file, tmp_path / "dir.pth"))
     assert not out.exists()
