@@ -31,7 +31,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from ads_wrappers import ADSRewardWrapper
 from ads_wrappers.demos import DemoSet, DemoValidationError
-from ads_wrappers.encoders import IdentityEncoder, ResNet50Encoder, WeightsUnavailableError
+from ads_wrappers.encoders import IdentityEncoder, R3MEncoder, ResNet50Encoder, WeightsUnavailableError
 from ads_wrappers.envs.metaworld import MetaWorldSettings, make_metaworld_env, metaworld_cost_view, task_spec
 from sb3_integration.bco import BCO, BCOPolicy
 from sb3_integration.buffers import ADSReplayBuffer
@@ -129,6 +129,8 @@ def resolve_args(args: argparse.Namespace) -> argparse.Namespace:
     parse_method(args.method)
     if args.cost_encoder is None:
         args.cost_encoder = "resnet50" if args.obs == "pixels" else "identity"
+    if args.cost_encoder == "r3m" and str(args.resnet_weights).lower() == "imagenet":
+        raise TrainError("--cost-encoder r3m needs --resnet-weights /path/to/model.pt (R3M's ResNet-50 checkpoint)")
     if args.preset is None:
         args.preset = "paper" if args.obs == "pixels" else "cpu"
     if args.episode_length is None:
@@ -393,13 +395,18 @@ def check_same_demos(saved_config: dict[str, Any] | None, path: Path, digest: st
 # Cost encoder and environments
 # --------------------------------------------------------------------------------------------------
 def make_encoder(args: argparse.Namespace, device: str) -> ResNet50Encoder | IdentityEncoder | None:
-    """The cost encoder of ``--cost-encoder`` (``None``: raw state vectors; pixels: the newest frame)."""
+    """The cost encoder of ``--cost-encoder`` / ``--resnet-weights`` (``None``: raw state vectors; pixels
+    with ``identity``: the newest frame of the stack)."""
     if args.cost_encoder == "identity":
         return IdentityEncoder(last_channels=3) if args.obs == "pixels" else None
+    cls = R3MEncoder if args.cost_encoder == "r3m" else ResNet50Encoder
     try:
-        return ResNet50Encoder(args.resnet_weights, device=device, progress=args.progress)
-    except (WeightsUnavailableError, FileNotFoundError, RuntimeError) as err:
-        raise TrainError(f"{err} (or pass --cost-encoder identity to smoke-test without weights)") from None
+        return cls(args.resnet_weights, device=device, progress=args.progress)
+    except (WeightsUnavailableError, FileNotFoundError, RuntimeError, ValueError) as err:
+        raise TrainError(
+            f"--resnet-weights {args.resnet_weights}: {err} (or pass --cost-encoder identity to smoke-test "
+            "without weights)"
+        ) from None
 
 
 def env_seed(seed: int, index: int, start_steps: int) -> int:
