@@ -25,6 +25,7 @@ _EXPORTS = {
     "DemoValidationError": "demos",
     "IdentityEncoder": "encoders",
     "ResNet50Encoder": "encoders",
+    "R3MEncoder": "encoders",
     "WeightsUnavailableError": "encoders",
     "make_encoder": "encoders",
     "batched_lis_length": "lis",
@@ -72,6 +73,7 @@ __all__ = [
     "PayloadError",
     "ProgressRecognizer",
     "RecognizerTiers",
+    "R3MEncoder",
     "RecognizerTruncation",
     "ResNet50Encoder",
     "RewardResult",
@@ -102,7 +104,13 @@ __version__ = "0.1.0"
 if TYPE_CHECKING:
     from ads_wrappers.contract import INFO_KEY, ADSPayload, PayloadError, check_payload, make_payload
     from ads_wrappers.demos import DemoSet, DemoValidationError
-    from ads_wrappers.encoders import IdentityEncoder, ResNet50Encoder, WeightsUnavailableError, make_encoder
+    from ads_wrappers.encoders import (
+        IdentityEncoder,
+        R3MEncoder,
+        ResNet50Encoder,
+        WeightsUnavailableError,
+        make_encoder,
+    )
     from ads_wrappers.lis import batched_lis_length, lis_length, prefix_lis_table
     from ads_wrappers.ot import OTRewarder, cost_matrix, sinkhorn_log
     from ads_wrappers.progress import ProgressRecognizer, gamma_from_progress
