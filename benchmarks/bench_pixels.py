@@ -11,8 +11,10 @@ one SubprocVecEnv worker each). Timers are patched onto the parts of a frame:
 * ``sampling``: the replay buffer's ``sample``;
 * ``other``: the rest (physics, SB3's loop, the callback, inter-process messages).
 
-Env-side parts run in the workers with 2 envs; the workers are forked so that they inherit the
-timers, and report their totals through ``env_method``. Their shares there are worker seconds
+Env-side parts run in the workers with 2 envs; the workers are started with ``spawn``, which
+imports this module in each of them (as ``__mp_main__``) and so installs the same timers there
+(forked workers would inherit them, but a fork of this process hangs in the renderer); they report
+their totals through ``env_method``. Their shares there are worker seconds
 divided by the loop's wall time, summed over workers (so shares can add up to more than 1: the
 workers run in parallel). The run has no evaluations (``--eval-freq`` past the end). The first
 half of the frames is collected with random actions (``--learning-starts``), the second half
@@ -93,19 +95,24 @@ def _timed_learn(learn: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
-def install_timers() -> None:
-    """Patch the timers onto the classes (before the SubprocVecEnv workers are forked)."""
+def install_env_timers() -> None:
+    """Patch the env-side timers onto the classes (in the main process and in every worker)."""
     MetaWorldWrapper._observe = _timed("render", MetaWorldWrapper._observe)
     MetaWorldWrapper.cost_view = _timed("render", MetaWorldWrapper.cost_view)
     MetaWorldWrapper.bench_totals = _worker_totals
     MetaWorldWrapper.bench_reset = _worker_reset
     ADSRewardWrapper._encode = _timed("encoder", ADSRewardWrapper._encode)
     ADSRewardWrapper.relabel = _timed("relabel", ADSRewardWrapper.relabel)
+
+
+def install_timers() -> None:
+    """Patch all timers onto the classes (main process); workers get the env-side ones on import."""
+    install_env_timers()
     ADSFrameReplayBuffer.sample = _timed("sampling", ADSFrameReplayBuffer.sample)
     for cls in (DrQTD3, DrQSAC):
         cls.train = _timed("train", cls.train)
         cls.learn = _timed_learn(cls.learn)
-    run_setup.SubprocVecEnv = functools.partial(SubprocVecEnv, start_method="fork")
+    run_setup.SubprocVecEnv = functools.partial(SubprocVecEnv, start_method="spawn")
 
 
 def run_case(n_envs: int, frames: int, cost_encoder: str, preset: str, demo_dir: Path, seed: int) -> dict[str, Any]:
@@ -176,6 +183,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print(f"wrote {args.out}")
     return payload
 
+
+if __name__ == "__mp_main__":  # a spawned SubprocVecEnv worker importing this script
+    install_env_timers()
 
 if __name__ == "__main__":
     main()

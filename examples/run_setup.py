@@ -534,6 +534,9 @@ def hyperparams(args: argparse.Namespace, venv: Any) -> dict[str, Any]:
         params["learning_rate"] = args.lr
     if args.learning_starts is not None:
         params["learning_starts"] = args.learning_starts // args.action_repeat
+    # SB3 counts train_freq in steps of the VecEnv, each of which stores n_envs transitions: scale the
+    # gradient steps so that the updates per stored transition stay the preset's at any --n-envs
+    params["gradient_steps"] = int(params.get("gradient_steps", 1)) * args.n_envs
     n_steps = int(params.pop("n_steps", 3))
     params["replay_buffer_class"] = ADSFrameReplayBuffer if args.obs == "pixels" else ADSReplayBuffer
     params["replay_buffer_kwargs"] = {"n_steps": n_steps}

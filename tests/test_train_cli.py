@@ -281,6 +281,8 @@ def test_pixel_runs_render_in_parallel_workers(tmp_path):
     ])  # fmt: skip
     rows = read_eval_csv(directory / "eval.csv")
     assert [r["frames"] for r in rows] == [252]
+    params = json.loads((directory / "config.json").read_text())["hyperparameters"]
+    assert params["train_freq"] == 2 and params["gradient_steps"] == 2  # one update per 2 transitions, as 1 env
     assert rows[0]["k"] >= 12 and 0 < rows[0]["gamma"] < 1  # ADS columns filled from the workers' episodes
 
 
