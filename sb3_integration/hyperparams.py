@@ -49,7 +49,18 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.noise import NormalActionNoise
 
-__all__ = ["TABLE1", "DRQV2_DEFAULTS", "drq_hyperparams", "cpu_state_preset"]
+__all__ = [
+    "TABLE1",
+    "DRQV2_DEFAULTS",
+    "CPU_STATE_LEARNING_RATE",
+    "CPU_STATE_SEED_FRAMES",
+    "drq_hyperparams",
+    "cpu_state_preset",
+]
+
+#: The CPU state preset's departures from Table 1 (see :func:`cpu_state_preset` for the measurements).
+CPU_STATE_LEARNING_RATE = 3e-4
+CPU_STATE_SEED_FRAMES = 12_000
 
 #: The paper's Table 1 (learner part), verbatim values.
 TABLE1: dict[str, Any] = {
@@ -179,20 +190,31 @@ def cpu_state_preset(
     **overrides: Any,
 ) -> dict[str, Any]:
     """The paper's learner (:func:`drq_hyperparams`) for *state* observations on a CPU (plain
-    ``TD3``/``SAC``, ``"MlpPolicy"``): every value of Table 1 and DrQ-v2 except the two sizes that
-    must shrink for a CPU to train in minutes rather than hours.
+    ``TD3``/``SAC``, ``"MlpPolicy"``): Table 1 and DrQ-v2 except where a CPU budget needs otherwise,
+    each departure measured over seeds (README, "Results"; ``benchmarks/results/study*``).
 
     =======================  ==========  ==========================================================
     keyword                  value       why
     =======================  ==========  ==========================================================
     ``net_arch``             [256, 256]  Table 1's 1024-wide layers train 6-10x slower on a CPU
     ``batch_size``           256         Table 1's 512 halved with the width (SB3 zoo size)
-    everything else          Table 1     buffer 150k, 3-step returns, lr 1e-4, tau 0.005, gamma
-                                         0.99, exploration N(0, 0.4), policy noise 0.1 clipped at
-                                         0.3, policy delay 1; DrQ-v2: one update every 2 agent
-                                         steps, 4000 seed frames
+    ``learning_rate``        3e-4        Table 1's 1e-4 learns too slowly for 150k frames with the
+                                         smaller networks: door-unlock-v3, 150k frames, mean
+                                         success over evaluations 0.11 (OT+ADS, 5 seeds) and 0.02
+                                         (OT) with 1e-4 and 4000 seed frames, against the values in
+                                         the README with 3e-4 and 12k seed frames
+    ``learning_starts``      12k frames  with lr 3e-4 (measured together, as above); Table 1 /
+                                         DrQ-v2: 4000
+    everything else          Table 1     buffer 150k, 3-step returns, tau 0.005, gamma 0.99,
+                                         exploration N(0, 0.4), policy noise 0.1 clipped at 0.3,
+                                         policy delay 1; DrQ-v2: one update every 2 agent steps
     =======================  ==========  ==========================================================
     """
-    sizes: dict[str, Any] = {"batch_size": 256, "policy_kwargs": {"net_arch": [256, 256]}}
+    sizes: dict[str, Any] = {
+        "batch_size": 256,
+        "policy_kwargs": {"net_arch": [256, 256]},
+        "learning_rate": CPU_STATE_LEARNING_RATE,
+        "learning_starts": CPU_STATE_SEED_FRAMES // int(action_repeat),
+    }
     sizes.update(overrides)
     return drq_hyperparams(algo, "state", action_dim=action_dim, env=env, action_repeat=action_repeat, **sizes)
