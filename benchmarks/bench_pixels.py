@@ -33,6 +33,7 @@ import functools
 import os
 import tempfile
 import time
+import warnings
 from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
@@ -116,15 +117,30 @@ def install_timers() -> None:
 
 
 def run_case(n_envs: int, frames: int, cost_encoder: str, preset: str, demo_dir: Path, seed: int) -> dict[str, Any]:
-    """One timed training run; per-part seconds, shares of the wall time and frames per second."""
+    """One timed training run; per-part seconds, shares of the wall time and frames per second.
+
+    ``resnet50`` runs with randomly initialised weights written to a temporary file (the timing does
+    not depend on the weights' values; ImageNet's cannot be downloaded here).
+    """
     with tempfile.TemporaryDirectory(prefix="bench_pixels_") as logdir:
+        weights: list[str] = []
+        if cost_encoder == "resnet50":
+            import torch
+
+            from ads_wrappers.encoders import ResNet50Encoder
+
+            path = Path(logdir) / "random_resnet50.pth"
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                torch.save(ResNet50Encoder(weights=None).state_dict(), path)
+            weights = ["--resnet-weights", str(path)]
         train_main(
             [
                 "--task", "door-unlock-v3", "--method", "ot-ads", "--obs", "pixels", "--seed", str(seed),
                 "--frames", str(frames), "--learning-starts", str(frames // 2), "--n-envs", str(n_envs),
                 "--cost-encoder", cost_encoder, "--preset", preset, "--eval-freq", str(10 * frames),
                 "--checkpoint-freq", "0", "--no-save-buffer", "--no-progress", "--logdir", logdir,
-                "--demo-dir", str(demo_dir), "--fast-render",
+                "--demo-dir", str(demo_dir), "--fast-render", *weights,
             ]
         )  # fmt: skip
     wall = _TOTALS["wall"]
@@ -141,6 +157,7 @@ def run_case(n_envs: int, frames: int, cost_encoder: str, preset: str, demo_dir:
     in_loop = sum(seconds.values()) if n_envs == 1 else seconds["update"] + seconds["sampling"]
     return {
         "n_envs": n_envs,
+        "cost_encoder": cost_encoder,
         "frames": frames_done,
         "wall_s": wall,
         "frames_per_s": frames_done / wall,
@@ -154,7 +171,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.bench_pixels", description=__doc__.split("\n")[0])
     parser.add_argument("--frames", type=int, default=2000, help="frames per run (half random, half training)")
     parser.add_argument("--n-envs", type=int, nargs="+", default=[1, 2])
-    parser.add_argument("--cost-encoder", default="identity", help="identity needs no weights")
+    parser.add_argument(
+        "--cost-encoder", choices=("identity", "resnet50"), default="identity",
+        help="identity needs no weights; resnet50 runs with random weights (same cost as ImageNet's)",
+    )  # fmt: skip
     parser.add_argument("--preset", choices=("cpu", "paper"), default="cpu")
     parser.add_argument("--demo-dir", type=Path, default=Path("demos"), help="pixel demos (recorded if missing)")
     parser.add_argument("--seed", type=int, default=1)
