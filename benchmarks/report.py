@@ -106,15 +106,16 @@ def cost_shares(data: dict) -> list[dict]:
 
 
 def run_media(directories: Sequence[str | Path], out: Path) -> list[dict]:
-    """Each run's ``last_eval.gif`` / ``gamma_k.png`` that exist, as paths relative to ``out`` (for Markdown)."""
+    """Each run's ``last_eval.gif`` (else ``final_policy.gif``, from ``python -m examples.video``) and
+    ``gamma_k.png`` that exist, as paths relative to ``out`` (for Markdown)."""
     media = []
     for entry in directories:
         path, _, label = str(entry).partition(":")
         for run in find_runs([Path(path)]):
             files = {}
-            for key, name in (("video", "last_eval.gif"), ("gamma_k", "gamma_k.png")):
+            for key, name in (("video", "last_eval.gif"), ("video", "final_policy.gif"), ("gamma_k", "gamma_k.png")):
                 candidate = run.path.parent / name
-                if candidate.is_file():
+                if candidate.is_file() and key not in files:
                     files[key] = Path(os.path.relpath(candidate.resolve(), Path(out).resolve())).as_posix()
             if files:
                 method = f"{label}/{run.method}" if label else run.method

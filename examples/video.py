@@ -16,6 +16,15 @@ evaluation (left) beside the demo that episode matched best (right: the demo wit
   Where neither is possible the GIF holds the agent side alone and the reason is logged.
 
 The GIF is written atomically (:func:`ads_wrappers.atomic.atomic_write`, Pillow).
+
+Runs that finished before this video existed (or ran with ``--no-video``) get the same picture of
+their *final policy* from their last checkpoint::
+
+    python -m examples.video RUN_DIR [--model RUN_DIR/checkpoint/model.zip] [--out RUN_DIR/final_policy.gif]
+
+It plays one deterministic episode on the first task variation of the run's evaluation env (the
+evaluation seed of ``examples.train``), which is not necessarily the variation of the run's last
+evaluation: hence its own file name, ``final_policy.gif``.
 """
 
 from __future__ import annotations
@@ -46,6 +55,7 @@ __all__ = [
 ]
 
 VIDEO_FILE = "last_eval.gif"
+FINAL_POLICY_FILE = "final_policy.gif"
 CAPTION_HEIGHT = 16
 
 
@@ -304,3 +314,85 @@ class FinalEvalVideo:
             _log(f"the agent side alone in {self.path.name}: {how}")
         frames = compose(recorder.frames, recorder.successes, demo, None if index is None else int(index))
         return write_gif(self.path, frames, self.fps)
+
+
+# --------------------------------------------------------------------------------------------------
+# A saved run's final policy (command line)
+# --------------------------------------------------------------------------------------------------
+def render_final_policy(
+    run: str | Path, model: str | Path | None = None, out: str | Path | None = None, size: int = 128
+) -> Path:
+    """Play one deterministic episode of a saved run's policy beside its matched demo; write the GIF.
+
+    :param run: the run directory (``config.json`` of ``examples.train``)
+    :param model: the saved model (default ``RUN/checkpoint/model.zip``)
+    :param out: the GIF (default ``RUN/final_policy.gif``)
+    :param size: side of each panel (pixels)
+    :raises FileNotFoundError: when the config, the model or the demos are missing
+    """
+    import argparse
+    import json
+
+    from ads_wrappers import ADSRewardWrapper
+    from ads_wrappers.envs.metaworld import MetaWorldSettings, make_metaworld_env, metaworld_cost_view
+
+    from .run_setup import CONFIG_FILE, algo, cost_metric, env_seed, load_demos, make_encoder, uses_cost_view
+
+    run = Path(run)
+    config_path = run / CONFIG_FILE
+    if not config_path.is_file():
+        raise FileNotFoundError(f"{config_path} not found: pass the directory of an examples.train run.")
+    config = json.loads(config_path.read_text())
+    args = argparse.Namespace(**config["args"])
+    model_path = Path(model) if model is not None else run / "checkpoint" / "model.zip"
+    if not model_path.is_file():
+        raise FileNotFoundError(f"{model_path} not found: the run saved no model (pass --model PATH).")
+    demo_path = Path(config["demos"]["path"])
+    if not demo_path.is_file():
+        raise FileNotFoundError(f"the run's demos {demo_path} are missing (they are needed for the matched demo).")
+    args.demos = demo_path
+    demos, _ = load_demos(args)  # the run's first num_demos demos, checked against its settings
+    algo_class, _ = algo(args)
+    policy = algo_class.load(model_path, device="cpu")
+    settings = MetaWorldSettings(**config["env"])
+    view = uses_cost_view(args)
+    env = make_metaworld_env(args.task, args.obs, seed=env_seed(args.seed, 10_000, 0), settings=settings,
+                             render_cost_view=view)  # fmt: skip
+    wrapped = ADSRewardWrapper(
+        env, demos, encoder=make_encoder(args, "cpu"), cost_view=metaworld_cost_view if view else None,
+        metric=cost_metric(args), on_unclaimed="ignore",
+    )  # fmt: skip
+    recorder = EpisodeRecorder(wrapped, size)
+    obs, _ = recorder.reset()
+    while not recorder.done:
+        action, _ = policy.predict(obs, deterministic=True)
+        obs, *_ = recorder.step(action)
+    index = matched_demo(recorder.final_info.get(INFO_KEY))
+    demo, how = demo_frames(demos, int(index), size) if index is not None else (None, "no payload")
+    if demo is None:
+        _log(f"the agent side alone: {how}")
+    frames = compose(recorder.frames, recorder.successes, demo, index)
+    recorder.close_renderer()
+    return write_gif(Path(out) if out is not None else run / FINAL_POLICY_FILE, frames)
+
+
+def main(argv: Sequence[str] | None = None) -> Path:
+    """``python -m examples.video RUN_DIR``: the GIF of a saved run's final policy (see the module docstring)."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m examples.video", description=main.__doc__)
+    parser.add_argument("run", type=Path, help="an examples.train run directory")
+    parser.add_argument("--model", type=Path, default=None, help="saved model (default RUN/checkpoint/model.zip)")
+    parser.add_argument("--out", type=Path, default=None, help="GIF path (default RUN/final_policy.gif)")
+    parser.add_argument("--size", type=int, default=128, help="panel side in pixels")
+    args = parser.parse_args(argv)
+    try:
+        path = render_final_policy(args.run, args.model, args.out, args.size)
+    except FileNotFoundError as err:
+        parser.error(str(err))
+    print(path)
+    return path
+
+
+if __name__ == "__main__":
+    main()

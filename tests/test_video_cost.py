@@ -197,3 +197,19 @@ def test_wrapper_counts_relabel_time_per_episode():
     for _ in range(3):
         env.step(np.zeros(1, dtype=np.float32))
     assert env.relabel_seconds > first
+
+
+def test_final_policy_gif_of_a_saved_run(video_run, tmp_path, capsys):
+    """``python -m examples.video RUN`` plays the saved policy beside its matched demo (runs without a GIF)."""
+    from examples.video import FINAL_POLICY_FILE
+    from examples.video import main as video_main
+
+    _, directory = video_run
+    path = video_main([str(directory), "--size", "64"])
+    assert path == directory / FINAL_POLICY_FILE
+    frames = read_gif(path)
+    assert frames.shape == (64, 64 + CAPTION_HEIGHT, 2 * 64, 3)  # reset + 63 steps; agent | demo
+    assert frames[:, :64, 64:].astype(int).std() > 10  # the demo panel is rendered
+    with pytest.raises(SystemExit):
+        video_main([str(tmp_path)])  # no config.json: a usage error
+    assert "config.json not found" in capsys.readouterr().err
