@@ -43,7 +43,8 @@ What a run does
   pixels the DrQ-v2 policies of :mod:`sb3_integration.drq`. ``--preset paper`` is the paper's Table 1
   (:func:`sb3_integration.hyperparams.drq_hyperparams`), the default for pixels; ``--preset cpu`` is
   :func:`sb3_integration.hyperparams.cpu_state_preset` (256-wide networks, batch 256, lr 3e-4, 12k
-  seed frames), the default for state; for pixels ``cpu`` keeps the DrQ policies with 256-wide heads, batch 128 and a 50k buffer.
+  seed frames), the default for state; for pixels ``cpu`` keeps the DrQ policies with 256-wide heads,
+  batch 128 and a 50k buffer.
 
 Frames and steps
 
