@@ -236,7 +236,6 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 "demos, encoder and cost input."
             )
         self.rewarder = rewarder
-        self.metric = rewarder.metric
         epsilon, n_iters, device = rewarder.epsilon, rewarder.n_iters, rewarder.device
         self.demo_features = [f.cpu().numpy() for f in rewarder.demo_feature_list()]  # views on the CPU
         self.reward_source = make_reward_source(
