@@ -248,6 +248,19 @@ def build_parser(prog: str = "python -m examples.train") -> argparse.ArgumentPar
         default=None,
         help="frames of random actions before learning (override the preset)",
     )
+    learner.add_argument(
+        "--train-freq",
+        type=_positive_int,
+        default=None,
+        help="agent steps between updates (SB3 train_freq; override the preset, which has DrQ-v2's 2)",
+    )
+    learner.add_argument(
+        "--gradient-steps",
+        type=_positive_int,
+        default=None,
+        help="gradient steps per update (override the preset's 1); updates per agent step = "
+        "gradient-steps / train-freq",
+    )
     learner.add_argument("--n-envs", type=_positive_int, default=1, help="parallel training envs")
     learner.add_argument(
         "--vec-env",

@@ -295,3 +295,25 @@ def test_fast_render_defaults_to_on_without_a_gpu(monkeypatch):
     assert default_fast_render() is True
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     assert default_fast_render() is False
+
+
+@pytest.mark.parametrize(("extra", "n_envs", "expected"), [
+    ((), 1, (2, 1)),  # the preset: DrQ-v2's one update every 2 agent steps
+    (("--train-freq", "1"), 1, (1, 1)),  # one update per agent step
+    (("--train-freq", "1", "--gradient-steps", "2"), 2, (1, 4)),  # 2 per agent step, scaled by the 2 envs
+])  # fmt: skip
+def test_update_ratio_overrides_reach_the_learner(extra, n_envs, expected):
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from examples.run_setup import hyperparams, resolve_args
+    from examples.train import build_parser
+
+    args = resolve_args(build_parser().parse_args(["--task", TASK, "--n-envs", str(n_envs), *extra]))
+    venv = DummyVecEnv([lambda: gym.make("Pendulum-v1")] * n_envs)
+    params = hyperparams(args, venv)
+    assert (params["train_freq"], params["gradient_steps"]) == expected
+
+
+def test_update_ratio_flags_refuse_zero(capsys):
+    assert "--train-freq" in _error(capsys, ["--task", TASK, "--train-freq", "0"])
