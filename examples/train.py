@@ -43,8 +43,8 @@ What a run does
   pixels the DrQ-v2 policies of :mod:`sb3_integration.drq`. ``--preset paper`` is the paper's Table 1
   (:func:`sb3_integration.hyperparams.drq_hyperparams`), the default for pixels; ``--preset cpu`` is
   :func:`sb3_integration.hyperparams.cpu_state_preset` (256-wide networks, batch 256, lr 3e-4, 12k
-  seed frames), the default for state; for pixels ``cpu`` keeps the DrQ policies with 256-wide heads,
-  batch 128 and a 50k buffer.
+  seed frames, one update per agent step), the default for state; for pixels ``cpu`` keeps the DrQ
+  policies with 256-wide heads, batch 128 and a 50k buffer.
 
 Frames and steps
 
@@ -252,7 +252,8 @@ def build_parser(prog: str = "python -m examples.train") -> argparse.ArgumentPar
         "--train-freq",
         type=_positive_int,
         default=None,
-        help="agent steps between updates (SB3 train_freq; override the preset, which has DrQ-v2's 2)",
+        help="agent steps between updates (SB3 train_freq; override the preset: 1 for --preset cpu on "
+        "states, DrQ-v2's 2 otherwise)",
     )
     learner.add_argument(
         "--gradient-steps",

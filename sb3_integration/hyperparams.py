@@ -54,6 +54,7 @@ __all__ = [
     "DRQV2_DEFAULTS",
     "CPU_STATE_LEARNING_RATE",
     "CPU_STATE_SEED_FRAMES",
+    "CPU_STATE_TRAIN_FREQ",
     "drq_hyperparams",
     "cpu_state_preset",
 ]
@@ -61,6 +62,7 @@ __all__ = [
 #: The CPU state preset's departures from Table 1 (see :func:`cpu_state_preset` for the measurements).
 CPU_STATE_LEARNING_RATE = 3e-4
 CPU_STATE_SEED_FRAMES = 12_000
+CPU_STATE_TRAIN_FREQ = 1
 
 #: The paper's Table 1 (learner part), verbatim values.
 TABLE1: dict[str, Any] = {
@@ -205,9 +207,14 @@ def cpu_state_preset(
                                          the README with 3e-4 and 12k seed frames
     ``learning_starts``      12k frames  with lr 3e-4 (measured together, as above); Table 1 /
                                          DrQ-v2: 4000
+    ``train_freq``           1           one update per agent step (DrQ-v2: every 2): with the
+                                         values above, door-unlock-v3, 150k frames, OT+ADS beats OT
+                                         on a seed with probability 0.84 against 0.72 with an
+                                         update every 2 steps (mean success over evaluations, 5
+                                         seeds each; README, "Results")
     everything else          Table 1     buffer 150k, 3-step returns, tau 0.005, gamma 0.99,
                                          exploration N(0, 0.4), policy noise 0.1 clipped at 0.3,
-                                         policy delay 1; DrQ-v2: one update every 2 agent steps
+                                         policy delay 1; DrQ-v2: one gradient step per update
     =======================  ==========  ==========================================================
     """
     sizes: dict[str, Any] = {
@@ -215,6 +222,7 @@ def cpu_state_preset(
         "policy_kwargs": {"net_arch": [256, 256]},
         "learning_rate": CPU_STATE_LEARNING_RATE,
         "learning_starts": CPU_STATE_SEED_FRAMES // int(action_repeat),
+        "train_freq": CPU_STATE_TRAIN_FREQ,
     }
     sizes.update(overrides)
     return drq_hyperparams(algo, "state", action_dim=action_dim, env=env, action_repeat=action_repeat, **sizes)

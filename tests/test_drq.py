@@ -514,8 +514,8 @@ def test_hyperparams_are_accepted_by_constructors(algo):
     state_env = gym.make("Pendulum-v1")
     plain = TD3 if algo == "td3" else SAC
     model = plain("MlpPolicy", state_env, **cpu_state_preset(algo, env=state_env))
-    assert model.batch_size == 256 and model.learning_rate == 3e-4  # Table 1 but the sizes, lr, seed frames
-    assert model.train_freq.frequency == 2 and model.learning_starts == 6000 and model.buffer_size == 150_000
+    assert model.batch_size == 256 and model.learning_rate == 3e-4  # Table 1 but sizes, lr, seed frames, updates
+    assert model.train_freq.frequency == 1 and model.learning_starts == 6000 and model.buffer_size == 150_000
     assert model.tau == 0.005 and model.gamma == 0.99
     assert model.policy.actor.latent_pi[0].out_features == 256 if algo == "sac" else True
     assert isinstance(model.replay_buffer, NStepReplayBuffer)

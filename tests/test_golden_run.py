@@ -23,6 +23,7 @@ def _args(root: Path) -> list[str]:
     return [
         "--task", "door-unlock-v3", "--method", "ot-ads", "--obs", "state", "--frames", "3000",
         "--eval-freq", "1000", "--eval-episodes", "2", "--learning-starts", "600", "--num-demos", "3", "--lr", "1e-4",
+        "--train-freq", "2",
         "--seed", "3", "--demo-dir", str(root / "demos"), "--logdir", str(root / "runs"),
         "--checkpoint-freq", "0", "--no-save-buffer", "--no-progress",
     ]  # fmt: skip

@@ -298,8 +298,9 @@ def test_fast_render_defaults_to_on_without_a_gpu(monkeypatch):
 
 
 @pytest.mark.parametrize(("extra", "n_envs", "expected"), [
-    ((), 1, (2, 1)),  # the preset: DrQ-v2's one update every 2 agent steps
-    (("--train-freq", "1"), 1, (1, 1)),  # one update per agent step
+    ((), 1, (1, 1)),  # the CPU state preset: one update per agent step
+    (("--preset", "paper"), 1, (2, 1)),  # Table 1 / DrQ-v2: one update every 2 agent steps
+    (("--train-freq", "2"), 1, (2, 1)),
     (("--train-freq", "1", "--gradient-steps", "2"), 2, (1, 4)),  # 2 per agent step, scaled by the 2 envs
 ])  # fmt: skip
 def test_update_ratio_overrides_reach_the_learner(extra, n_envs, expected):
