@@ -208,10 +208,10 @@ def cpu_state_preset(
     ``learning_starts``      12k frames  with lr 3e-4 (measured together, as above); Table 1 /
                                          DrQ-v2: 4000
     ``train_freq``           1           one update per agent step (DrQ-v2: every 2): with the
-                                         values above, door-unlock-v3, 150k frames, OT+ADS beats OT
-                                         on a seed with probability 0.84 against 0.72 with an
-                                         update every 2 steps (mean success over evaluations, 5
-                                         seeds each; README, "Results")
+                                         values above, door-unlock-v3, 150k frames, mean success
+                                         over evaluations 0.25 (OT+ADS) and 0.12 (OT), P(OT+ADS
+                                         beats OT) 0.78 (8 x 8 seeds), against 0.15, 0.08 and 0.72
+                                         (10 x 5) with an update every 2 steps (README, "Results")
     everything else          Table 1     buffer 150k, 3-step returns, tau 0.005, gamma 0.99,
                                          exploration N(0, 0.4), policy noise 0.1 clipped at 0.3,
                                          policy delay 1; DrQ-v2: one gradient step per update
