@@ -534,9 +534,9 @@ def hyperparams(args: argparse.Namespace, venv: Any) -> dict[str, Any]:
         params["learning_rate"] = args.lr
     if args.learning_starts is not None:
         params["learning_starts"] = args.learning_starts // args.action_repeat
-    if getattr(args, "train_freq", None) is not None:
+    if args.train_freq is not None:
         params["train_freq"] = args.train_freq
-    if getattr(args, "gradient_steps", None) is not None:
+    if args.gradient_steps is not None:
         params["gradient_steps"] = args.gradient_steps
     # SB3 counts train_freq in steps of the VecEnv, each of which stores n_envs transitions: scale the
     # gradient steps so that the updates per stored transition stay the preset's at any --n-envs
