@@ -35,7 +35,7 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
-from examples.common import read_eval_csv, run_dir
+from examples.common import DIE_WITH_PARENT_ENV, FAILED_FILE, read_eval_csv, run_dir
 
 __all__ = ["RunSpec", "build_parser", "main", "plan", "run_one"]
 
@@ -64,8 +64,10 @@ class RunSpec:
 
 
 def run_state(spec: RunSpec) -> tuple[str, int]:
-    """``("done" | "resume" | "new" | "restart", frames reached)`` of a run directory."""
+    """``("done" | "failed" | "resume" | "new" | "restart", frames reached)`` of a run directory."""
     state_file = spec.directory / "checkpoint" / "train_state.json"
+    if (spec.directory / FAILED_FILE).is_file():  # diverged: reported as failed, never resumed or rerun
+        return "failed", int(json.loads((spec.directory / FAILED_FILE).read_text()).get("frames", 0))
     if state_file.is_file():
         frames = int(json.loads(state_file.read_text()).get("frames", 0))
         return ("done" if frames >= spec.frames else "resume"), frames
@@ -108,8 +110,13 @@ def run_one(spec: RunSpec) -> dict:
     state, frames = run_state(spec)
     if state == "done":
         return {"run": spec.name, "status": "skipped", "frames": frames, "summary": _summary(spec), "seconds": 0.0}
+    if state == "failed":
+        reason = json.loads((spec.directory / FAILED_FILE).read_text()).get("reason", "")
+        return {"run": spec.name, "status": f"failed earlier at {frames} frames ({FAILED_FILE}: {reason})",
+                "summary": _summary(spec), "seconds": 0.0}  # fmt: skip
     spec.directory.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    env[DIE_WITH_PARENT_ENV] = str(os.getpid())  # the run ends when the sweep dies, however it dies
     started = time.time()
     with open(spec.directory / "sweep.log", "a") as log:
         log.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} {state}: {' '.join(command(spec, state))}\n")

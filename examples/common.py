@@ -12,30 +12,41 @@ Run directory layout (what ``train`` writes and ``plot`` reads)::
         gamma_k.png        the run's gamma and k at each evaluation (examples.plot.plot_run)
         progress.csv       SB3 logger (train/*, rollout/*, ads/*, eval/*, time/*)
         events.out.tfevents.*   TensorBoard (same keys)
-        checkpoint/        sb3_integration.save_run: model.zip, replay_buffer.pkl, ads_state.pkl,
-                           manifest.json, plus train_state.json (frames reached)
+        checkpoint/        sb3_integration.save_run: weights.pt, ads_state.json, replay_buffer.npz,
+                           model.zip (SB3's, never read back), manifest.json, plus train_state.json
+        failed.json        only when training diverged: the reason and the frames reached
+        .lock              held by the one process writing the run
 """
 
 from __future__ import annotations
 
 import csv
+import fcntl
 import io
 import json
 import math
 import os
 import re
-from collections.abc import Iterable, Mapping, Sequence
+import sys
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from ads_wrappers.atomic import atomic_write_bytes, atomic_write_text
 
 __all__ = [
+    "DIE_WITH_PARENT_ENV",
     "EVAL_FIELDS",
+    "FAILED_FILE",
+    "LOCK_FILE",
+    "RunDirLocked",
     "RunInfo",
     "atomic_write_bytes",
     "atomic_write_text",
+    "die_with_parent",
     "find_runs",
+    "lock_run_dir",
     "read_eval_csv",
     "run_dir",
     "write_eval_csv",
@@ -152,3 +163,64 @@ def find_runs(logdirs: Iterable[str | os.PathLike[str]]) -> list[RunInfo]:
             runs.append(RunInfo(path.parent.parent.parent.name, path.parent.parent.name, int(match.group(1)), path))
     runs.sort(key=lambda r: (r.task, r.method, r.seed, str(r.path)))
     return runs
+
+
+#: Written into a run directory when the run stopped because training diverged (``{"reason", "frames"}``).
+FAILED_FILE = "failed.json"
+#: Held (``flock``) by the one process writing a run directory.
+LOCK_FILE = ".lock"
+
+
+class RunDirLocked(RuntimeError):
+    """Another process is writing the run directory."""
+
+
+@contextmanager
+def lock_run_dir(directory: str | os.PathLike[str]) -> Iterator[Path]:
+    """Hold an exclusive lock on ``directory`` (created if needed) while the block runs.
+
+    The lock is ``flock`` on ``directory/.lock``: the kernel releases it when its holder dies, however
+    it dies, so a killed run never leaves a stale lock behind.
+
+    :raises RunDirLocked: when another process holds it (its PID is in the message)
+    """
+    path = Path(directory)
+    path.mkdir(parents=True, exist_ok=True)
+    with open(path / LOCK_FILE, "a+") as f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "unknown"
+            raise RunDirLocked(
+                f"{path} is being written by another process (PID {holder}): wait for it to end, or stop it; "
+                "two writers on one run would mix their checkpoints and logs."
+            ) from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+        try:
+            yield path
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+#: Set to the parent's PID by ``benchmarks.sweep``: ``examples.train`` then ends when its parent dies.
+DIE_WITH_PARENT_ENV = "ADS_DIE_WITH_PARENT"
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """End this process (SIGTERM) when its parent dies, even by ``kill -9`` (Linux ``prctl``; elsewhere a no-op).
+
+    Exits at once when the parent is already gone (it died before the request took effect).
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    pr_set_pdeathsig = 1
+    ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGTERM), 0, 0, 0)
+    if os.getppid() != int(parent_pid):
+        raise SystemExit(f"the parent process {parent_pid} is gone: not starting")

@@ -215,7 +215,9 @@ class RunMonitor(BaseCallback):
         if self.video is None or self.video.armed:
             return
         next_eval, total = self.ads.next_eval_step, self.total_frames // self.action_repeat
-        if next_eval is not None and next_eval <= total < next_eval + self.ads.eval_freq:
+        if next_eval is None or total >= next_eval + self.ads.eval_freq:
+            return
+        if next_eval <= total or self.ads.eval_at_end:  # the scheduled one, or the end-of-training one, is last
             self.video.arm()
 
     def _on_step(self) -> bool:
@@ -291,8 +293,7 @@ class RunMonitor(BaseCallback):
             self.pbar = None
 
     def _on_training_end(self) -> None:
-        if self.pbar is not None:
-            self.pbar.update(self.frames - self.pbar.n)
+        self._on_step()  # logs the ADSCallback's end-of-training evaluation, when it ran one
         self.close_progress_bar()
         if self.video is not None:
             self.video.disarm()  # an evaluation that never came

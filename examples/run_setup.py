@@ -83,6 +83,7 @@ RESUME_EXEMPT = frozenset(
         "frames",
         "resume",
         "overwrite",
+        "trust_checkpoint",
         "device",
         "checkpoint_freq",
         "torch_threads",

@@ -85,6 +85,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import shutil
 import sys
 from collections.abc import Sequence
@@ -94,10 +95,22 @@ from stable_baselines3.common.callbacks import CallbackList
 
 from sb3_integration.bco import BCO
 from sb3_integration.callback import ADSCallback
+from sb3_integration.guards import DivergedError, DivergenceGuard
 from sb3_integration.methods import methods_help
-from sb3_integration.persistence import load_run
+from sb3_integration.persistence import CheckpointError, load_run
 
-from .common import read_eval_csv, run_dir, write_eval_csv, write_json
+from .common import (
+    DIE_WITH_PARENT_ENV,
+    FAILED_FILE,
+    LOCK_FILE,
+    RunDirLocked,
+    die_with_parent,
+    lock_run_dir,
+    read_eval_csv,
+    run_dir,
+    write_eval_csv,
+    write_json,
+)
 from .monitor import (
     EVAL_FILE,
     RunMonitor,
@@ -196,6 +209,12 @@ def build_parser(prog: str = "python -m examples.train") -> argparse.ArgumentPar
     run.add_argument("--logdir", type=Path, default=Path("runs"), help="runs go to LOGDIR/TASK/METHOD/seedSEED/")
     run.add_argument("--resume", action="store_true", help="continue the run in its directory from its checkpoint")
     run.add_argument("--overwrite", action="store_true", help="delete an existing run in the run directory first")
+    run.add_argument(
+        "--trust-checkpoint",
+        action="store_true",
+        help="with --resume: also read a checkpoint of the older pickled format (ads_state.pkl, "
+        "replay_buffer.pkl, model.zip); unpickling runs any code its author planted, so only for your own runs",
+    )
     run.add_argument("--device", default="auto", help="torch device (auto: cuda if available)")
     run.add_argument(
         "--torch-threads",
@@ -323,9 +342,19 @@ def train(args: argparse.Namespace) -> Path:
     method = parse_method(args.method)
     device = resolve_device(args.device)
     directory = run_dir(args.logdir, args.task, args.method, args.seed)
-    saved_config = prepare_run_dir(args, directory)
-    with torch_threads(args):
-        return _train(args, method, device, directory, saved_config)
+    check_writable(args.logdir)
+    try:
+        with lock_run_dir(directory):  # one writer per run directory
+            saved_config = prepare_run_dir(args, directory)
+            if args.resume and (directory / FAILED_FILE).is_file():
+                raise TrainError(
+                    f"--resume: {directory} stopped because training diverged ({FAILED_FILE}); a resume would "
+                    "diverge again: start it again with --overwrite (e.g. with a lower --lr)."
+                )
+            with torch_threads(args):
+                return _train(args, method, device, directory, saved_config)
+    except RunDirLocked as err:
+        raise TrainError(str(err)) from None
 
 
 def _train(args: argparse.Namespace, method: Method, device: str, directory: Path, saved_config: dict | None) -> Path:
@@ -348,9 +377,10 @@ def _train(args: argparse.Namespace, method: Method, device: str, directory: Pat
     algo_class, policy = algo(args)
     params = method_params(method, hyperparams(args, venv))  # GAIfO: buffer reward scale fixed to 1
     extra_reward = learner_reward(method, demos, params)  # GAIfO's discriminator, else None
+    model = algo_class(policy, venv, seed=args.seed, device=device, verbose=0, **params)
     if checkpoint is None:
-        if args.overwrite and directory.exists():
-            shutil.rmtree(directory)
+        if args.overwrite:
+            clear_run_dir(directory)
         check_writable(directory)
         ads_callback = ADSCallback(
             eval_env=eval_env,
@@ -361,19 +391,17 @@ def _train(args: argparse.Namespace, method: Method, device: str, directory: Pat
             learner_reward=extra_reward,
             **method.callback_kwargs(),
         )
-        model = algo_class(policy, venv, seed=args.seed, device=device, verbose=0, **params)
         config = run_config(args, method, device, demos, demo_path, digest, algo_class, params)
         write_json(directory / CONFIG_FILE, config)
         rows: list[dict] = []
         resume_step = None
-    else:
+    else:  # the model above, built with the run's settings, takes the saved weights, counters and buffer
         try:
             model, ads_callback = load_run(
-                checkpoint, algo_class, venv, eval_env=eval_env, device=device,
+                checkpoint, model, eval_env=eval_env, trust=args.trust_checkpoint,
                 callback_kwargs=None if extra_reward is None else {"learner_reward": extra_reward},
-                buffer_size=params.get("buffer_size"),  # a run resumed with more --frames gets the room it needs
             )  # fmt: skip
-        except (FileNotFoundError, RuntimeError, ValueError) as err:
+        except CheckpointError as err:
             raise TrainError(f"--resume: cannot load the checkpoint {checkpoint}: {err}") from None
         model.set_random_seed(env_seed(args.seed, 1, start_steps))
         resume_step = int(model.num_timesteps)
@@ -400,10 +428,14 @@ def _train(args: argparse.Namespace, method: Method, device: str, directory: Pat
     try:
         model.learn(
             remaining,
-            callback=CallbackList([ads_callback, monitor]),
+            callback=CallbackList([DivergenceGuard(), ads_callback, monitor]),  # the guard first: before an eval
             reset_num_timesteps=checkpoint is None,
             progress_bar=False,
         )
+    except DivergedError as err:
+        monitor.close_progress_bar()
+        write_json(directory / FAILED_FILE, {"reason": str(err), "frames": int(model.num_timesteps) * action_repeat})
+        raise RunFailed(f"{directory}: {err}") from None
     except KeyboardInterrupt:
         monitor.close_progress_bar()
         last = find_checkpoint(directory)
@@ -427,14 +459,34 @@ def _train(args: argparse.Namespace, method: Method, device: str, directory: Pat
     return directory
 
 
+def clear_run_dir(directory: Path) -> None:
+    """Delete everything in ``directory`` but the writer's lock (``--overwrite``)."""
+    for child in directory.iterdir() if directory.is_dir() else ():
+        if child.name == LOCK_FILE:
+            continue
+        if child.is_dir() and not child.is_symlink():
+            shutil.rmtree(child)
+        else:
+            child.unlink()
+
+
+class RunFailed(RuntimeError):
+    """The run started but could not give a result (training diverged)."""
+
+
 def main(argv: Sequence[str] | None = None, prog: str = "python -m examples.train") -> Path:
     """Command-line entry point; returns the run directory. Bad input exits with status 2 and a message."""
     parser = build_parser(prog)
     args = parser.parse_args(argv)
+    if os.environ.get(DIE_WITH_PARENT_ENV):  # started by benchmarks.sweep: never outlive it
+        die_with_parent(int(os.environ[DIE_WITH_PARENT_ENV]))
     try:
         return train(args)
     except TrainError as err:  # a usage error, but not a syntax one: the message alone, without the usage text
         parser.exit(2, f"{parser.prog}: error: {err}\n")
+        raise AssertionError("unreachable") from err
+    except RunFailed as err:  # the run is marked failed (failed.json): exit 1, no traceback
+        parser.exit(1, f"{parser.prog}: run failed: {err}\n")
         raise AssertionError("unreachable") from err
 
 

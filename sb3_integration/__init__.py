@@ -9,6 +9,7 @@ from sb3_integration.callback import *  # noqa: F403
 from sb3_integration.drq import *  # noqa: F403
 from sb3_integration.frame_buffer import *  # noqa: F403
 from sb3_integration.gaifo import *  # noqa: F403
+from sb3_integration.guards import *  # noqa: F403
 from sb3_integration.hyperparams import *  # noqa: F403
 from sb3_integration.methods import *  # noqa: F403
 from sb3_integration.persistence import *  # noqa: F403

@@ -221,6 +221,8 @@ class ADSCallback(BaseCallback):
         ``grasp_success``): each evaluation reports the fraction of episodes in which the flag was on at
         some step as ``last_eval["<key>_rate"]`` (keys the env never reports are left out)
     :param stats_window: training episodes averaged in the logged statistics
+    :param eval_at_end: evaluate when ``learn`` ends unless the last evaluation was at that step (with
+        ``eval_env``), so the final policy is always evaluated
     :param learner_reward: a learner-side reward (``attach(model)``, ``rewards(next_observations)``,
         ``train_steps(n)``, ``state_dict()``, ``load_state_dict()``), e.g. GAIfO's discriminator; ``None``:
         the buffer writes the wrapper's rewards
@@ -245,6 +247,7 @@ class ADSCallback(BaseCallback):
         subgoal_keys: Sequence[str] = DEFAULT_SUBGOAL_KEYS,
         stats_window: int = 100,
         learner_reward: Any = None,
+        eval_at_end: bool = True,
         verbose: int = 0,
     ):
         super().__init__(verbose=verbose)
@@ -285,6 +288,7 @@ class ADSCallback(BaseCallback):
         self.success_min_steps = int(success_min_steps)
         self.subgoal_keys = tuple(subgoal_keys)
         self.stats_window = int(stats_window)
+        self.eval_at_end = bool(eval_at_end)
 
         self.gamma: float | None = None
         self.horizon: int | None = None  # the training envs' horizon (None: full)
@@ -292,6 +296,7 @@ class ADSCallback(BaseCallback):
         self._horizon_env: Any = None  # the VecEnv the horizon was last sent to
         self._asked_demo_horizon: Any = None  # the VecEnv last asked for demo_horizon
         self.next_eval_step: int | None = None
+        self.last_eval_step: int | None = None  # model.num_timesteps at the last evaluation
         self.n_updates = 0
         self.n_train_episodes = 0
         self.n_evals = 0
@@ -451,6 +456,15 @@ class ADSCallback(BaseCallback):
         self._episodes = EpisodeAccumulator(env.num_envs, self.info_key, self.success_key, self.success_min_steps)
         if self._eval_vec is not None and self.next_eval_step is None:
             self.next_eval_step = (self.num_timesteps // self.eval_freq + 1) * self.eval_freq
+        elif self.next_eval_step is not None and self.num_timesteps < self.next_eval_step - self.eval_freq:
+            warnings.warn(
+                f"ADSCallback: the step counter went back to {self.num_timesteps} (learn(reset_num_timesteps=True) "
+                f"after load_run?) while the next evaluation was due at step {self.next_eval_step}: the "
+                "evaluations restart from here and schedules in frames restart from 0. Continue a loaded run "
+                "with learn(n, reset_num_timesteps=False).",
+                stacklevel=2,
+            )
+            self.next_eval_step = (self.num_timesteps // self.eval_freq + 1) * self.eval_freq
         self._apply_schedule()
         self._record()
 
@@ -558,6 +572,10 @@ class ADSCallback(BaseCallback):
 
     def _on_training_end(self) -> None:
         self._on_rollout_start()
+        steps = int(self.model.num_timesteps)
+        if self.eval_at_end and self._eval_vec is not None and steps > 0 and self.last_eval_step != steps:
+            self.num_timesteps = steps
+            self.evaluate()  # the final policy is always evaluated, whatever eval_freq
 
     def _on_step(self) -> bool:
         infos, dones = self.locals["infos"], self.locals["dones"]
@@ -621,6 +639,7 @@ class ADSCallback(BaseCallback):
         if self.update_mode == "eval":
             self._update_recognizer([r.costs for r in records])
         self.n_evals += 1
+        self.last_eval_step = int(self.model.num_timesteps)
         self.last_eval = {
             "env_reward_mean": float(np.mean([r.env_return for r in records])),
             "proxy_reward_mean": float(np.mean([self._proxy_return(r) for r in records])),
@@ -697,6 +716,7 @@ class ADSCallback(BaseCallback):
             "success_min_steps": self.success_min_steps,
             "subgoal_keys": list(self.subgoal_keys),
             "stats_window": self.stats_window,
+            "eval_at_end": self.eval_at_end,
             "verbose": self.verbose,
         }
 
@@ -712,6 +732,7 @@ class ADSCallback(BaseCallback):
             "horizon": self.horizon,
             "k": self.k,
             "next_eval_step": self.next_eval_step,
+            "last_eval_step": self.last_eval_step,
             "n_updates": self.n_updates,
             "n_train_episodes": self.n_train_episodes,
             "n_evals": self.n_evals,
@@ -737,6 +758,7 @@ class ADSCallback(BaseCallback):
                 self._pending_recognizer_state = state["recognizer"]
         self.gamma = state.get("gamma")
         self.next_eval_step = state.get("next_eval_step")
+        self.last_eval_step = state.get("last_eval_step")
         self.n_updates = int(state.get("n_updates", 0))
         self.n_train_episodes = int(state.get("n_train_episodes", 0))
         self.n_evals = int(state.get("n_evals", 0))

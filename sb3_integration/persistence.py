@@ -1,27 +1,36 @@
-"""Save and resume an ADS training run: model, replay buffer, recognizer, gamma, reward scale.
+"""Save and resume an ADS training run as data: nothing a resume reads can run code.
 
 A run directory holds::
 
-    model.zip           SB3 ``model.save`` (networks, optimisers, num_timesteps, gamma, ...)
-    replay_buffer.pkl   SB3 ``model.save_replay_buffer`` (optional): rewards, ready/pending flags,
-                        reward scale and n-step gamma of the ADSReplayBuffer (an ADSFrameReplayBuffer
-                        pickles only its filled slots and the frames they need; a warning names the
-                        size before more than 1 GB is written)
-    ads_state.pkl       ``ADSCallback.state_dict()`` (recognizer ``state_dict``, current gamma, next
-                        evaluation step, counters, callback config) plus ``reward_scale``: the
-                        ``state_dict()`` of the buffer's RewardScale (saved even without the buffer)
-    manifest.json       human-readable summary, written last (gamma, k, reward scale, steps, files)
+    weights.pt          the networks and optimisers (SB3's ``get_parameters()``), torch variables
+                        such as SAC's ``log_ent_coef``, and a learner-side reward's state (GAIfO's
+                        discriminator): tensors and plain values only, read with
+                        ``torch.load(weights_only=True)``
+    ads_state.json      ``ADSCallback.state_dict()`` (recognizer state, gamma, k, counters, config),
+                        the buffer's ``RewardScale`` state (saved even without the buffer) and the
+                        model's counters (steps, updates, episodes) and shapes
+    replay_buffer.npz   the replay buffer's arrays (``allow_pickle=False``) and a JSON header of its
+                        scalars (optional; an ADSFrameReplayBuffer keeps only its filled slots and the
+                        frames they need; a warning names the size before more than 1 GB is written)
+    model.zip           SB3's own ``model.save``, for SB3 tools (``TD3.load``, the RL Zoo); this library
+                        never reads it unless told to trust the directory (it is cloudpickle)
+    manifest.json       human-readable summary, written last (format, gamma, k, reward scale, files)
 
 Every file is written to a temporary file in the same directory, flushed, fsynced and moved into
-place with ``os.replace``, so an interrupted save never leaves a half-written file behind (the
-previous version of that file stays intact).
+place (:func:`ads_wrappers.atomic.atomic_write`), so an interrupted save never leaves a half-written
+file behind.
 
-Resuming (:func:`load_run`) restores gamma on the model *and* the buffer, the recognizer's k, and
-the reward scale into the buffer's :class:`~ads_wrappers.scale.RewardScale` (its only holder; the
-env wrappers keep none).  SB3 resets the envs at the next
-``learn``; the episodes that were running at save time are abandoned (their stored transitions
-stay pending and are never sampled).  Continue with ``model.learn(n, callback=callback,
-reset_num_timesteps=False)``.
+:func:`load_run` loads into a model *built by the caller with the run's settings* (as
+``torch.nn.Module.load_state_dict`` does): the settings come from the caller's own code or config,
+the weights and counters from the directory. Run directories of format 2 (``ads_state.pkl``,
+``replay_buffer.pkl``, ``model.zip`` only) are pickles: unpickling a file someone planted there runs
+their code, so :func:`load_run` refuses them unless ``trust=True``. Resuming restores gamma on the
+model *and* the buffer, the recognizer's k, and the reward scale into the buffer's
+:class:`~ads_wrappers.scale.RewardScale`. SB3 resets the envs at the next ``learn``; the episodes
+that were running at save time are abandoned (their stored transitions stay pending and are never
+sampled). Continue with ``model.learn(n, callback=callback, reset_num_timesteps=False)``: a
+``learn`` that resets the step counter restarts the callback's evaluation schedule from there, with
+a warning.
 """
 
 from __future__ import annotations
@@ -30,62 +39,81 @@ import json
 import os
 import pickle
 import warnings
+import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from ads_wrappers.atomic import atomic_write
 from ads_wrappers.scale import RewardScale
 from sb3_integration.callback import ADSCallback
 
-__all__ = ["buffer_pickle_nbytes", "load_run", "save_run"]
+__all__ = ["CheckpointError", "UntrustedRunError", "buffer_pickle_nbytes", "load_run", "save_run"]
 
+WEIGHTS_FILE = "weights.pt"
+STATE_FILE = "ads_state.json"
+BUFFER_FILE = "replay_buffer.npz"
 MODEL_FILE = "model.zip"
-BUFFER_FILE = "replay_buffer.pkl"
-STATE_FILE = "ads_state.pkl"
 MANIFEST_FILE = "manifest.json"
-_FORMAT = 2
+LEGACY_STATE_FILE = "ads_state.pkl"
+LEGACY_BUFFER_FILE = "replay_buffer.pkl"
+_FORMAT = 3
+_HEADER = "__header__"  # the npz entry holding a buffer's JSON header
 #: ``save_run`` warns before writing a replay buffer larger than this (bytes)
 LARGE_BUFFER_BYTES = 1 << 30
 
 
+class CheckpointError(ValueError):
+    """A run directory that cannot be resumed: a damaged or missing file, or one made by another run."""
+
+
+class UntrustedRunError(CheckpointError):
+    """A run directory whose files are pickles (an older format or another tool): refused unless trusted."""
+
+
+# ---------------------------------------------------------------------------------------------- saving
 def save_run(
     path_dir: str | os.PathLike[str],
     model: BaseAlgorithm,
     callback: ADSCallback,
     save_replay_buffer: bool = True,
+    export_sb3_zip: bool = True,
 ) -> Path:
     """Save everything needed to resume an ADS run into ``path_dir`` (created if needed).
 
     :param path_dir: run directory
     :param model: the off-policy algorithm (with its ADSReplayBuffer)
     :param callback: the run's ADSCallback
-    :param save_replay_buffer: also pickle the replay buffer (large for pixel observations)
+    :param save_replay_buffer: also save the replay buffer (large for pixel observations)
+    :param export_sb3_zip: also write SB3's ``model.zip`` (for SB3 tools; never read back untrusted)
     :return: the run directory
     """
     path = Path(path_dir)
     path.mkdir(parents=True, exist_ok=True)
-    # Never persist the temporary "no ready data" gradient-step gate of the callback.
-    with callback.ungated_gradient_steps():
-        atomic_write(path / MODEL_FILE, model.save)
+    state = callback.state_dict()
+    learner_reward = state.pop("learner_reward", None)
+    with callback.ungated_gradient_steps():  # never persist the temporary "no ready data" gate
+        weights = _model_weights(model)
+        if export_sb3_zip:
+            atomic_write(path / MODEL_FILE, model.save)
+        else:
+            (path / MODEL_FILE).unlink(missing_ok=True)
+        state["model"] = _model_counters(model)
+    weights["learner_reward"] = learner_reward
+    atomic_write(path / WEIGHTS_FILE, lambda f: th.save(weights, f))
     buffer = model.replay_buffer
     if save_replay_buffer:
-        size = buffer_pickle_nbytes(buffer)
-        if size > LARGE_BUFFER_BYTES:
-            warnings.warn(
-                f"save_run: writing a {size / 1e9:.1f} GB replay buffer to {path / BUFFER_FILE} "
-                "(skip it with save_replay_buffer=False, --no-save-buffer in examples.train)",
-                stacklevel=2,
-            )
-        atomic_write(path / BUFFER_FILE, model.save_replay_buffer)
-    elif (path / BUFFER_FILE).exists():
-        os.unlink(path / BUFFER_FILE)  # a stale buffer from an older save must not be resumed
-    state = callback.state_dict()
+        _save_buffer(path / BUFFER_FILE, buffer)
+    else:
+        (path / BUFFER_FILE).unlink(missing_ok=True)  # a stale buffer from an older save must not be resumed
     state["num_timesteps"] = int(model.num_timesteps)
     state["reward_scale"] = buffer.scale.state_dict()
-    atomic_write(path / STATE_FILE, lambda f: pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL))
+    text = json.dumps(state, indent=1, default=_json_default).encode()
+    atomic_write(path / STATE_FILE, lambda f: f.write(text))
+    files = [WEIGHTS_FILE, STATE_FILE] + [BUFFER_FILE] * save_replay_buffer + [MODEL_FILE] * export_sb3_zip
     manifest = {
         "format": _FORMAT,
         "algo": type(model).__name__,
@@ -98,21 +126,61 @@ def save_run(
         "next_eval_step": state["next_eval_step"],
         "update_mode": state["config"]["update_mode"],
         "replay_buffer": bool(save_replay_buffer),
-        "files": [MODEL_FILE, STATE_FILE] + ([BUFFER_FILE] if save_replay_buffer else []),
+        "files": files,
     }
-    text = json.dumps(manifest, indent=2, default=float).encode()
-    atomic_write(path / MANIFEST_FILE, lambda f: f.write(text))
+    manifest_text = json.dumps(manifest, indent=2, default=_json_default).encode()
+    atomic_write(path / MANIFEST_FILE, lambda f: f.write(manifest_text))
+    for legacy in (LEGACY_STATE_FILE, LEGACY_BUFFER_FILE):
+        (path / legacy).unlink(missing_ok=True)  # an older format's pickles must not outlive this save
     return path
 
 
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.integer | np.bool_):
+        return value.item()
+    if isinstance(value, np.floating):
+        return float(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"cannot save {type(value).__name__} in {STATE_FILE}: {value!r}")
+
+
+def _model_weights(model: BaseAlgorithm) -> dict[str, Any]:
+    """State dicts of the networks and optimisers plus the torch variables (SB3's own split)."""
+    _, variable_names = model._get_torch_save_params()
+    variables = {name: _attr(model, name).detach().clone() for name in variable_names}
+    return {"parameters": model.get_parameters(), "variables": variables}
+
+
+def _model_counters(model: BaseAlgorithm) -> dict[str, Any]:
+    return {
+        "class": type(model).__name__,
+        "num_timesteps": int(model.num_timesteps),
+        "n_updates": int(getattr(model, "_n_updates", 0)),
+        "episode_num": int(getattr(model, "_episode_num", 0)),
+        "progress_remaining": float(getattr(model, "_current_progress_remaining", 1.0)),
+        "gamma": float(model.gamma),
+        "gradient_steps": getattr(model, "gradient_steps", None),
+        "n_envs": int(model.n_envs),
+        "observation_shape": list(model.observation_space.shape or ()),
+        "action_shape": list(model.action_space.shape or ()),
+    }
+
+
+def _attr(obj: Any, dotted: str) -> Any:
+    for name in dotted.split("."):
+        obj = getattr(obj, name)
+    return obj
+
+
 def buffer_pickle_nbytes(buffer: Any) -> int:
-    """Bytes of the NumPy arrays that pickling ``buffer`` writes (its ``__getstate__``): about its file size."""
+    """Bytes of the NumPy arrays a save of ``buffer`` writes (its ``__getstate__``): about its file size."""
     state = buffer.__getstate__() if hasattr(buffer, "__getstate__") else vars(buffer)
 
     def nbytes(value: Any) -> int:
         if isinstance(value, np.ndarray):
             return int(value.nbytes)
-        if isinstance(value, (list, tuple)):
+        if isinstance(value, list | tuple):
             return sum(nbytes(v) for v in value)
         if isinstance(value, dict):
             return sum(nbytes(v) for v in value.values())
@@ -121,68 +189,255 @@ def buffer_pickle_nbytes(buffer: Any) -> int:
     return nbytes(state)
 
 
+#: buffer attributes that describe its structure: taken from the freshly built buffer, never saved
+_STRUCTURE = ("observation_space", "action_space", "device", "_reward_override")
+
+
+def _encode(value: Any, arrays: dict[str, np.ndarray], name: str) -> Any:
+    """A JSON tree for ``value``; its arrays go into ``arrays`` under the name given in the tree."""
+    if isinstance(value, np.ndarray):
+        arrays[name] = value
+        return {"__array__": name}
+    if isinstance(value, RewardScale):
+        return {"__scale__": value.state_dict()}
+    if isinstance(value, tuple | list):
+        items = [_encode(v, arrays, f"{name}.{i}") for i, v in enumerate(value)]
+        return {"__tuple__": items} if isinstance(value, tuple) else items
+    if isinstance(value, dict):
+        return {str(k): _encode(v, arrays, f"{name}.{k}") for k, v in value.items()}
+    if value is None or isinstance(value, str | bool | int | float | np.generic):
+        return value.item() if isinstance(value, np.generic) else value
+    raise TypeError(f"cannot save a replay buffer attribute {name} of type {type(value).__name__}")
+
+
+def _decode(tree: Any, arrays: Any) -> Any:
+    if isinstance(tree, dict):
+        if "__array__" in tree:
+            return arrays[tree["__array__"]]
+        if "__scale__" in tree:
+            return RewardScale(tree["__scale__"]["target"], tree["__scale__"]["value"])
+        if "__tuple__" in tree:
+            return tuple(_decode(v, arrays) for v in tree["__tuple__"])
+        return {k: _decode(v, arrays) for k, v in tree.items()}
+    if isinstance(tree, list):
+        return [_decode(v, arrays) for v in tree]
+    return tree
+
+
+def _save_buffer(path: Path, buffer: Any) -> None:
+    size = buffer_pickle_nbytes(buffer)
+    if size > LARGE_BUFFER_BYTES:
+        warnings.warn(
+            f"save_run: writing a {size / 1e9:.1f} GB replay buffer to {path} "
+            "(skip it with save_replay_buffer=False, --no-save-buffer in examples.train)",
+            stacklevel=3,
+        )
+    state = {k: v for k, v in buffer.__getstate__().items() if k not in _STRUCTURE}
+    arrays: dict[str, np.ndarray] = {}
+    header = {"class": type(buffer).__name__, "state": _encode(state, arrays, "a")}
+    arrays[_HEADER] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    atomic_write(path, lambda f: np.savez(f, **arrays))
+
+
+# ---------------------------------------------------------------------------------------------- loading
 def load_run(
     path_dir: str | os.PathLike[str],
-    algo_class: type[BaseAlgorithm],
-    env,
+    model: BaseAlgorithm | type[BaseAlgorithm],
+    env=None,
     *,
     eval_env=None,
     recognizer: Any = None,
     load_replay_buffer: bool = True,
     device: str = "auto",
-    custom_objects: dict[str, Any] | None = None,
     callback_kwargs: dict[str, Any] | None = None,
     buffer_size: int | None = None,
+    trust: bool = False,
     **load_kwargs: Any,
 ) -> tuple[BaseAlgorithm, ADSCallback]:
     """Load a run saved by :func:`save_run` -> ``(model, callback)``, ready to ``learn`` on.
 
     :param path_dir: run directory
-    :param algo_class: the algorithm class (TD3, SAC, TQC, ...)
-    :param env: the training env (ADS-wrapped envs, same number of envs as the saved buffer)
+    :param model: a model built with the run's settings (algorithm, policy, hyperparameters, env):
+        its weights, optimisers, counters and replay buffer are replaced by the saved ones. An
+        algorithm *class* instead loads SB3's ``model.zip`` with ``algo_class.load`` (with ``env``,
+        ``device`` and ``load_kwargs``), which unpickles: only with ``trust=True``
+    :param env: the training env, when ``model`` is a class
     :param eval_env: eval env for ``update_mode="eval"`` runs
     :param recognizer: an already built recognizer (else built by the env's wrapper, with the
         saved ``recognizer_kwargs``); the saved state is loaded into it
     :param load_replay_buffer: restore the saved replay buffer when there is one
-    :param device: torch device for the model
-    :param custom_objects: passed to ``algo_class.load``
-    :param callback_kwargs: override saved ADSCallback settings (e.g. ``verbose``)
+    :param device: torch device for a model loaded from a class
+    :param callback_kwargs: override saved ADSCallback settings (e.g. ``verbose``, ``learner_reward``)
     :param buffer_size: when larger than the saved buffer's capacity (a run capped at its own length and
         resumed with more frames), the loaded buffer is enlarged to it (``ADSReplayBuffer.enlarge``) and
         ``model.buffer_size`` set to it
-    :param load_kwargs: passed to ``algo_class.load``
+    :param trust: allow unpickling (``model.zip`` from a class, a format-2 directory's ``.pkl`` files):
+        only for directories whose author you trust, since a planted pickle runs code
+    :raises CheckpointError: a missing, damaged or mismatched file (``UntrustedRunError``: pickles, untrusted)
     """
     path = Path(path_dir)
-    if not (path / MANIFEST_FILE).exists() or not (path / STATE_FILE).exists():
-        raise FileNotFoundError(f"{path} holds no ADS run (no {MANIFEST_FILE}/{STATE_FILE}): use save_run first")
-    manifest = json.loads((path / MANIFEST_FILE).read_text())
-    with open(path / STATE_FILE, "rb") as f:
-        state = pickle.load(f)
-    model = algo_class.load(path / MODEL_FILE, env=env, device=device, custom_objects=custom_objects, **load_kwargs)
-    if int(model.num_timesteps) != int(state["num_timesteps"]):
-        raise RuntimeError(
-            f"{path}: model.zip is at step {model.num_timesteps} but {STATE_FILE} at {state['num_timesteps']} "
-            "(an interrupted save?): save the run again."
-        )
-    if load_replay_buffer and manifest.get("replay_buffer") and (path / BUFFER_FILE).exists():
-        model.load_replay_buffer(path / BUFFER_FILE)
-        buffer = model.replay_buffer
-        if model.env is not None and buffer.n_envs != model.env.num_envs:
-            raise ValueError(
-                f"The saved replay buffer holds {buffer.n_envs} env columns but the env has "
-                f"{model.env.num_envs} envs: resume with the same number of envs or load_replay_buffer=False."
+    state, legacy = _read_state(path, trust)
+    if isinstance(model, type):
+        model = _load_sb3_zip(path, model, env, device, trust, load_kwargs)
+    else:
+        if legacy:
+            raise CheckpointError(
+                f"{path} is an older (format 2) run directory without {WEIGHTS_FILE}: load it with the algorithm "
+                f"class and trust=True (it unpickles {MODEL_FILE}), then save_run it again."
             )
-        # SB3 resets the envs at the next learn(): the episodes running at save time never end.
-        buffer.abandon_pending_episodes()
+        _load_weights(path, model, state)
+    if int(model.num_timesteps) != int(state["num_timesteps"]):
+        raise CheckpointError(
+            f"{path}: the weights are at step {model.num_timesteps} but the ADS state at {state['num_timesteps']} "
+            "(an interrupted save?): resume from an earlier copy or start the run again."
+        )
+    if load_replay_buffer:
+        _load_buffer(path, model, trust, legacy)
     if buffer_size is not None and buffer_size > model.buffer_size:
         model.buffer_size = int(buffer_size)
-        if hasattr(model.replay_buffer, "enlarge"):
-            model.replay_buffer.enlarge(int(buffer_size))
-    saved_scale = state.get("reward_scale")
-    if isinstance(saved_scale, dict):
-        model.replay_buffer.scale.load_state_dict(saved_scale)
-    elif saved_scale is not None:  # format 1: a bare float
-        model.replay_buffer.scale = RewardScale(model.replay_buffer.scale.target, saved_scale)
+    if hasattr(model.replay_buffer, "enlarge"):
+        model.replay_buffer.enlarge(int(model.buffer_size))
+    _restore_scale(model.replay_buffer, state.get("reward_scale"))
     callback = ADSCallback.from_state_dict(state, recognizer=recognizer, eval_env=eval_env, **(callback_kwargs or {}))
     callback.attach(model)
     return model, callback
+
+
+def _damaged(file: Path, err: BaseException) -> CheckpointError:
+    if isinstance(err, pickle.UnpicklingError):  # torch's weights-only unpickler refused an object
+        reason = "it holds objects other than tensors and plain values, which are never unpickled"
+    else:
+        lines = [line for line in str(err).splitlines() if line.strip()]
+        reason = f"{type(err).__name__}: {lines[0][:200] if lines else 'no detail'}"
+    return CheckpointError(
+        f"{file} cannot be read ({reason}): the checkpoint is damaged or was not written by save_run. Resume "
+        "from an earlier copy of the directory, or start the run again (examples.train: --overwrite)."
+    )
+
+
+def _untrusted(path: Path, files: list[str]) -> UntrustedRunError:
+    return UntrustedRunError(
+        f"{path} holds pickled files ({', '.join(files)}), from an older version of this library or another "
+        "tool: unpickling a file runs whatever code its author put in it, so they are not read by default. "
+        "If you trust who wrote this directory, pass trust=True (examples.train / examples.video: "
+        "--trust-checkpoint)."
+    )
+
+
+def _read_state(path: Path, trust: bool) -> tuple[dict[str, Any], bool]:
+    """The saved ADS state and whether it came from a format-2 pickle (read only when trusted)."""
+    if not path.is_dir():
+        raise CheckpointError(f"{path} holds no ADS run (not a directory): save one with save_run first.")
+    if (path / STATE_FILE).is_file():
+        try:
+            return json.loads((path / STATE_FILE).read_text()), False
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise _damaged(path / STATE_FILE, err) from None
+    if (path / LEGACY_STATE_FILE).is_file():
+        if not trust:
+            present = [n for n in (LEGACY_STATE_FILE, LEGACY_BUFFER_FILE, MODEL_FILE) if (path / n).exists()]
+            raise _untrusted(path, present)
+        try:
+            with open(path / LEGACY_STATE_FILE, "rb") as f:
+                return pickle.load(f), True
+        except Exception as err:  # a trusted pickle can fail in any way; say which file
+            raise _damaged(path / LEGACY_STATE_FILE, err) from None
+    raise CheckpointError(f"{path} holds no ADS run ({STATE_FILE} missing): save one with save_run first.")
+
+
+def _load_sb3_zip(path: Path, algo_class: type, env, device: str, trust: bool, kwargs: dict) -> BaseAlgorithm:
+    if not trust:
+        raise _untrusted(path, [MODEL_FILE])
+    if not (path / MODEL_FILE).is_file():
+        raise CheckpointError(f"{path / MODEL_FILE} is missing: pass a model built with the run's settings instead.")
+    try:
+        return algo_class.load(path / MODEL_FILE, env=env, device=device, **kwargs)
+    except (OSError, ValueError, KeyError, RuntimeError, zipfile.BadZipFile, pickle.UnpicklingError) as err:
+        raise _damaged(path / MODEL_FILE, err) from None
+
+
+def _load_weights(path: Path, model: BaseAlgorithm, state: dict[str, Any]) -> None:
+    saved = state.get("model", {})
+    mine = _model_counters(model)
+    for key in ("class", "n_envs", "observation_shape", "action_shape"):
+        if key in saved and saved[key] != mine[key]:
+            raise CheckpointError(
+                f"{path} was saved from a model with {key} {saved[key]!r}, the model given has {mine[key]!r}: "
+                "build the model with the run's settings (the same algorithm, env and number of envs)."
+            )
+    try:
+        weights = th.load(path / WEIGHTS_FILE, map_location=model.device, weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path / WEIGHTS_FILE} is missing: the directory holds no complete save.") from None
+    except Exception as err:  # torch raises many kinds for a damaged or non-weights file
+        raise _damaged(path / WEIGHTS_FILE, err) from None
+    try:
+        model.set_parameters(weights["parameters"], exact_match=True, device=model.device)
+    except (ValueError, RuntimeError, KeyError) as err:
+        raise CheckpointError(
+            f"{path / WEIGHTS_FILE} does not fit the model given ({err}): build it with the run's settings."
+        ) from None
+    for name, tensor in weights.get("variables", {}).items():
+        _attr(model, name).data.copy_(tensor)
+    model.num_timesteps = int(saved.get("num_timesteps", state["num_timesteps"]))
+    model._n_updates = int(saved.get("n_updates", 0))
+    model._episode_num = int(saved.get("episode_num", 0))
+    model._current_progress_remaining = float(saved.get("progress_remaining", 1.0))
+    if weights.get("learner_reward") is not None:
+        state["learner_reward"] = weights["learner_reward"]
+
+
+def _load_buffer(path: Path, model: BaseAlgorithm, trust: bool, legacy: bool) -> None:
+    buffer = model.replay_buffer
+    file = path / (LEGACY_BUFFER_FILE if legacy else BUFFER_FILE)
+    if not file.exists():
+        return
+    if legacy:  # trusted (checked by _read_state)
+        try:
+            model.load_replay_buffer(file)
+        except Exception as err:
+            raise _damaged(file, err) from None
+        buffer = model.replay_buffer
+    else:
+        _read_buffer(file, buffer)
+    if model.env is not None and buffer.n_envs != model.env.num_envs:
+        raise CheckpointError(
+            f"The saved replay buffer holds {buffer.n_envs} env columns but the env has "
+            f"{model.env.num_envs} envs: resume with the same number of envs or load_replay_buffer=False."
+        )
+    # SB3 resets the envs at the next learn(): the episodes running at save time never end.
+    buffer.abandon_pending_episodes()
+
+
+def _read_buffer(file: Path, buffer: Any) -> None:
+    """Load ``file`` (written by :func:`_save_buffer`) into the freshly built ``buffer``."""
+    try:
+        with np.load(file, allow_pickle=False) as data:
+            header = json.loads(bytes(data[_HEADER]).decode())
+            arrays = {name: data[name] for name in data.files if name != _HEADER}
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, UnicodeDecodeError) as err:
+        raise _damaged(file, err) from None
+    if header.get("class") != type(buffer).__name__:
+        raise CheckpointError(
+            f"{file} holds a {header.get('class')}, the model's replay buffer is a {type(buffer).__name__}: "
+            "build the model with the run's replay_buffer_class."
+        )
+    saved = _decode(header["state"], arrays)
+    for name in ("observations", "next_observations", "actions"):
+        mine, theirs = getattr(buffer, name, None), saved.get(name)
+        if isinstance(mine, np.ndarray) and isinstance(theirs, np.ndarray):
+            if mine.shape[1:] != theirs.shape[1:] or mine.dtype != theirs.dtype:
+                raise CheckpointError(
+                    f"{file}: {name} of shape {theirs.shape[1:]} / {theirs.dtype} do not fit the model's buffer "
+                    f"({mine.shape[1:]} / {mine.dtype}): build the model with the run's env and settings."
+                )
+    state = {k: v for k, v in buffer.__dict__.items() if k in _STRUCTURE}
+    state.update(saved)
+    buffer.__setstate__(state)
+
+
+def _restore_scale(buffer: Any, saved: Any) -> None:
+    if isinstance(saved, dict):
+        buffer.scale.load_state_dict(saved)
+    elif saved is not None:  # format 1: a bare float
+        buffer.scale = RewardScale(buffer.scale.target, saved)

@@ -400,7 +400,7 @@ def test_save_run_writes_only_the_filled_part_and_resumes(tmp_path, monkeypatch)
     assert written < (int(buffer.n_frames.sum()) + 40) * frame_bytes < 0.5 * buffer.nbytes
     assert 0.8 * written < persistence.buffer_pickle_nbytes(buffer) < written  # + the spaces, scalars
 
-    model2, callback2 = persistence.load_run(run, DrQTD3, model.get_env(), device="cpu")
+    model2, callback2 = persistence.load_run(run, _pixel_td3())
     buffer2 = model2.replay_buffer
     assert isinstance(buffer2, ADSFrameReplayBuffer)
     assert buffer2.buffer_size == buffer.buffer_size and buffer2.frames.shape == buffer.frames.shape
@@ -415,7 +415,7 @@ def test_save_run_writes_only_the_filled_part_and_resumes(tmp_path, monkeypatch)
     buffer2.sample(64)
 
     # resumed with more frames than the capped capacity: the loaded buffer is enlarged, nothing moves
-    model3, _ = persistence.load_run(run, DrQTD3, model.get_env(), device="cpu", buffer_size=1000)
+    model3, _ = persistence.load_run(run, _pixel_td3(buffer_size=1000))
     buffer3 = model3.replay_buffer
     assert buffer3.buffer_size == 500 and model3.buffer_size == 1000 and buffer3.pos == buffer.pos
     np.random.seed(1)

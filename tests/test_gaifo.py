@@ -209,12 +209,17 @@ def test_state_dict_round_trip_and_save_load_run(tmp_path):
     save_run(tmp_path / "ckpt", model, callback)
     venv = DummyVecEnv([lambda: ADSRewardWrapper(PointMass(), DEMOS, reward="none")])
     again = GAIfOReward(DEMOS, hidden=(16, 16), batch_size=32)
-    loaded, cb = load_run(tmp_path / "ckpt", TD3, venv, eval_env=callback.eval_env, device="cpu",
+    def fresh_model():
+        return TD3("MlpPolicy", venv, replay_buffer_class=ADSReplayBuffer, learning_starts=30, batch_size=16,
+                   buffer_size=1000, device="cpu", policy_kwargs=dict(net_arch=[8]),
+                   replay_buffer_kwargs=dict(reward_scale=1.0))  # fmt: skip
+
+    loaded, cb = load_run(tmp_path / "ckpt", fresh_model(), eval_env=callback.eval_env,
                           callback_kwargs={"learner_reward": again})  # fmt: skip
     assert again.model is loaded and loaded.replay_buffer._reward_override == again.rewards
     assert np.array_equal(again.rewards(obs), reward.rewards(obs)) and again.n_steps == reward.n_steps
     with pytest.raises(ValueError, match="learner-side reward"):
-        load_run(tmp_path / "ckpt", TD3, venv, eval_env=callback.eval_env, device="cpu")
+        load_run(tmp_path / "ckpt", fresh_model(), eval_env=callback.eval_env)
 
 
 # ------------------------------------------------------------------ pixels: DrQ critic features

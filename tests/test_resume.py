@@ -8,14 +8,22 @@ import os
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3 import TD3
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch.nn import functional as F
 
 from ads_wrappers import ADSRewardWrapper
 from sb3_integration.callback import ADSCallback
-from sb3_integration.persistence import BUFFER_FILE, MANIFEST_FILE, MODEL_FILE, STATE_FILE, load_run, save_run
+from sb3_integration.persistence import (
+    BUFFER_FILE,
+    MANIFEST_FILE,
+    MODEL_FILE,
+    STATE_FILE,
+    WEIGHTS_FILE,
+    CheckpointError,
+    load_run,
+    save_run,
+)
 from tests.test_e2e_training import PointMass, expert_demos, make_td3
 
 
@@ -53,14 +61,14 @@ def test_resume_restores_gamma_k_scale_and_targets(tmp_path, demos, monkeypatch)
     buf = model.replay_buffer
     assert buf.n_pending == 10 and cb.k > 1
     run = save_run(tmp_path / "run", model, cb)
-    assert sorted(os.listdir(run)) == sorted([MODEL_FILE, BUFFER_FILE, STATE_FILE, MANIFEST_FILE])
+    assert sorted(os.listdir(run)) == sorted([WEIGHTS_FILE, MODEL_FILE, BUFFER_FILE, STATE_FILE, MANIFEST_FILE])
     manifest = json.loads((run / MANIFEST_FILE).read_text())
     assert manifest["k"] == cb.k and manifest["gamma"] == cb.gamma
     assert manifest["reward_scale"] == buf.reward_scale and "wrapper_reward_scales" not in manifest
 
     fresh_env = make_venv(demos)
     assert not fresh_env.has_attr("reward_scale")  # the wrappers hold no scale
-    model2, cb2 = load_run(run, TD3, fresh_env, device="cpu")
+    model2, cb2 = load_run(run, make_td3(fresh_env, learning_starts=50))
     buf2 = model2.replay_buffer
     assert cb2.k == cb.k and cb2.gamma == cb.gamma
     assert model2.gamma == buf2.gamma == cb2.recognizer.gamma == model.gamma
@@ -95,9 +103,9 @@ def test_resume_without_replay_buffer(tmp_path, demos):
     run = save_run(tmp_path / "run", model, cb)
     save_run(run, model, cb, save_replay_buffer=False)  # overwrite: the stale buffer is removed
     assert not (run / BUFFER_FILE).exists()
-    model2, cb2 = load_run(run, TD3, make_venv(demos, 1), device="cpu")
+    model2, cb2 = load_run(run, make_td3(make_venv(demos, 1), learning_starts=20))
     buf2 = model2.replay_buffer
-    # the scale (value and target) came from ads_state.pkl: the fresh buffer was built with target 10
+    # the scale (value and target) came from ads_state.json: the fresh buffer was built with target 10
     assert buf2.size() == 0 and buf2.reward_scale == model.replay_buffer.reward_scale is not None
     assert buf2.scale.target == 3.0
     assert buf2.gamma == model2.gamma == cb.gamma and cb2.k == cb.k
@@ -109,7 +117,7 @@ def test_resume_without_replay_buffer(tmp_path, demos):
             return super()._on_step()
 
     probe = Probe.from_state_dict(cb.state_dict())
-    model3, _ = load_run(run, TD3, make_venv(demos, 1), device="cpu")
+    model3, _ = load_run(run, make_td3(make_venv(demos, 1), learning_starts=20))
     probe.attach(model3)
     n0 = model3._n_updates
     model3.learn(40, callback=probe, reset_num_timesteps=False)  # learning_starts long passed
@@ -119,12 +127,15 @@ def test_resume_without_replay_buffer(tmp_path, demos):
 
 def test_resume_eval_mode_counters(tmp_path, demos):
     model = make_td3(make_venv(demos, 1), learning_starts=20)
-    cb = ADSCallback(update_mode="eval", eval_env=ADSRewardWrapper(PointMass(), demos), eval_freq=50, n_eval_episodes=2)
+    cb = ADSCallback(
+        update_mode="eval", eval_env=ADSRewardWrapper(PointMass(), demos), eval_freq=50, n_eval_episodes=2,
+        eval_at_end=False,
+    )  # fmt: skip
     model.learn(120, callback=cb)
     assert cb.n_evals == 2 and cb.next_eval_step == 150
     run = save_run(tmp_path / "run", model, cb)
     eval_env = ADSRewardWrapper(PointMass(), demos)
-    model2, cb2 = load_run(run, TD3, make_venv(demos, 1), eval_env=eval_env, device="cpu")
+    model2, cb2 = load_run(run, make_td3(make_venv(demos, 1), learning_starts=20), eval_env=eval_env)
     assert cb2.update_mode == "eval" and cb2.eval_freq == 50 and cb2.n_eval_episodes == 2
     assert cb2.next_eval_step == 150 and cb2.n_evals == 2 and cb2.k == cb.k
     assert cb2.last_eval == cb.last_eval
@@ -149,18 +160,18 @@ def test_interrupted_save_keeps_previous_files(tmp_path, demos):
     with pytest.raises(OSError, match="disk full"):
         save_run(run, model, cb)
     assert {name: (run / name).read_bytes() for name in os.listdir(run)} == before  # no temp file left
-    load_run(run, TD3, make_venv(demos, 1), device="cpu")
+    load_run(run, make_td3(make_venv(demos, 1), learning_starts=20))
 
 
 def test_load_errors(tmp_path, demos):
-    with pytest.raises(FileNotFoundError, match="save_run"):
-        load_run(tmp_path / "nothing", TD3, make_venv(demos, 1))
+    with pytest.raises(CheckpointError, match="save_run"):
+        load_run(tmp_path / "nothing", make_td3(make_venv(demos, 1)))
     model = make_td3(make_venv(demos, 2), learning_starts=20)
     cb = ADSCallback(recognizer_kwargs=dict(rule="paper"))
     model.learn(60, callback=cb)
     run = save_run(tmp_path / "run", model, cb)
-    with pytest.raises(ValueError, match="same number of envs"):
-        load_run(run, TD3, make_venv(demos, 3), device="cpu")
+    with pytest.raises(CheckpointError, match="number of envs|n_envs"):
+        load_run(run, make_td3(make_venv(demos, 3), learning_starts=20))
 
 
 def test_gated_gradient_steps_are_saved_as_the_users_value(tmp_path, demos):
@@ -171,5 +182,6 @@ def test_gated_gradient_steps_are_saved_as_the_users_value(tmp_path, demos):
     assert cb.gradient_steps_gated and model.gradient_steps == 0
     run = save_run(tmp_path / "run", model, cb)
     assert model.gradient_steps == 0  # still gated after the save
-    model2, _ = load_run(run, TD3, make_venv(demos, 1), device="cpu")
+    assert json.loads((run / STATE_FILE).read_text())["model"]["gradient_steps"] == 2
+    model2, _ = load_run(run, make_td3(make_venv(demos, 1), learning_starts=0, gradient_steps=2))
     assert model2.gradient_steps == 2

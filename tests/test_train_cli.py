@@ -53,8 +53,9 @@ def test_state_smoke_writes_logs_checkpoint_and_eval_csv(state_run):
     assert config["cost"] == {"encoder": "identity", "input": "observation", "metric": "euclidean"}
     assert config["algo"] == "TD3" and config["hyperparameters"]["batch_size"] == 32
     rows = read_eval_csv(directory / "eval.csv")
-    # eval every 126 frames = 63 agent steps: frames 126 and 252; frames = agent steps * action repeat
-    assert [r["frames"] for r in rows] == [126, 252]
+    # eval every 126 frames = 63 agent steps: frames 126 and 252, and the final policy at 256 (always
+    # evaluated when training ends); frames = agent steps * action repeat
+    assert [r["frames"] for r in rows] == [126, 252, 256]
     assert all(r["frames"] == 2 * r["agent_steps"] for r in rows)
     for row in rows:
         assert 0.0 <= row["success_rate"] <= 1.0
@@ -63,7 +64,7 @@ def test_state_smoke_writes_logs_checkpoint_and_eval_csv(state_run):
     assert (directory / "progress.csv").stat().st_size > 0
     assert list(directory.glob("events.out.tfevents.*"))
     checkpoint = directory / "checkpoint"
-    for name in ("model.zip", "replay_buffer.pkl", "ads_state.pkl", "manifest.json", "train_state.json"):
+    for name in ("weights.pt", "replay_buffer.npz", "ads_state.json", "model.zip", "manifest.json", "train_state.json"):
         assert (checkpoint / name).is_file(), name
     assert json.loads((checkpoint / "train_state.json").read_text())["frames"] == 256
     assert json.loads((checkpoint / "manifest.json").read_text())["num_timesteps"] == 128
@@ -86,18 +87,19 @@ def test_resume_continues_from_the_saved_frame_count(state_run, capsys):
     train_main(_state_args(tmp, "--resume", frames=384))
     assert not stale.exists()
     rows = read_eval_csv(directory / "eval.csv")
-    assert [r["frames"] for r in rows] == [126, 252, 378]  # first two kept, the third from the resumed run
+    # the first run's three kept; 378 and the final 384 from the resumed run
+    assert [r["frames"] for r in rows] == [126, 252, 256, 378, 384]
     after = json.loads((directory / "checkpoint" / "manifest.json").read_text())
     assert after["num_timesteps"] == 192
     assert after["reward_scale"] == before["reward_scale"]  # the first episode's scale is kept
     assert after["k"] >= before["k"]
-    assert rows[2]["wall_time_s"] >= rows[1]["wall_time_s"]
+    assert rows[3]["wall_time_s"] >= rows[2]["wall_time_s"]
     with open(directory / "progress.csv", newline="") as f:
         steps = [float(r["time/total_timesteps"]) for r in csv.DictReader(f) if r.get("time/total_timesteps")]
     assert max(steps) > 128 and steps == sorted(steps)  # one continued progress.csv
     # at the budget already: nothing to do
     train_main(_state_args(tmp, "--resume", frames=384))
-    assert len(read_eval_csv(directory / "eval.csv")) == 3
+    assert len(read_eval_csv(directory / "eval.csv")) == 5
 
 
 def test_pixel_smoke_identity_cost_encoder(tmp_path):
@@ -113,7 +115,7 @@ def test_pixel_smoke_identity_cost_encoder(tmp_path):
     demos = DemoSet.load(tmp_path / "demos" / f"{TASK}-pixels.npz")
     assert demos.cost_views is None  # the identity cost reads the agent's frames: none recorded
     rows = read_eval_csv(directory / "eval.csv")
-    assert [r["frames"] for r in rows] == [126]
+    assert [r["frames"] for r in rows] == [126, 128]  # the final policy is always evaluated
     assert rows[0]["gamma"] == pytest.approx(0.99)  # the OT baseline keeps its discount
     assert (directory / "checkpoint" / "model.zip").is_file()
     assert (tmp_path / "demos" / f"{TASK}-pixels.npz").is_file()
@@ -254,11 +256,11 @@ def test_registry_methods_run_and_resume(state_run, method):
     assert config["method"]["name"] == method and config["method"]["reward"] == expected.reward
     assert config["method"]["schedule"] == expected.schedule.spec() and config["method"]["fixed_gamma"] is None
     rows = read_eval_csv(directory / "eval.csv")
-    assert [r["frames"] for r in rows] == [126, 252]  # evaluations also when the recognizer learns from episodes
+    assert [r["frames"] for r in rows] == [126, 252, 256]  # evaluations also when the recognizer learns from episodes
     if method == "goal-trunc-k":
-        assert [r["gamma"] for r in rows] == pytest.approx([0.99, 0.99])
+        assert [r["gamma"] for r in rows] == pytest.approx([0.99, 0.99, 0.99])
         train_main(_state_args(tmp, "--method", method, "--resume", frames=384))
-        assert [r["frames"] for r in read_eval_csv(directory / "eval.csv")] == [126, 252, 378]
+        assert [r["frames"] for r in read_eval_csv(directory / "eval.csv")] == [126, 252, 256, 378, 384]
     else:
         assert all(0.0 < r["gamma"] < 1.0 for r in rows)
 
@@ -280,7 +282,7 @@ def test_pixel_runs_render_in_parallel_workers(tmp_path):
         "--logdir", str(tmp_path / "runs"), "--checkpoint-freq", "0",
     ])  # fmt: skip
     rows = read_eval_csv(directory / "eval.csv")
-    assert [r["frames"] for r in rows] == [252]
+    assert [r["frames"] for r in rows] == [252, 256]
     params = json.loads((directory / "config.json").read_text())["hyperparameters"]
     assert params["train_freq"] == 2 and params["gradient_steps"] == 2  # one update per 2 transitions, as 1 env
     assert rows[0]["k"] >= 12 and 0 < rows[0]["gamma"] < 1  # ADS columns filled from the workers' episodes

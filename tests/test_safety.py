@@ -1,0 +1,121 @@
+"""A run directory is data: a payload planted in any file a resume reads never runs, and is refused by name."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import TD3
+
+from sb3_integration.callback import ADSCallback
+from sb3_integration.persistence import (
+    BUFFER_FILE,
+    LEGACY_BUFFER_FILE,
+    LEGACY_STATE_FILE,
+    MODEL_FILE,
+    STATE_FILE,
+    WEIGHTS_FILE,
+    CheckpointError,
+    UntrustedRunError,
+    load_run,
+    save_run,
+)
+from tests.test_e2e_training import expert_demos, make_td3
+from tests.test_resume import make_venv
+
+
+class Payload:
+    """Unpickling this object runs ``touch MARKER`` (what an attacker plants in a shared run directory)."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return os.system, (f"touch {self.marker}",)
+
+
+@pytest.fixture(scope="module")
+def saved_run(tmp_path_factory):
+    demos = expert_demos()
+    model = make_td3(make_venv(demos, 1), learning_starts=20)
+    callback = ADSCallback(recognizer_kwargs=dict(rule="paper"))
+    model.learn(60, callback=callback)
+    run = save_run(tmp_path_factory.mktemp("run") / "run", model, callback)
+    return run, demos
+
+
+def _copy(run, tmp_path):
+    import shutil
+
+    target = tmp_path / "shared_run"
+    shutil.copytree(run, target)
+    return target
+
+
+def _fresh(demos):
+    return make_td3(make_venv(demos, 1), learning_starts=20)
+
+
+def test_a_clean_save_holds_no_pickle_that_a_resume_reads(saved_run, tmp_path):
+    run, demos = saved_run
+    with np.load(run / BUFFER_FILE, allow_pickle=False) as data:  # every array loads without pickle
+        assert all(data[name].dtype != object for name in data.files)
+    th.load(run / WEIGHTS_FILE, weights_only=True)
+    json.loads((run / STATE_FILE).read_text())
+    model, callback = load_run(_copy(run, tmp_path), _fresh(demos))
+    assert model.num_timesteps == 60 and callback.k >= 1
+
+
+@pytest.mark.parametrize("file", [WEIGHTS_FILE, BUFFER_FILE, STATE_FILE])
+def test_a_planted_pickle_never_runs(saved_run, tmp_path, file):
+    run, demos = saved_run
+    shared = _copy(run, tmp_path)
+    marker = tmp_path / "marker"
+    if file == WEIGHTS_FILE:
+        th.save({"parameters": Payload(str(marker))}, shared / file)  # torch's own (pickle) format
+    elif file == BUFFER_FILE:
+        np.savez(shared / file, __header__=np.array([Payload(str(marker))], dtype=object))
+    else:
+        (shared / file).write_bytes(pickle.dumps(Payload(str(marker))))
+    with pytest.raises(CheckpointError, match=f"{file}.*damaged"):
+        load_run(shared, _fresh(demos))
+    assert not marker.exists()
+
+
+def test_sb3_zip_and_older_pickles_are_refused_unless_trusted(saved_run, tmp_path):
+    run, demos = saved_run
+    shared = _copy(run, tmp_path)
+    marker = tmp_path / "marker"
+    (shared / STATE_FILE).unlink()
+    (shared / LEGACY_STATE_FILE).write_bytes(pickle.dumps(Payload(str(marker))))
+    (shared / LEGACY_BUFFER_FILE).write_bytes(pickle.dumps(Payload(str(marker))))
+    with pytest.raises(UntrustedRunError, match=r"ads_state.pkl, replay_buffer.pkl, model.zip.*trust=True"):
+        load_run(shared, _fresh(demos))
+    with pytest.raises(UntrustedRunError, match="model.zip"):
+        load_run(run, TD3, make_venv(demos, 1))  # the class form unpickles SB3's zip: never untrusted
+    assert not marker.exists()
+    # trusted, SB3's zip loads as SB3 loads it (the directory's own, clean one)
+    model, _ = load_run(run, TD3, make_venv(demos, 1), device="cpu", trust=True)
+    assert model.num_timesteps == 60
+
+
+def test_a_truncated_file_is_named(saved_run, tmp_path):
+    run, demos = saved_run
+    for file in (WEIGHTS_FILE, BUFFER_FILE, STATE_FILE):
+        shared = _copy(run, tmp_path / file)
+        data = (shared / file).read_bytes()
+        (shared / file).write_bytes(data[: len(data) // 2])
+        with pytest.raises(CheckpointError, match=f"{file}.*damaged"):
+            load_run(shared, _fresh(demos))
+
+
+def test_a_model_built_with_other_settings_is_refused(saved_run, tmp_path):
+    run, demos = saved_run
+    wider = make_td3(make_venv(demos, 1), policy_kwargs=dict(net_arch=[32, 32]))
+    with pytest.raises(CheckpointError, match="does not fit the model"):
+        load_run(_copy(run, tmp_path), wider)
+    assert (run / MODEL_FILE).is_file()  # SB3's zip is still exported for SB3 tools
