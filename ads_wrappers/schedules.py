@@ -32,6 +32,7 @@ schedule through plain JSON.
 from __future__ import annotations
 
 import math
+import re
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -49,12 +50,32 @@ __all__ = [
     "ScheduleValue",
     "TieredTruncation",
     "TrainingProgress",
+    "parse_frames",
     "schedule_from_spec",
 ]
 
 #: the discount of the truncation curricula and of the OT baseline (Table 1)
 BASELINE_GAMMA = 0.99
 TIERS = (0.25, 0.5, 0.75, 1.0)
+
+
+def parse_frames(text: str, minimum: int = 1) -> int:
+    """Environment frames written ``500000``, ``500k``, ``1m`` or ``1.5m`` -> int (at least ``minimum``).
+
+    The one reader of frame counts: method names (``ot-exp500k``) and the command lines' frame flags.
+
+    >>> parse_frames("500k"), parse_frames("1.5M"), parse_frames("0", minimum=0)
+    (500000, 1500000, 0)
+
+    :raises ValueError: for text that is no frame count, a fraction of a frame, or a count below ``minimum``
+    """
+    match = re.fullmatch(r"(\d+(?:\.\d+)?)([km]?)", text.strip().lower())
+    if not match:
+        raise ValueError(f"cannot read a frame count from {text!r}: write e.g. 250000, 250k or 1.5m.")
+    value = float(match.group(1)) * {"": 1, "k": 1_000, "m": 1_000_000}[match.group(2)]
+    if value != int(value) or value < minimum:
+        raise ValueError(f"a frame count must be a whole number >= {minimum}, got {text!r}.")
+    return int(value)
 
 
 def _check_gamma(gamma: float, what: str = "gamma") -> float:

@@ -46,6 +46,7 @@ from ads_wrappers.schedules import (
     RecognizerTruncation,
     Schedule,
     TieredTruncation,
+    parse_frames,
 )
 
 __all__ = [
@@ -225,17 +226,6 @@ def register_schedule(
 
 
 _FRAMES = r"(\d+(?:\.\d+)?[km]?)"
-
-
-def parse_frames(text: str) -> int:
-    """Environment frames written ``500000``, ``500k`` or ``1m`` (``1.5m`` too) -> int."""
-    match = re.fullmatch(r"(\d+(?:\.\d+)?)([km]?)", text.lower())
-    if not match:
-        raise ValueError(f"Cannot read a frame count from {text!r}: write e.g. 250000, 250k or 1m.")
-    value = float(match.group(1)) * {"": 1, "k": 1_000, "m": 1_000_000}[match.group(2)]
-    if value != int(value) or value < 1:
-        raise ValueError(f"A frame count must be a positive whole number, got {text!r}.")
-    return int(value)
 
 
 def _frames_text(frames: int) -> str:
