@@ -37,6 +37,15 @@ class DemoCollectionError(RuntimeError):
     """Raised when :meth:`DemoSet.from_policy` cannot collect the requested demos."""
 
 
+class AttemptsExhaustedError(DemoCollectionError):
+    """:meth:`DemoSet.from_policy` ran out of attempts: ``kept`` of ``wanted`` demos after ``attempts`` episodes,
+    ``successes`` of them successful (command lines name their own flags from these)."""
+
+    def __init__(self, kept: int, wanted: int, attempts: int, successes: int) -> None:
+        self.kept, self.wanted, self.attempts, self.successes = kept, wanted, attempts, successes
+        super().__init__(_attempts_message(kept, wanted, attempts, successes))
+
+
 @dataclass(eq=False, repr=False)
 class DemoSet:
     """A set of expert demonstrations made of observations only.
@@ -178,6 +187,14 @@ class DemoSet:
                 f"demo file not found: {path}. Create one with DemoSet.save() "
                 "(e.g. via examples/generate_demos)."
             )
+        with open(path, "rb") as f:
+            magic = f.read(6)
+        if not magic.startswith((b"PK", b"\x93NUMPY")):  # neither a zip archive (.npz) nor an .npy array
+            raise DemoValidationError(
+                f"{path} is not a demo .npz file (DemoSet.load reads the zip archives DemoSet.save writes; this "
+                "file is no zip archive): the file is corrupted or not a DemoSet file; regenerate it with "
+                "DemoSet.save() (e.g. python -m examples.generate_demos --out FILE.npz)."
+            )
         try:
             data = np.load(path, allow_pickle=False)
         except Exception as e:
@@ -298,8 +315,7 @@ class DemoSet:
         with tqdm(total=num_demos, desc="demos", disable=not progress) as bar:
             while len(kept_obs) < num_demos:
                 if attempts >= max_attempts:
-                    message = _attempts_message(len(kept_obs), num_demos, attempts, successes)
-                    raise DemoCollectionError(message)
+                    raise AttemptsExhaustedError(len(kept_obs), num_demos, attempts, successes)
                 obs, views, success, reported = roll.episode(None if seed is None else seed + attempts)
                 attempts += 1
                 successes += int(success)

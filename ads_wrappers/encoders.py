@@ -200,10 +200,10 @@ def _load_file(path: Path) -> Mapping[str, torch.Tensor]:
             f"ResNet-50 weights file not found: {path}. Pass an existing torchvision-style state_dict "
             '(.pth), or weights="imagenet" (examples.train / ads-train: --resnet-weights PATH|imagenet).'
         )
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise RuntimeError(f"cannot read ResNet-50 weights from {path} ({type(e).__name__}: {e})") from e
+    checkpoint = _safe_load(
+        path, "a torchvision-style ResNet-50 state_dict (.pth) saved with torch.save(model.state_dict(), path), "
+        "e.g. by examples.finetune_encoder"
+    )  # fmt: skip
     if isinstance(checkpoint, Mapping) and isinstance(checkpoint.get("state_dict"), Mapping):
         checkpoint = checkpoint["state_dict"]
     if not isinstance(checkpoint, Mapping):
@@ -212,6 +212,24 @@ def _load_file(path: Path) -> Mapping[str, torch.Tensor]:
             'or a dict with a "state_dict" key.'
         )
     return checkpoint
+
+
+def _safe_load(path: Path, expected: str) -> Any:
+    """``torch.load(path, weights_only=True)``: tensors and plain containers only, never arbitrary pickled code.
+
+    :param expected: what the file should be (named in the error)
+    :raises RuntimeError: naming the file, why torch refused it (its first line; torch's advice to load
+        the file unsafely is left out) and the file expected
+    """
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        reason = next((line.strip() for line in str(e).splitlines() if line.strip()), "")
+        if not reason or "weights only" in reason.lower().replace("_", " "):  # never torch's unsafe-load advice
+            reason = "no tensors or containers of tensors in the format torch.save writes"
+        raise RuntimeError(
+            f"{path} is not a weights file torch can read safely ({type(e).__name__}: {reason}); expected {expected}."
+        ) from e
 
 
 def _trunk_keys(state_dict: Mapping[str, Any]) -> dict[str, Any]:
@@ -246,10 +264,7 @@ def r3m_state_dict(path: str | os.PathLike[str]) -> dict[str, torch.Tensor]:
             'and pass its path: R3MEncoder(weights="/path/to/model.pt"), or with examples.train / ads-train '
             "--cost-encoder r3m --resnet-weights /path/to/model.pt."
         )
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise RuntimeError(f"cannot read R3M weights from {path} ({type(e).__name__}: {e})") from e
+    checkpoint = _safe_load(path, "R3M's ResNet-50 model.pt (the r3m_50 release)")
     state = checkpoint.get("r3m") if isinstance(checkpoint, Mapping) else None
     if not isinstance(state, Mapping):
         found = sorted(checkpoint)[:5] if isinstance(checkpoint, Mapping) else type(checkpoint).__name__
