@@ -1,4 +1,4 @@
-"""Helpers shared by ``examples.train`` and ``examples.plot``: run layout, atomic files, ``eval.csv``.
+"""Helpers shared by the command lines: run layout, atomic files, ``eval.csv``, argument types, one-line errors.
 
 Kept free of torch / Stable-Baselines3 / MuJoCo imports so that plotting starts fast.
 
@@ -18,25 +18,34 @@ Run directory layout (what ``train`` writes and ``plot`` reads)::
 
 from __future__ import annotations
 
+import argparse
 import csv
 import io
 import json
 import math
 import os
 import re
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from ads_wrappers.atomic import atomic_write_bytes, atomic_write_text
+from ads_wrappers.schedules import parse_frames
 
 __all__ = [
     "EVAL_FIELDS",
+    "MAX_SEED",
+    "REQUIRED_EVAL_FIELDS",
+    "CliParser",
+    "EvalCsvError",
     "RunInfo",
     "atomic_write_bytes",
     "atomic_write_text",
     "find_runs",
+    "frames_arg",
+    "int_arg",
     "read_eval_csv",
+    "seed_arg",
     "run_dir",
     "write_eval_csv",
     "write_json",
@@ -58,6 +67,12 @@ EVAL_FIELDS: tuple[str, ...] = (
     "relabel_s",
     "recognizer_s",
 )
+
+#: Columns every reader of ``eval.csv`` needs (a file without them is refused, naming the column).
+REQUIRED_EVAL_FIELDS: tuple[str, ...] = ("frames", "success_rate")
+
+#: The largest seed (numpy's seeds lie in ``0 .. 2**32 - 1``).
+MAX_SEED = 2**32 - 1
 
 _SEED_DIR = re.compile(r"^seed(-?\d+)$")
 
@@ -104,6 +119,10 @@ def write_eval_csv(path: str | os.PathLike[str], rows: Sequence[Mapping[str, Any
     return atomic_write_text(path, buf.getvalue())
 
 
+class EvalCsvError(ValueError):
+    """An ``eval.csv`` that ``examples.train`` did not write, or a damaged one (the message names the file and why)."""
+
+
 def _parse(value: str) -> float | int | None:
     if value == "":
         return None
@@ -113,20 +132,101 @@ def _parse(value: str) -> float | int | None:
         return float(value)
 
 
+def _parse_row(row: dict[str | None, Any], path: Path, line: int) -> dict[str, Any]:
+    out = {}
+    for key, value in row.items():
+        if key is None:  # more cells than the header names
+            raise EvalCsvError(f"{path}, line {line}: more cells than the header has columns")
+        try:
+            out[key] = _parse(value or "")
+        except ValueError:
+            raise EvalCsvError(f"{path}, line {line}: column {key!r} holds {value!r}, not a number") from None
+    return out
+
+
 def read_eval_csv(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     """Rows of an ``eval.csv`` as dicts of numbers (``None`` for empty cells), sorted by frames.
 
-    :raises ValueError: when the file has no ``frames`` column
+    :raises OSError: when the file cannot be opened
+    :raises EvalCsvError: naming the file and the problem: not UTF-8 text, a column of
+        :data:`REQUIRED_EVAL_FIELDS` missing, a cell that is no number, a row longer than the header
     """
     path = Path(path)
-    with open(path, newline="") as f:
+    with open(path, newline="", encoding="utf-8") as f:
         reader = csv.DictReader(f)
-        if reader.fieldnames is None or "frames" not in reader.fieldnames:
-            raise ValueError(f"{path} is not an eval.csv written by examples.train (no 'frames' column)")
-        rows = [{key: _parse(value or "") for key, value in row.items() if key is not None} for row in reader]
+        try:
+            fields = reader.fieldnames or []
+            missing = [key for key in REQUIRED_EVAL_FIELDS if key not in fields]
+            if missing:
+                found = f"header {','.join(fields)[:60]!r}" if fields else "an empty file"
+                raise EvalCsvError(
+                    f"{path}: not an eval.csv written by examples.train (no {' or '.join(map(repr, missing))} "
+                    f"column; found {found})"
+                )
+            rows = [_parse_row(row, path, reader.line_num) for row in reader]
+        except UnicodeDecodeError:
+            raise EvalCsvError(f"{path}: not an eval.csv written by examples.train (not UTF-8 text)") from None
+        except csv.Error as err:
+            raise EvalCsvError(f"{path}, line {reader.line_num}: not CSV ({err})") from None
     rows = [row for row in rows if row.get("frames") is not None]
     rows.sort(key=lambda row: row["frames"])
     return rows
+
+
+# --------------------------------------------------------------------------------------------------
+# Command lines: argument types and one-line errors
+# --------------------------------------------------------------------------------------------------
+class CliParser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line on stderr and exit status 2 (no usage text, no traceback).
+
+    :meth:`error` (argparse's own: an unknown flag, a bad value) adds a pointer to ``--help``;
+    :meth:`fail` is for errors found after parsing, whose message names the fix itself.
+    """
+
+    def error(self, message: str) -> NoReturn:
+        self.fail(f"{message} (see {self.prog} --help)")
+
+    def fail(self, message: object) -> NoReturn:
+        """Print ``PROG: error: MESSAGE`` on one line (line breaks in the message become spaces); exit 2."""
+        self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())}\n")
+
+
+def int_arg(minimum: int) -> Callable[[str], int]:
+    """An argparse ``type``: a whole number >= ``minimum``, else an error naming both."""
+
+    def whole_number(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number >= {minimum}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+
+    return whole_number
+
+
+def frames_arg(minimum: int = 1) -> Callable[[str], int]:
+    """An argparse ``type``: a frame count (``150000``, ``150k``, ``1.5m``; :func:`parse_frames`) >= ``minimum``."""
+
+    def frames(text: str) -> int:
+        try:
+            return parse_frames(text, minimum)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+
+    return frames
+
+
+def seed_arg(text: str) -> int:
+    """An argparse ``type``: a seed, a whole number in ``0 .. MAX_SEED``."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number in 0..{MAX_SEED}, got {text!r}") from None
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"a seed must lie in 0..{MAX_SEED} (numpy's seed range), got {value}")
+    return value
 
 
 class RunInfo:
