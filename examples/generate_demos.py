@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from ads_wrappers.atomic import check_writable_file
-from ads_wrappers.demos import DemoSet
+from ads_wrappers.demos import AttemptsExhaustedError, DemoSet
 from ads_wrappers.envs.metaworld import (
     OBS_TYPES,
     MetaWorldSettings,
@@ -34,7 +34,9 @@ from ads_wrappers.envs.metaworld import (
     task_spec,
 )
 
-__all__ = ["build_parser", "cli", "default_fast_render", "demo_path", "generate_demos", "main"]
+from .common import CliParser, int_arg, seed_arg
+
+__all__ = ["build_parser", "check_demo_file", "cli", "default_fast_render", "demo_path", "generate_demos", "main"]
 
 
 def generate_demos(
@@ -100,15 +102,26 @@ def _metadata(task: str, obs_type: str, horizon: int, cost_views: bool, settings
     }
 
 
-def demo_path(path: str | Path) -> Path:
-    """``path`` as :meth:`DemoSet.save` writes it (``.npz`` appended when missing), checked to be writable.
+def check_demo_file(path: str | Path) -> Path:
+    """``path`` if it can name a demo file: not a folder, and ending in ``.npz`` (else numpy would write
+    and read ``PATH.npz``, beside what was named).
 
-    :raises ValueError: when the file cannot be created there (see :func:`check_writable_file`)
+    :raises ValueError: naming the problem and the fix
     """
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a directory, not a demo file: name the .npz file, e.g. {path / 'TASK-OBS.npz'}.")
     if path.suffix != ".npz":
-        path = path.with_name(path.name + ".npz")
-    return check_writable_file(path)
+        raise ValueError(f"{path} does not end in .npz (numpy would use {path}.npz instead): name the file FILE.npz.")
+    return path
+
+
+def demo_path(path: str | Path) -> Path:
+    """``path`` checked to name a demo file (:func:`check_demo_file`) that can be written (:func:`check_writable_file`).
+
+    :raises ValueError: naming what is wrong (callers add which option to change)
+    """
+    return check_writable_file(check_demo_file(path))
 
 
 def default_fast_render() -> bool:
@@ -118,17 +131,17 @@ def default_fast_render() -> bool:
     return not torch.cuda.is_available()
 
 
-def build_parser(prog: str = "python -m examples.generate_demos") -> argparse.ArgumentParser:
-    """Command-line parser of this script."""
-    parser = argparse.ArgumentParser(
+def build_parser(prog: str = "python -m examples.generate_demos") -> CliParser:
+    """Command-line parser of this script; its errors are one line, exit status 2."""
+    parser = CliParser(
         prog=prog,
         description="Record scripted-expert demonstrations of a Meta-World v3 task.",
     )
     parser.add_argument("--task", required=True, help="Meta-World v3 task, e.g. basketball-v3")
-    parser.add_argument("--num-demos", type=int, default=10)
+    parser.add_argument("--num-demos", type=int_arg(1), default=10)
     parser.add_argument("--obs", choices=OBS_TYPES, default="state", help="observation type")
     parser.add_argument("--out", type=Path, default=None, help="output .npz (default demos/<task>-<obs>.npz)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=seed_arg, default=0, help="episode a resets with seed + a")
     parser.add_argument(
         "--fast-render",
         action=argparse.BooleanOptionalAction,
@@ -136,9 +149,9 @@ def build_parser(prog: str = "python -m examples.generate_demos") -> argparse.Ar
         help="render without shadows / reflections / multisampling (default: on without a CUDA GPU; "
         "the agent must use the same setting)",
     )
-    parser.add_argument("--episode-length", type=int, default=None, help="env steps (default: task's)")
+    parser.add_argument("--episode-length", type=int_arg(1), default=None, help="env steps (default: task's)")
     parser.add_argument("--camera", default=None, help="camera (default: task's)")
-    parser.add_argument("--max-attempts", type=int, default=None)
+    parser.add_argument("--max-attempts", type=int_arg(1), default=None, help="episodes to try (default 5 x num-demos)")
     parser.add_argument(
         "--cost-views",
         action=argparse.BooleanOptionalAction,
@@ -150,22 +163,19 @@ def build_parser(prog: str = "python -m examples.generate_demos") -> argparse.Ar
     return parser
 
 
-def main(argv: list[str] | None = None, prog: str = "python -m examples.generate_demos") -> Path:
-    """Run the command line; return the path written."""
-    parser = build_parser(prog)
-    args = parser.parse_args(argv)
-    if args.num_demos < 1:
-        parser.error(f"--num-demos must be >= 1, got {args.num_demos}")
+def attempts_summary(err: AttemptsExhaustedError) -> str:
+    """What the scripted expert achieved before it ran out of attempts (for the command lines' messages)."""
+    rate = err.successes / err.attempts if err.attempts else 0.0
+    return (
+        f"the scripted expert succeeded in {err.successes} of {err.attempts} episodes ({rate:.0%}), "
+        f"so only {err.kept} of {err.wanted} demos were kept"
+    )
+
+
+def _record(args: argparse.Namespace, parser: CliParser) -> DemoSet:
+    """The demos the parsed ``args`` ask for; bad settings and too few successes exit with a one-line error."""
     try:
-        task_spec(args.task)
-    except ValueError as error:
-        parser.error(f"{error} ({len(list_tasks())} tasks known, see ads_wrappers.envs.list_tasks())")
-    try:  # before recording: a bad --out must not cost the recording
-        out = demo_path(args.out if args.out is not None else Path("demos") / f"{args.task}-{args.obs}.npz")
-    except ValueError as error:
-        parser.error(f"--out: {error} Choose another --out.")
-    try:
-        demos = generate_demos(
+        return generate_demos(
             args.task,
             args.num_demos,
             args.obs,
@@ -177,9 +187,29 @@ def main(argv: list[str] | None = None, prog: str = "python -m examples.generate
             max_attempts=args.max_attempts,
             progress=not args.no_progress,
         )
-    except ValueError as error:  # bad camera / episode length
-        parser.error(str(error))
-    path = demos.save(out, compressed=args.compress)
+    except AttemptsExhaustedError as err:
+        parser.fail(f"{attempts_summary(err)}: raise --max-attempts (default 5 x --num-demos) or lower --num-demos.")
+    except ValueError as err:  # bad camera / episode length
+        parser.fail(err)
+
+
+def main(argv: list[str] | None = None, prog: str = "python -m examples.generate_demos") -> Path:
+    """Run the command line; return the path written. Bad input exits with status 2 and a one-line message."""
+    parser = build_parser(prog)
+    args = parser.parse_args(argv)
+    try:
+        task_spec(args.task)
+    except ValueError as error:
+        parser.fail(f"{error} ({len(list_tasks())} tasks known, see ads_wrappers.envs.list_tasks())")
+    try:  # before recording: a bad --out must not cost the recording
+        out = demo_path(args.out if args.out is not None else Path("demos") / f"{args.task}-{args.obs}.npz")
+    except ValueError as error:
+        parser.fail(f"--out: {error} Choose another --out.")
+    demos = _record(args, parser)
+    try:
+        path = demos.save(out, compressed=args.compress)
+    except OSError as error:
+        parser.fail(f"--out: cannot write {out} ({error}): choose another --out.")
     meta = demos.metadata
     print(
         f"saved {len(demos)} demos of {args.task} ({args.obs}, {demos.lengths[0]} frames each, "

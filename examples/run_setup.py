@@ -30,7 +30,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from ads_wrappers import ADSRewardWrapper
-from ads_wrappers.demos import DemoSet, DemoValidationError
+from ads_wrappers.demos import AttemptsExhaustedError, DemoSet, DemoValidationError
 from ads_wrappers.encoders import IdentityEncoder, R3MEncoder, ResNet50Encoder, WeightsUnavailableError
 from ads_wrappers.envs.metaworld import MetaWorldSettings, make_metaworld_env, metaworld_cost_view, task_spec
 from sb3_integration.bco import BCO, BCOPolicy
@@ -42,7 +42,7 @@ from sb3_integration.hyperparams import cpu_state_preset, drq_hyperparams
 from sb3_integration.methods import Method, UnknownMethodError, example_methods
 from sb3_integration.methods import parse_method as _registry_parse_method
 
-from .generate_demos import default_fast_render, generate_demos
+from .generate_demos import attempts_summary, check_demo_file, default_fast_render, generate_demos
 from .generate_demos import demo_path as checked_demo_path
 from .monitor import EVAL_FILE, find_checkpoint
 
@@ -55,6 +55,8 @@ __all__ = [
     "algo",
     "check_writable",
     "cost_metric",
+    "demo_file",
+    "demo_fix",
     "env_seed",
     "env_settings",
     "file_digest",
@@ -66,6 +68,7 @@ __all__ = [
     "method_params",
     "parse_method",
     "prepare_run_dir",
+    "record_command",
     "resolve_args",
     "resolve_device",
     "run_config",
@@ -149,6 +152,7 @@ def resolve_args(args: argparse.Namespace) -> argparse.Namespace:
         raise TrainError("--num-demos must be >= 2: the progress recognizer compares demos with each other")
     if args.resume and args.overwrite:
         raise TrainError("--resume and --overwrite exclude each other")
+    demo_file(args)  # a --demos folder or a name numpy would change fails before the log directory is made
     return args
 
 
@@ -308,13 +312,42 @@ def file_digest(path: Path) -> str:
     return digest.hexdigest()
 
 
+def record_command(args: argparse.Namespace, path: Path) -> str | None:
+    """The ``examples.generate_demos`` command that records demos fit for this run into ``path``
+    (``None`` when the run needs a setting that command has no flag for, e.g. ``--action-repeat 4``)."""
+    defaults = MetaWorldSettings()
+    view, pixels = uses_cost_view(args), args.obs == "pixels"
+    if (
+        args.action_repeat != defaults.action_repeat
+        or (pixels and (args.img_size, args.frame_stack) != (defaults.img_size, defaults.frame_stack))
+        or (view and args.cost_view_size != defaults.cost_view_size)
+    ):
+        return None
+    command = f"python -m examples.generate_demos --task {args.task} --obs {args.obs} --num-demos {args.num_demos}"
+    command += f" --episode-length {args.episode_length}"
+    if pixels or view:
+        command += f" --camera {args.camera} {'--fast-render' if args.fast_render else '--no-fast-render'}"
+    if view and not pixels:
+        command += " --cost-views"
+    return f"{command} --out {path}"
+
+
+def demo_fix(args: argparse.Namespace, path: Path) -> str:
+    """How to get demos that fit the run, true for the path in use: a default path is recorded again by the
+    expert once deleted; an explicit ``--demos`` file is recorded with ``examples.generate_demos``."""
+    fits = f"demos of {args.task} ({args.obs}) recorded with this run's settings"
+    if args.demos is None:
+        return f"Pass --demos with {fits}, or delete {path}: the scripted expert then records new ones there."
+    command = record_command(args, path)
+    if command is None:
+        return f"Pass --demos with {fits}, or omit --demos: the scripted expert then records them in --demo-dir."
+    return f"Pass --demos with {fits}, or record new ones with {command}."
+
+
 def check_demo_metadata(demos: DemoSet, path: Path, args: argparse.Namespace) -> None:
     """Refuse demos recorded for another task, observation type or environment setting."""
     meta = demos.metadata
-    hint = (
-        f"Pass --demos with demos of {args.task} ({args.obs}), or delete {path} to record new ones "
-        f"(python -m examples.generate_demos --task {args.task} --obs {args.obs} ...)."
-    )
+    hint = demo_fix(args, path)
     for key, wanted in (("task", args.task), ("obs_type", args.obs)):
         if key not in meta:
             raise TrainError(f"Demos {path} have no {key!r} in their metadata, so they cannot be checked. {hint}")
@@ -339,38 +372,61 @@ def check_demo_metadata(demos: DemoSet, path: Path, args: argparse.Namespace) ->
         raise TrainError(f"Demos {path} hold {len(demos)} demos, fewer than --num-demos {args.num_demos}. {hint}")
 
 
+def demo_file(args: argparse.Namespace) -> Path:
+    """The run's demo file: ``--demos`` (a ``.npz`` file, checked), else ``DEMO_DIR/TASK-OBS.npz``.
+
+    :raises TrainError: for a ``--demos`` folder or a name that does not end in ``.npz``
+    """
+    if args.demos is None:
+        return args.demo_dir / f"{args.task}-{args.obs}.npz"
+    try:
+        return check_demo_file(args.demos)
+    except ValueError as err:
+        raise TrainError(f"--demos: {err}") from None
+
+
+def _record_demos(args: argparse.Namespace, path: Path) -> DemoSet:
+    """Record the run's demos with the scripted expert and save them at ``path`` (the default demo file)."""
+    try:  # before recording: a demo folder that cannot be written must not cost the recording
+        checked_demo_path(path)
+    except ValueError as err:
+        raise TrainError(f"{err} Choose another --demo-dir.") from None
+    if args.progress:
+        print(f"recording {args.num_demos} demos of {args.task} ({args.obs}) -> {path}", file=sys.stderr)
+    try:
+        demos = generate_demos(
+            args.task,
+            args.num_demos,
+            args.obs,
+            args.demo_seed,
+            settings=env_settings(args),
+            cost_views=uses_cost_view(args),
+            progress=args.progress,
+        )
+        demos.save(path)
+    except AttemptsExhaustedError as err:
+        raise TrainError(
+            f"Cannot record the demos: {attempts_summary(err)}. Record them with more attempts (python -m "
+            "examples.generate_demos ... --max-attempts N --out FILE.npz) and pass --demos FILE.npz, or lower "
+            "--num-demos."
+        ) from None
+    except OSError as err:
+        raise TrainError(f"Cannot save the recorded demos to {path} ({err}): choose another --demo-dir.") from None
+    return demos
+
+
 def load_demos(args: argparse.Namespace) -> tuple[DemoSet, Path]:
     """Load (or record and save) the demos, check them; returns ``(DemoSet of num_demos, path)``."""
-    path = args.demos if args.demos is not None else args.demo_dir / f"{args.task}-{args.obs}.npz"
-    if path.suffix != ".npz":
-        path = path.with_name(path.name + ".npz")
+    path = demo_file(args)
     if path.is_file():
         try:
             demos = DemoSet.load(path)
         except DemoValidationError as err:
-            raise TrainError(str(err)) from None
+            raise TrainError(f"{err} {demo_fix(args, path)}") from None
     elif args.demos is not None:
         raise TrainError(f"Demo file {path} does not exist (--demos). Omit --demos to record demos on the fly.")
     else:
-        try:  # before recording: a demo folder that cannot be written must not cost the recording
-            checked_demo_path(path)
-        except ValueError as err:
-            raise TrainError(f"{err} Choose another --demo-dir.") from None
-        if args.progress:
-            print(f"recording {args.num_demos} demos of {args.task} ({args.obs}) -> {path}", file=sys.stderr)
-        try:
-            demos = generate_demos(
-                args.task,
-                args.num_demos,
-                args.obs,
-                args.demo_seed,
-                settings=env_settings(args),
-                cost_views=uses_cost_view(args),
-                progress=args.progress,
-            )
-            demos.save(path)
-        except OSError as err:
-            raise TrainError(f"Cannot save the recorded demos to {path} ({err}): choose another --demo-dir.") from None
+        demos = _record_demos(args, path)
     check_demo_metadata(demos, path, args)
     if len(demos) > args.num_demos:
         demos = DemoSet(

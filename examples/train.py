@@ -97,7 +97,17 @@ from sb3_integration.callback import ADSCallback
 from sb3_integration.methods import methods_help
 from sb3_integration.persistence import load_run
 
-from .common import read_eval_csv, run_dir, write_eval_csv, write_json
+from .common import (
+    CliParser,
+    EvalCsvError,
+    frames_arg,
+    int_arg,
+    read_eval_csv,
+    run_dir,
+    seed_arg,
+    write_eval_csv,
+    write_json,
+)
 from .monitor import (
     EVAL_FILE,
     RunMonitor,
@@ -137,18 +147,8 @@ __all__ = ["METHODS", "Method", "TrainError", "build_parser", "cli", "main", "pa
 # --------------------------------------------------------------------------------------------------
 # Arguments
 # --------------------------------------------------------------------------------------------------
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def _non_negative_int(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
+_positive_int = int_arg(1)
+_non_negative_int = int_arg(0)
 
 
 def _hidden(text: str) -> list[int]:
@@ -165,9 +165,9 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescrip
     """Defaults in the help, and the method list (epilog) kept as written."""
 
 
-def build_parser(prog: str = "python -m examples.train") -> argparse.ArgumentParser:
-    """Command-line parser of ``python -m examples.train`` (``ads-train``)."""
-    parser = argparse.ArgumentParser(
+def build_parser(prog: str = "python -m examples.train") -> CliParser:
+    """Command-line parser of ``python -m examples.train`` (``ads-train``); its errors are one line, exit status 2."""
+    parser = CliParser(
         prog=prog,
         description=(
             "Imitation learning from observation on Meta-World with OT proxy rewards, with or without "
@@ -188,11 +188,12 @@ def build_parser(prog: str = "python -m examples.train") -> argparse.ArgumentPar
     run.add_argument("--obs", choices=("state", "pixels"), default="state", help="agent observations")
     run.add_argument(
         "--frames",
-        type=_positive_int,
+        type=frames_arg(1),
         default=2_000_000,
-        help="training budget in environment frames (agent steps * action repeat; the paper: 2M)",
+        help="training budget in environment frames (agent steps * action repeat; the paper: 2M); "
+        "150000, 150k and 1.5m are all accepted, as by every frame flag",
     )
-    run.add_argument("--seed", type=int, default=1)
+    run.add_argument("--seed", type=seed_arg, default=1, help="seed of the run, 0 to 2**32 - 1")
     run.add_argument("--logdir", type=Path, default=Path("runs"), help="runs go to LOGDIR/TASK/METHOD/seedSEED/")
     run.add_argument("--resume", action="store_true", help="continue the run in its directory from its checkpoint")
     run.add_argument("--overwrite", action="store_true", help="delete an existing run in the run directory first")
@@ -209,7 +210,7 @@ def build_parser(prog: str = "python -m examples.train") -> argparse.ArgumentPar
     demos.add_argument("--demos", type=Path, default=None, help="demo .npz (default DEMO_DIR/TASK-OBS.npz)")
     demos.add_argument("--demo-dir", type=Path, default=Path("demos"), help="where default demos are kept")
     demos.add_argument("--num-demos", type=_positive_int, default=10, help="demos used (recorded when missing)")
-    demos.add_argument("--demo-seed", type=int, default=0, help="seed of demos recorded on the fly")
+    demos.add_argument("--demo-seed", type=seed_arg, default=0, help="seed of demos recorded on the fly")
 
     cost = parser.add_argument_group("reward and schedule")
     cost.add_argument(
@@ -244,7 +245,7 @@ def build_parser(prog: str = "python -m examples.train") -> argparse.ArgumentPar
     learner.add_argument("--lr", type=float, default=None, help="learning rate (override the preset)")
     learner.add_argument(
         "--learning-starts",
-        type=_non_negative_int,
+        type=frames_arg(0),
         default=None,
         help="frames of random actions before learning (override the preset)",
     )
@@ -272,11 +273,11 @@ def build_parser(prog: str = "python -m examples.train") -> argparse.ArgumentPar
     )
 
     evaluation = parser.add_argument_group("evaluation and checkpoints")
-    evaluation.add_argument("--eval-freq", type=_positive_int, default=10_000, help="frames between evaluations")
+    evaluation.add_argument("--eval-freq", type=frames_arg(1), default=10_000, help="frames between evaluations")
     evaluation.add_argument("--eval-episodes", type=_positive_int, default=10, help="deterministic episodes")
     evaluation.add_argument(
         "--checkpoint-freq",
-        type=_non_negative_int,
+        type=frames_arg(0),
         default=100_000,
         help="frames between checkpoints (0: only at the end)",
     )
@@ -379,7 +380,7 @@ def _train(args: argparse.Namespace, method: Method, device: str, directory: Pat
         resume_step = int(model.num_timesteps)
         frames_done = resume_step * action_repeat
         eval_path = directory / EVAL_FILE
-        rows = [r for r in read_eval_csv(eval_path) if r["frames"] <= frames_done] if eval_path.is_file() else []
+        rows = [r for r in _read_rows(eval_path) if r["frames"] <= frames_done]
         write_eval_csv(eval_path, rows)
     if isinstance(model, BCO):  # BCO(alpha) clones the demos' observations (not saved with the model)
         model.set_demos(demos.observations)
@@ -427,6 +428,17 @@ def _train(args: argparse.Namespace, method: Method, device: str, directory: Pat
     return directory
 
 
+def _read_rows(eval_path: Path) -> list[dict]:
+    """The evaluations a resumed run has logged (none without ``eval.csv``).
+
+    :raises TrainError: for a damaged ``eval.csv``
+    """
+    try:
+        return read_eval_csv(eval_path) if eval_path.is_file() else []
+    except EvalCsvError as err:
+        raise TrainError(f"--resume: {err}: restore the file, or start the run again with --overwrite.") from None
+
+
 def main(argv: Sequence[str] | None = None, prog: str = "python -m examples.train") -> Path:
     """Command-line entry point; returns the run directory. Bad input exits with status 2 and a message."""
     parser = build_parser(prog)
@@ -434,8 +446,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m examples.trai
     try:
         return train(args)
     except TrainError as err:  # a usage error, but not a syntax one: the message alone, without the usage text
-        parser.exit(2, f"{parser.prog}: error: {err}\n")
-        raise AssertionError("unreachable") from err
+        parser.fail(err)
 
 
 def cli() -> None:
