@@ -40,9 +40,9 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import EngFormatter, MaxNLocator
 
-from ads_wrappers.atomic import atomic_write
+from ads_wrappers.atomic import atomic_write, check_writable_file
 
-from .common import atomic_write_text, find_runs, read_eval_csv
+from .common import CliParser, EvalCsvError, atomic_write_text, find_runs, int_arg, read_eval_csv
 
 __all__ = ["aggregate", "build_parser", "cli", "load_runs", "main", "plot_metric", "plot_run"]
 
@@ -57,9 +57,9 @@ class PlotError(ValueError):
     """Nothing to plot, or bad arguments."""
 
 
-def build_parser(prog: str = "python -m examples.plot") -> argparse.ArgumentParser:
-    """Command-line parser of ``python -m examples.plot`` (``ads-plot``)."""
-    parser = argparse.ArgumentParser(
+def build_parser(prog: str = "python -m examples.plot") -> CliParser:
+    """Command-line parser of ``python -m examples.plot`` (``ads-plot``); its errors are one line, exit status 2."""
+    parser = CliParser(
         prog=prog,
         description="Plot success rate, gamma and progress k vs environment frames of examples.train runs.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
@@ -69,7 +69,7 @@ def build_parser(prog: str = "python -m examples.plot") -> argparse.ArgumentPars
     parser.add_argument("--band", choices=("std", "minmax", "none"), default="std", help="spread over seeds")
     parser.add_argument("--tasks", nargs="+", default=None, help="only these tasks")
     parser.add_argument("--methods", nargs="+", default=None, help="only these methods (also sets their order)")
-    parser.add_argument("--dpi", type=int, default=120)
+    parser.add_argument("--dpi", type=int_arg(10), default=120)
     return parser
 
 
@@ -90,8 +90,11 @@ def load_runs(
             continue
         try:
             rows = read_eval_csv(run.path)
-        except (OSError, ValueError, csv.Error) as err:
-            print(f"skipping {run.path}: {err}", file=sys.stderr)
+        except EvalCsvError as err:  # its message starts with the path
+            print(f"warning: skipped {err}", file=sys.stderr)
+            continue
+        except OSError as err:
+            print(f"warning: skipped {run.path}: {err}", file=sys.stderr)
             continue
         if rows:
             data.setdefault(run.task, {}).setdefault(run.method, []).append(rows)
@@ -228,7 +231,8 @@ def plot_metric(
                     step = "post" if style == "steps-post" else None
                     ax.fill_between(x, low, high, color=color, alpha=0.2, lw=0, step=step)
             _style_axis(ax, key, task, ylabel)
-            ax.legend(fontsize="small", loc="best")
+            if ax.get_legend_handles_labels()[0]:  # a panel without lines (e.g. no run logs k) gets no legend
+                ax.legend(fontsize="small", loc="best")
         spread = {"std": "mean ± std over seeds", "minmax": "mean, min-max over seeds", "none": "mean over seeds"}
         fig.suptitle(f"{ylabel} ({spread[band]})", fontsize="medium")
         fig.tight_layout()
@@ -281,7 +285,7 @@ def make_plots(
 ) -> list[Path]:
     """Write ``success.png``, ``gamma.png``, ``progress_k.png`` and ``summary.csv``; return their paths.
 
-    :raises PlotError: when no run with an evaluation is found
+    :raises PlotError: when no run with an evaluation is found, or ``out`` cannot be written
     """
     logdirs = [Path(d) for d in logdirs]
     missing = [str(d) for d in logdirs if not d.is_dir()]
@@ -294,6 +298,10 @@ def make_plots(
             "LOGDIR/TASK/METHOD/seedK/eval.csv files with at least one row (written by examples.train)"
         )
     out_dir = Path(out) if out is not None else logdirs[0] / "plots"
+    try:  # before drawing: a bad --out must not cost the figures
+        check_writable_file(out_dir / "summary.csv")
+    except ValueError as err:
+        raise PlotError(f"--out: {err} Choose another --out.") from None
     written = []
     for key, (filename, ylabel) in METRICS.items():
         written.append(plot_metric(data, key, out_dir / filename, ylabel=ylabel, band=band, methods=methods, dpi=dpi))
@@ -308,7 +316,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m examples.plot
     try:
         paths = make_plots(args.logdirs, args.out, band=args.band, tasks=args.tasks, methods=args.methods, dpi=args.dpi)
     except PlotError as err:
-        parser.exit(2, f"{parser.prog}: error: {err}\n")
+        parser.fail(err)
     for path in paths:
         print(path)
     return paths

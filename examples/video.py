@@ -30,6 +30,7 @@ evaluation: hence its own file name, ``final_policy.gif``.
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -39,14 +40,17 @@ import cv2
 import gymnasium as gym
 import numpy as np
 
-from ads_wrappers.atomic import atomic_write
+from ads_wrappers.atomic import atomic_write, check_writable_file
 from ads_wrappers.contract import INFO_KEY
 from ads_wrappers.demos import DemoSet
+
+from .common import CliParser, int_arg
 
 __all__ = [
     "VIDEO_FILE",
     "EpisodeRecorder",
     "FinalEvalVideo",
+    "VideoError",
     "compose",
     "demo_frames",
     "matched_demo",
@@ -319,6 +323,47 @@ class FinalEvalVideo:
 # --------------------------------------------------------------------------------------------------
 # A saved run's final policy (command line)
 # --------------------------------------------------------------------------------------------------
+class VideoError(ValueError):
+    """A run, model or output path ``python -m examples.video`` cannot use (the message names it and the fix)."""
+
+
+def check_gif_path(path: Path) -> Path:
+    """``path`` if the GIF can be written there (checked before any rendering).
+
+    :raises VideoError: when a file stands where a folder is needed, ``path`` is a folder, or it is read-only
+    """
+    try:
+        return check_writable_file(path)
+    except ValueError as err:
+        raise VideoError(f"--out: {err} Choose another --out.") from None
+
+
+def _read_config(path: Path) -> dict[str, Any]:
+    """A run's ``config.json``, checked to hold what the video needs."""
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: pass the directory of an examples.train run.")
+    try:
+        config = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise VideoError(f"{path} is not a config.json written by examples.train ({err}).") from None
+    missing = [key for key in ("args", "demos", "env") if not isinstance(config, dict) or key not in config]
+    if missing:
+        raise VideoError(f"{path} is not a config.json written by examples.train (no {', '.join(missing)}).")
+    return config
+
+
+def _load_policy(algo_class: type, path: Path) -> Any:
+    """The SB3 model saved at ``path``, on the CPU."""
+    try:
+        return algo_class.load(path, device="cpu")
+    except Exception as err:  # SB3 raises many kinds for a file it cannot read (zipfile, pickle, torch, KeyError)
+        reason = " ".join(str(err).split())[:200]
+        raise VideoError(
+            f"{path} is not a {algo_class.__name__} model saved by examples.train ({type(err).__name__}: {reason}): "
+            "pass --model RUN/checkpoint/model.zip of this run."
+        ) from None
+
+
 def render_final_policy(
     run: str | Path, model: str | Path | None = None, out: str | Path | None = None, size: int = 128
 ) -> Path:
@@ -329,20 +374,28 @@ def render_final_policy(
     :param out: the GIF (default ``RUN/final_policy.gif``)
     :param size: side of each panel (pixels)
     :raises FileNotFoundError: when the config, the model or the demos are missing
+    :raises VideoError: for an ``out`` that cannot be written, a damaged config, demos that do not fit the run,
+        or a model file SB3 cannot load
     """
     import argparse
-    import json
 
     from ads_wrappers import ADSRewardWrapper
     from ads_wrappers.envs.metaworld import MetaWorldSettings, make_metaworld_env, metaworld_cost_view
 
-    from .run_setup import CONFIG_FILE, algo, cost_metric, env_seed, load_demos, make_encoder, uses_cost_view
+    from .run_setup import (
+        CONFIG_FILE,
+        TrainError,
+        algo,
+        cost_metric,
+        env_seed,
+        load_demos,
+        make_encoder,
+        uses_cost_view,
+    )
 
     run = Path(run)
-    config_path = run / CONFIG_FILE
-    if not config_path.is_file():
-        raise FileNotFoundError(f"{config_path} not found: pass the directory of an examples.train run.")
-    config = json.loads(config_path.read_text())
+    out = check_gif_path(Path(out) if out is not None else run / FINAL_POLICY_FILE)
+    config = _read_config(run / CONFIG_FILE)
     args = argparse.Namespace(**config["args"])
     model_path = Path(model) if model is not None else run / "checkpoint" / "model.zip"
     if not model_path.is_file():
@@ -351,9 +404,12 @@ def render_final_policy(
     if not demo_path.is_file():
         raise FileNotFoundError(f"the run's demos {demo_path} are missing (they are needed for the matched demo).")
     args.demos = demo_path
-    demos, _ = load_demos(args)  # the run's first num_demos demos, checked against its settings
+    try:
+        demos, _ = load_demos(args)  # the run's first num_demos demos, checked against its settings
+    except TrainError as err:
+        raise VideoError(f"the run's demos: {err}") from None
     algo_class, _ = algo(args)
-    policy = algo_class.load(model_path, device="cpu")
+    policy = _load_policy(algo_class, model_path)
     settings = MetaWorldSettings(**config["env"])
     view = uses_cost_view(args)
     env = make_metaworld_env(args.task, args.obs, seed=env_seed(args.seed, 10_000, 0), settings=settings,
@@ -373,23 +429,21 @@ def render_final_policy(
         _log(f"the agent side alone: {how}")
     frames = compose(recorder.frames, recorder.successes, demo, index)
     recorder.close_renderer()
-    return write_gif(Path(out) if out is not None else run / FINAL_POLICY_FILE, frames)
+    return write_gif(out, frames)
 
 
 def main(argv: Sequence[str] | None = None) -> Path:
     """``python -m examples.video RUN_DIR``: the GIF of a saved run's final policy (see the module docstring)."""
-    import argparse
-
-    parser = argparse.ArgumentParser(prog="python -m examples.video", description=main.__doc__)
+    parser = CliParser(prog="python -m examples.video", description=main.__doc__)
     parser.add_argument("run", type=Path, help="an examples.train run directory")
     parser.add_argument("--model", type=Path, default=None, help="saved model (default RUN/checkpoint/model.zip)")
     parser.add_argument("--out", type=Path, default=None, help="GIF path (default RUN/final_policy.gif)")
-    parser.add_argument("--size", type=int, default=128, help="panel side in pixels")
+    parser.add_argument("--size", type=int_arg(16), default=128, help="panel side in pixels")
     args = parser.parse_args(argv)
     try:
         path = render_final_policy(args.run, args.model, args.out, args.size)
-    except FileNotFoundError as err:
-        parser.error(str(err))
+    except (FileNotFoundError, VideoError) as err:
+        parser.fail(err)
     print(path)
     return path
 
