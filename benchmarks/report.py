@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ads_wrappers.atomic import atomic_write, atomic_write_text
+from ads_wrappers.atomic import atomic_write, atomic_write_text, check_writable_file
 from benchmarks.stats import (
     final_success,
     frames_to_threshold,
@@ -47,9 +47,9 @@ from benchmarks.stats import (
     probability_of_improvement,
     stratified_bootstrap_ci,
 )
-from examples.common import find_runs, read_eval_csv
+from examples.common import CliParser, EvalCsvError, find_runs, int_arg, read_eval_csv
 
-__all__ = ["build_parser", "collect", "cost_shares", "main", "run_media", "summarise"]
+__all__ = ["ReportError", "build_parser", "collect", "cost_shares", "main", "run_media", "summarise"]
 
 SUBGOALS = {"near_object_rate": "near object", "grasp_rate": "grasp"}
 CURVES = {
@@ -61,17 +61,27 @@ CURVES = {
 }
 
 
+class ReportError(ValueError):
+    """Input the report cannot use: a damaged ``eval.csv``, no runs, an unwritable ``--out`` (the message says)."""
+
+
 def collect(directories: Sequence[str | Path]) -> dict[str, dict[str, dict[int, list[dict]]]]:
     """``{task: {method: {seed: eval rows}}}`` of every run with at least one evaluation.
 
     :param directories: study directories; ``PATH:LABEL`` names the methods of that directory
         ``LABEL/METHOD`` (to compare, e.g., two presets' runs of the same method side by side)
+    :raises ReportError: for an ``eval.csv`` that cannot be read, naming it and why
     """
     data: dict[str, dict[str, dict[int, list[dict]]]] = {}
     for entry in directories:
         path, _, label = str(entry).partition(":")
         for run in find_runs([Path(path)]):
-            rows = read_eval_csv(run.path)
+            try:
+                rows = read_eval_csv(run.path)
+            except (OSError, EvalCsvError) as err:  # a report never drops a seed silently
+                raise ReportError(
+                    f"{err}. Fix or move away {run.path.parent} (a report over fewer seeds would change its numbers)."
+                ) from None
             if rows:
                 method = f"{label}/{run.method}" if label else run.method
                 data.setdefault(run.task, {}).setdefault(method, {})[run.seed] = rows
@@ -306,9 +316,19 @@ def plot_curves(data: dict, out: Path, dpi: int = 110) -> list[Path]:
     return written
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Command-line parser of ``python -m benchmarks.report``."""
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.report", description=__doc__.split("\n")[0])
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a success level in [0, 1], got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"a success level lies in [0, 1], got {value}")
+    return value
+
+
+def build_parser() -> CliParser:
+    """Command-line parser of ``python -m benchmarks.report``; its errors are one line, exit status 2."""
+    parser = CliParser(prog="python -m benchmarks.report", description=__doc__.split("\n")[0])
     parser.add_argument(
         "directories",
         nargs="+",
@@ -317,18 +337,38 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--out", type=Path, default=None, help="where to write (default: the first directory)")
     parser.add_argument("--reference", default="ot-ads", help="method compared against every other one")
-    parser.add_argument("--threshold", type=float, default=0.5, help="success level for 'frames to reach'")
-    parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
+    parser.add_argument("--threshold", type=_fraction, default=0.5, help="success level for 'frames to reach'")
+    parser.add_argument("--reps", type=int_arg(1), default=2000, help="bootstrap resamples")
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> dict:
-    """Write the report; return its numbers."""
-    args = build_parser().parse_args(argv)
+def _inputs(args: argparse.Namespace) -> tuple[dict, Path]:
+    """The runs' data and the output folder, checked before any number is computed.
+
+    :raises ReportError: for a damaged ``eval.csv``, no runs, or an ``--out`` that cannot be written
+    """
     data = collect(args.directories)
     if not data:
-        raise SystemExit(f"no runs with evaluations under {args.directories} (expected TASK/METHOD/seedK/eval.csv)")
+        raise ReportError(
+            f"no runs with evaluations under {', '.join(args.directories)}: expected DIR/TASK/METHOD/seedK/eval.csv "
+            "files written by examples.train"
+        )
     out = args.out or Path(args.directories[0].partition(":")[0])
+    try:
+        check_writable_file(out / "report.md")
+    except ValueError as err:
+        raise ReportError(f"--out: {err} Choose another --out.") from None
+    return data, out
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    """Write the report; return its numbers. Bad input exits with status 2 and a one-line message."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        data, out = _inputs(args)
+    except ReportError as err:
+        parser.fail(err)
     summary = summarise(data, args.reference, args.threshold, args.reps)
     summary["media"] = run_media(args.directories, out)
     markdown = to_markdown(summary)

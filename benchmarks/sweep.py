@@ -35,9 +35,9 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
-from examples.common import read_eval_csv, run_dir
+from examples.common import CliParser, EvalCsvError, frames_arg, int_arg, read_eval_csv, run_dir, seed_arg
 
-__all__ = ["RunSpec", "build_parser", "main", "plan", "run_one"]
+__all__ = ["RunSpec", "build_parser", "check_study", "main", "plan", "run_one"]
 
 _ROOT = Path(__file__).resolve().parent.parent  # the checkout: runs start here so `examples` imports
 
@@ -92,7 +92,10 @@ def _summary(spec: RunSpec) -> str:
     path = spec.directory / "eval.csv"
     if not path.is_file():
         return "no evaluation"
-    rows = read_eval_csv(path)
+    try:
+        rows = read_eval_csv(path)
+    except (OSError, EvalCsvError) as err:
+        return f"eval.csv unreadable: {err}"
     if not rows:
         return "no evaluation"
     last = rows[-1]
@@ -165,37 +168,91 @@ def _run_ray(specs: list[RunSpec], jobs: int, address: str | None, report) -> li
             ray.shutdown()
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Command-line parser of ``python -m benchmarks.sweep``."""
-    parser = argparse.ArgumentParser(
+def build_parser() -> CliParser:
+    """Command-line parser of ``python -m benchmarks.sweep``; its errors are one line, exit status 2."""
+    parser = CliParser(
         prog="python -m benchmarks.sweep",
         description="Run every (task, method, seed) as its own examples.train process, resumably; "
         "flags after -- go to every examples.train call.",
     )
     parser.add_argument("--tasks", nargs="+", required=True)
     parser.add_argument("--methods", nargs="+", required=True)
-    parser.add_argument("--seeds", nargs="+", type=int, required=True)
-    parser.add_argument("--frames", type=int, required=True, help="environment frames per run")
+    parser.add_argument("--seeds", nargs="+", type=seed_arg, required=True)
+    parser.add_argument(
+        "--frames", type=frames_arg(1), required=True, help="environment frames per run (150000, 150k, 1.5m)"
+    )
     parser.add_argument("--obs", choices=("state", "pixels"), default="state")
     parser.add_argument("--logdir", type=Path, default=Path("runs/sweep"))
-    parser.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2)), help="runs at a time (local/Ray)")
+    parser.add_argument(
+        "--jobs", type=int_arg(1), default=max(1, (os.cpu_count() or 2)), help="runs at a time (local/Ray)"
+    )
     parser.add_argument("--backend", choices=("auto", "local", "ray"), default="auto")
     parser.add_argument("--ray-address", default=None, help="Ray cluster address (e.g. auto or ray://host:10001)")
     parser.add_argument("extra", nargs=argparse.REMAINDER, help="-- then flags passed to examples.train")
     return parser
 
 
+def check_study(args: argparse.Namespace) -> None:
+    """Refuse, before any run starts or any folder is made, tasks and methods ``examples.train`` would
+    refuse, and flags after ``--`` its parser would refuse.
+
+    :raises ValueError: naming every unknown task and method, or the bad flag
+    """
+    from ads_wrappers.envs.metaworld import task_spec
+    from sb3_integration.methods import UnknownMethodError, parse_method
+
+    problems = []
+    for task in dict.fromkeys(args.tasks):
+        try:
+            task_spec(task)
+        except ValueError as err:
+            problems.append(f"--tasks: {err}")
+    for method in dict.fromkeys(args.methods):
+        try:
+            parse_method(method)
+        except UnknownMethodError as err:
+            problems.append(f"--methods: {err}")
+    if problems:
+        raise ValueError(" ".join(problems))
+    _check_train_flags(plan(args)[0])
+
+
+def _check_train_flags(spec: RunSpec) -> None:
+    """Parse one run's ``examples.train`` command line with its own parser (nothing runs)."""
+    from examples.train import build_parser as train_parser
+
+    def refuse(message: str) -> None:
+        raise ValueError(f"flags after -- ({' '.join(spec.extra)}): examples.train refuses them: {message}")
+
+    parser = train_parser()
+    parser.error = refuse  # type: ignore[method-assign]  # raise instead of exiting with train's name
+    parser.parse_args(command(spec, "new")[3:])
+
+
+def _check_backend(backend: str) -> None:
+    if backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ValueError("--backend ray needs Ray: pip install -e '.[ray]' (or drop --backend ray)") from None
+
+
 def main(argv: Sequence[str] | None = None) -> list[dict]:
-    """Run the sweep; return one outcome per run."""
-    args = build_parser().parse_args(argv)
+    """Run the sweep; return one outcome per run. Bad input exits with status 2 and a one-line message, before
+    any run starts or any folder is made; a failed run exits with status 1."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
     if args.extra and args.extra[0] == "--":
         args.extra = args.extra[1:]
-    if args.jobs < 1:
-        raise SystemExit("--jobs must be >= 1")
-    specs = plan(args)
     backend = args.backend
     if backend == "auto":
         backend = "ray" if args.ray_address else "local"
+    try:
+        check_study(args)
+        _check_backend(backend)
+    except ValueError as err:
+        parser.fail(err)
+    specs = plan(args)
     total, counter = len(specs), itertools.count(1)
     print(f"sweep: {total} runs ({backend}, {args.jobs} at a time) -> {args.logdir}", flush=True)
     for spec in specs:
