@@ -1,0 +1,315 @@
+"""Every command line, fed bad input, exits with status 2 and one line on stderr naming the problem and the fix.
+
+Each case fails before anything is trained, recorded or rendered: missing, garbage or misplaced inputs.
+The CLIs run in-process (``main(argv)``); one case runs as a subprocess to check ``python -m`` itself.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ads_wrappers.demos import AttemptsExhaustedError, DemoSet
+from benchmarks import report, sweep
+from examples import generate_demos, plot, video
+from examples import train as train_cli
+from examples.common import write_eval_csv
+from examples.run_setup import args_dict, env_settings, resolve_args
+
+pytest.importorskip("metaworld")
+
+TASK = "door-unlock-v3"
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def fails(main: Callable[[Sequence[str]], object], argv: Sequence[str], capsys, *needles: str) -> str:
+    """Run ``main(argv)``; assert exit status 2, one stderr line holding every needle, no traceback."""
+    with pytest.raises(SystemExit) as info:
+        main(list(argv))
+    err = capsys.readouterr().err
+    assert info.value.code == 2, err
+    assert "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1, err
+    for needle in needles:
+        assert needle in err, (needle, err)
+    return err
+
+
+def train_args(tmp: Path, *extra: str) -> list[str]:
+    return [
+        "--task", TASK, "--frames", "128", "--num-demos", "2", "--no-progress", "--torch-threads", "1",
+        "--demo-dir", str(tmp / "demos"), "--logdir", str(tmp / "runs"), *extra,
+    ]  # fmt: skip
+
+
+def save_demos(path: Path, task: str = TASK, obs_type: str = "state") -> Path:
+    rng = np.random.default_rng(0)
+    demos = [rng.normal(size=(64, 39)).astype(np.float32) for _ in range(2)]
+    meta = {"task": task, "obs_type": obs_type, "action_repeat": 2, "episode_length": 125}
+    return DemoSet.from_arrays(demos, metadata=meta).save(path)
+
+
+@pytest.fixture
+def garbage(tmp_path) -> Path:
+    """A text file (named ``.npz``; copies of it get other names)."""
+    path = tmp_path / "garbage.npz"
+    path.write_text("this is not a file any of the tools reads\n")
+    return path
+
+
+@pytest.fixture
+def a_file(tmp_path) -> Path:
+    """A regular file where a folder would be needed."""
+    path = tmp_path / "a_file"
+    path.write_text("x")
+    return path
+
+
+# ---------------------------------------------------------------------- examples.train
+@pytest.mark.parametrize(
+    ("extra", "needles"),
+    [
+        (["--seed", "-1"], ["--seed", "0..4294967295"]),
+        (["--seed", "4294967296"], ["--seed", "numpy's seed range"]),
+        (["--demo-seed", "-3"], ["--demo-seed"]),
+        (["--frames", "5x"], ["--frames", "cannot read a frame count from '5x'", "250k"]),
+        (["--frames", "0"], ["--frames", ">= 1"]),
+        (["--frames", "1.5"], ["--frames", "whole number"]),
+        (["--eval-freq", "ten"], ["--eval-freq"]),
+        (["--checkpoint-freq", "-1"], ["--checkpoint-freq"]),
+        (["--learning-starts", "1q"], ["--learning-starts"]),
+        (["--batch-size", "many"], ["--batch-size", "whole number >= 1"]),
+        (["--bogus-flag"], ["unrecognized arguments: --bogus-flag", "--help"]),
+        (["--method", "ot-adss"], ["Unknown method 'ot-adss'", "'ot-ads'"]),
+    ],
+)
+def test_train_refuses_bad_values(tmp_path, capsys, extra, needles):
+    fails(train_cli.main, train_args(tmp_path, *extra), capsys, *needles)
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "demos").exists()
+
+
+def test_train_frame_flags_take_k_and_m_suffixes():
+    args = train_cli.build_parser().parse_args(
+        ["--task", TASK, "--frames", "1.5m", "--eval-freq", "5k", "--checkpoint-freq", "0", "--learning-starts", "2K"]
+    )
+    assert (args.frames, args.eval_freq, args.checkpoint_freq, args.learning_starts) == (1_500_000, 5000, 0, 2000)
+    assert train_cli.build_parser().parse_args(["--task", TASK, "--frames", "150000"]).frames == 150_000
+
+
+def test_train_refuses_garbage_demos_without_pickle_advice(tmp_path, garbage, capsys):
+    err = fails(train_cli.main, train_args(tmp_path, "--demos", str(garbage)), capsys, "is not a demo .npz file")
+    assert "allow_pickle" not in err and "--out" in err  # how to record new ones into that file
+
+
+@pytest.mark.parametrize("kind", ["folder", "suffix"])
+def test_train_refuses_a_demos_path_numpy_would_change(tmp_path, capsys, kind):
+    if kind == "folder":
+        path, needle = tmp_path / "folder", "is a directory, not a demo file"
+        path.mkdir()
+        save_demos(tmp_path / "folder.npz")  # the sibling numpy would read instead
+    else:
+        path, needle = tmp_path / "demos.txt", "does not end in .npz"
+        save_demos(tmp_path / "demos.txt.npz")
+    fails(train_cli.main, train_args(tmp_path, "--demos", str(path)), capsys, "--demos", needle)
+    assert not (tmp_path / "runs").exists()
+
+
+def test_train_demo_mismatch_advice_is_true_for_the_path_in_use(tmp_path, capsys):
+    explicit = save_demos(tmp_path / "lock.npz", task="door-lock-v3")
+    err = fails(train_cli.main, train_args(tmp_path, "--demos", str(explicit)), capsys, "not 'door-unlock-v3'")
+    assert f"python -m examples.generate_demos --task {TASK} --obs state" in err and f"--out {explicit}" in err
+    assert "delete" not in err  # deleting an explicit --demos file makes the next run fail, not record
+    default = save_demos(tmp_path / "demos" / f"{TASK}-state.npz", task="door-lock-v3")
+    err = fails(train_cli.main, train_args(tmp_path), capsys, "not 'door-unlock-v3'")
+    assert f"delete {default}: the scripted expert then records new ones there" in err
+
+
+def test_train_demo_advice_without_a_flag_for_the_setting(tmp_path, capsys):
+    explicit = save_demos(tmp_path / "ok.npz")
+    err = fails(train_cli.main, train_args(tmp_path, "--demos", str(explicit), "--action-repeat", "4"), capsys)
+    assert "action_repeat=2 (run: 4)" in err and "omit --demos" in err  # generate_demos has no --action-repeat
+
+
+def test_train_refuses_garbage_resnet_weights_without_unsafe_advice(tmp_path, garbage, capsys):
+    weights = garbage.rename(tmp_path / "weights.pth")
+    argv = train_args(tmp_path, "--obs", "pixels", "--resnet-weights", str(weights), "--device", "cpu")
+    err = fails(train_cli.main, argv, capsys, "is not a weights file torch can read safely", "state_dict")
+    assert "weights_only" not in err and "Re-running" not in err
+    assert not (tmp_path / "demos").exists()  # failed before recording
+
+
+# ---------------------------------------------------------------------- examples.generate_demos
+def demo_args(tmp_path: Path, *extra: str) -> list[str]:
+    return ["--task", "reach-v3", "--num-demos", "1", "--no-progress", "--out", str(tmp_path / "d.npz"), *extra]
+
+
+@pytest.mark.parametrize(
+    ("extra", "needles"),
+    [
+        (["--max-attempts", "0"], ["--max-attempts", ">= 1"]),
+        (["--num-demos", "0"], ["--num-demos", ">= 1"]),
+        (["--seed", "-1"], ["--seed"]),
+        (["--episode-length", "x"], ["--episode-length"]),
+        (["--task", "reach-v9"], ["Unknown Meta-World task 'reach-v9'"]),
+    ],
+)
+def test_generate_demos_refuses_bad_values(tmp_path, capsys, extra, needles):
+    err = fails(generate_demos.main, demo_args(tmp_path, *extra), capsys, *needles)
+    assert "require_success" not in err and not (tmp_path / "d.npz").exists()
+
+
+def test_generate_demos_out_of_attempts_names_the_flags(tmp_path, capsys, monkeypatch):
+    def out_of_attempts(*args, **kwargs):
+        raise AttemptsExhaustedError(kept=1, wanted=3, attempts=15, successes=1)
+
+    monkeypatch.setattr(generate_demos, "generate_demos", out_of_attempts)
+    err = fails(generate_demos.main, demo_args(tmp_path), capsys, "1 of 15 episodes", "--max-attempts", "--num-demos")
+    assert "require_success" not in err and "max_attempts=" not in err
+
+
+@pytest.mark.parametrize("kind", ["folder", "suffix", "parent_is_file"])
+def test_generate_demos_refuses_an_out_numpy_would_change(tmp_path, capsys, kind):
+    if kind == "folder":
+        out, needle = tmp_path / "folder", "is a directory, not a demo file"
+        out.mkdir()
+    elif kind == "suffix":
+        out, needle = tmp_path / "demos.txt", "does not end in .npz"
+    else:
+        (tmp_path / "a_file").write_text("x")
+        out, needle = tmp_path / "a_file" / "d.npz", "a_file is a file, not a folder"
+    fails(generate_demos.main, demo_args(tmp_path, "--out", str(out)), capsys, "--out", needle)
+    assert not list(tmp_path.glob("*.npz"))  # no sibling FOLDER.npz / demos.txt.npz
+
+
+# ---------------------------------------------------------------------- examples.video
+@pytest.fixture
+def saved_run(tmp_path) -> Path:
+    """A run directory with a real config.json and demos, and a garbage checkpoint/model.zip."""
+    args = resolve_args(train_cli.build_parser().parse_args(train_args(tmp_path)))
+    demos = save_demos(tmp_path / "demos.npz")
+    directory = tmp_path / "run"
+    (directory / "checkpoint").mkdir(parents=True)
+    (directory / "checkpoint" / "model.zip").write_text("not a zip archive")
+    config = {"args": args_dict(args), "demos": {"path": str(demos)}, "env": env_settings(args).as_dict()}
+    from examples.common import write_json
+
+    write_json(directory / "config.json", config)
+    return directory
+
+
+def test_video_refuses_a_garbage_model(saved_run, capsys):
+    fails(video.main, [str(saved_run)], capsys, "model.zip is not a TD3 model saved by examples.train", "--model")
+    assert not (saved_run / video.FINAL_POLICY_FILE).exists()
+
+
+def test_video_refuses_an_out_under_a_file_before_rendering(saved_run, a_file, capsys):
+    fails(video.main, [str(saved_run), "--out", str(a_file / "v.gif")], capsys, "--out", "is a file, not a folder")
+
+
+def test_video_refuses_a_garbage_config_and_a_missing_run(saved_run, tmp_path, capsys):
+    (saved_run / "config.json").write_text("{not json")
+    fails(video.main, [str(saved_run)], capsys, "is not a config.json written by examples.train")
+    fails(video.main, [str(tmp_path / "nowhere")], capsys, "config.json not found")
+    fails(video.main, [str(saved_run), "--size", "0"], capsys, "--size")
+
+
+# ---------------------------------------------------------------------- examples.plot, benchmarks.report
+MALFORMED = {
+    "garbage": ("garbage text\nmore garbage\n", "no 'frames' or 'success_rate' column"),
+    "no_success_column": ("frames,gamma\n100,0.9\n", "no 'success_rate' column"),
+    "not_a_number": ("frames,success_rate\n100,0.5\n200,abc\n", "line 3: column 'success_rate' holds 'abc'"),
+    "too_many_cells": ("frames,success_rate\n100,0.5,7\n", "line 2: more cells than the header"),
+    "binary": (b"\xff\xfe\x00garbage", "not UTF-8 text"),
+}
+
+
+def write_study(root: Path, malformed: str | None = None) -> Path:
+    """One good run (seed 1) and, optionally, a malformed eval.csv (seed 2)."""
+    rows = [{"frames": 1000 * i, "success_rate": 0.1 * i, "gamma": 0.99, "k": i} for i in (1, 2, 3)]
+    write_eval_csv(root / TASK / "ot" / "seed1" / "eval.csv", rows)
+    if malformed is not None:
+        path = root / TASK / "ot" / "seed2" / "eval.csv"
+        path.parent.mkdir(parents=True)
+        content = MALFORMED[malformed][0]
+        path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    return root
+
+
+@pytest.mark.parametrize("malformed", sorted(MALFORMED))
+def test_report_names_a_malformed_eval_csv(tmp_path, capsys, malformed):
+    study = write_study(tmp_path / "study", malformed)
+    bad = study / TASK / "ot" / "seed2" / "eval.csv"
+    fails(report.main, [str(study), "--reps", "10"], capsys, str(bad), MALFORMED[malformed][1], "move away")
+    assert not (study / "report.md").exists()
+
+
+def test_report_refuses_no_runs_and_an_out_under_a_file(tmp_path, a_file, capsys):
+    fails(report.main, [str(tmp_path / "empty")], capsys, "no runs with evaluations")
+    study = write_study(tmp_path / "study")
+    fails(report.main, [str(study), "--out", str(a_file / "out")], capsys, "--out", "is a file, not a folder")
+    fails(report.main, [str(study), "--threshold", "2"], capsys, "--threshold", "[0, 1]")
+
+
+def test_plot_warns_naming_each_malformed_eval_csv(tmp_path, capsys):
+    study = write_study(tmp_path / "study")
+    for i, name in enumerate(sorted(MALFORMED), start=2):
+        path = study / TASK / "ot-ads" / f"seed{i}" / "eval.csv"
+        path.parent.mkdir(parents=True)
+        content = MALFORMED[name][0]
+        path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    plot.main([str(study), "--out", str(tmp_path / "plots")])
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    for i, name in enumerate(sorted(MALFORMED), start=2):
+        assert f"warning: skipped {study / TASK / 'ot-ads' / f'seed{i}' / 'eval.csv'}" in err
+        assert MALFORMED[name][1] in err, name
+
+
+def test_plot_refuses_an_out_under_a_file(tmp_path, a_file, capsys):
+    study = write_study(tmp_path / "study")
+    fails(plot.main, [str(study), "--out", str(a_file / "plots")], capsys, "--out", "is a file, not a folder")
+
+
+# ---------------------------------------------------------------------- benchmarks.sweep
+def sweep_args(tmp_path: Path, *, tasks=(TASK,), methods=("ot",), frames="400", extra=()) -> list[str]:
+    return [
+        "--tasks", *tasks, "--methods", *methods, "--seeds", "1", "--frames", frames,
+        "--logdir", str(tmp_path / "study"), "--jobs", "1", *extra,
+    ]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "needles"),
+    [
+        ({"tasks": (TASK, "door-unlok-v3")}, ["--tasks", "Unknown Meta-World task 'door-unlok-v3'"]),
+        ({"methods": ("ot", "ot-adss")}, ["--methods", "Unknown method 'ot-adss'", "'ot-ads'"]),
+        ({"frames": "5x"}, ["--frames", "cannot read a frame count"]),
+        ({"extra": ("--", "--bogus")}, ["flags after --", "--bogus"]),
+        ({"extra": ("--", "--eval-freq", "often")}, ["flags after --", "--eval-freq"]),
+    ],
+)
+def test_sweep_validates_everything_before_any_run(tmp_path, capsys, kwargs, needles):
+    fails(sweep.main, sweep_args(tmp_path, **kwargs), capsys, *needles)
+    assert not (tmp_path / "study").exists()  # no folder for a bogus task or method
+
+
+def test_sweep_frames_take_suffixes_and_seeds_must_be_seeds(tmp_path, capsys):
+    args = sweep.build_parser().parse_args(sweep_args(tmp_path, frames="150k"))
+    assert args.frames == 150_000
+    fails(sweep.main, [*sweep_args(tmp_path), "--seeds", "-1"], capsys, "--seeds")
+    fails(sweep.main, [*sweep_args(tmp_path), "--jobs", "0"], capsys, "--jobs", ">= 1")
+
+
+def test_python_dash_m_exits_2_with_one_line(tmp_path):
+    """The real ``python -m`` path (``__main__``), on a malformed eval.csv."""
+    study = write_study(tmp_path / "study", "not_a_number")
+    done = subprocess.run(
+        [sys.executable, "-m", "benchmarks.report", str(study)], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert done.stderr.strip().splitlines() == [done.stderr.strip()] and "holds 'abc'" in done.stderr
