@@ -380,8 +380,9 @@ def test_r3m_errors_name_the_flag_and_the_problem(encoder, tmp_path):
     with pytest.raises(RuntimeError, match="not a torchvision ResNet-50.*missing keys"):
         R3MEncoder(weights=tmp_path / "r18.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(RuntimeError, match="cannot read R3M weights"):
+    with pytest.raises(RuntimeError, match="not a weights file torch can read safely.*R3M") as info:
         R3MEncoder(weights=tmp_path / "junk.pt")
+    assert "weights_only" not in str(info.value)  # never torch's advice to load the file unsafely
 
 
 def test_missing_weights_file_names_the_cli_flag(tmp_path):
