@@ -38,6 +38,8 @@ from ads_wrappers.byol import BYOL, VIEW1, VIEW2, augment, target_decay
 from ads_wrappers.demos import DemoSet, DemoValidationError
 from ads_wrappers.encoders import ResNet50Trunk, WeightsUnavailableError, resnet50_state_dict
 
+from .common import CliParser, seed_arg
+
 __all__ = ["build_parser", "checkpoint_path", "cli", "load_frames", "main", "save_checkpoint"]
 
 CHECKPOINT_FORMAT = 1
@@ -48,9 +50,9 @@ RESUME_KEYS = (
 )  # fmt: skip
 
 
-def build_parser(prog: str = "python -m examples.finetune_encoder") -> argparse.ArgumentParser:
-    """Command-line parser of this script."""
-    parser = argparse.ArgumentParser(prog=prog, description="Fine-tune the ResNet-50 cost encoder with BYOL.")
+def build_parser(prog: str = "python -m examples.finetune_encoder") -> CliParser:
+    """Command-line parser of this script; its errors are one line, exit status 2."""
+    parser = CliParser(prog=prog, description="Fine-tune the ResNet-50 cost encoder with BYOL.")
     parser.add_argument("--demos", type=Path, required=True, help="demo .npz with cost views (--obs pixels)")
     parser.add_argument("--out", type=Path, required=True, help="output ResNet-50 state_dict (.pth)")
     parser.add_argument("--steps", type=int, default=1000, help="gradient steps")
@@ -63,7 +65,7 @@ def build_parser(prog: str = "python -m examples.finetune_encoder") -> argparse.
     parser.add_argument("--projection-dim", type=int, default=256, help="projector / predictor output size")
     parser.add_argument("--crop-min-scale", type=float, default=0.08, help="smallest crop area (BYOL: 0.08)")
     parser.add_argument("--flip-prob", type=float, default=0.5, help="horizontal flip probability (BYOL: 0.5)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=seed_arg, default=0)
     parser.add_argument("--init", default="imagenet", help="'imagenet', 'random' or a torchvision resnet50 .pth")
     parser.add_argument("--device", default="auto", help="'auto' (cuda when available), 'cpu', 'cuda', ...")
     parser.add_argument("--checkpoint-every", type=int, default=100, help="steps between checkpoints")
@@ -147,7 +149,10 @@ def main(argv: list[str] | None = None, prog: str = "python -m examples.finetune
     if ckpt.exists() and not (args.resume or args.overwrite):
         _error(parser, f"{ckpt} exists (an unfinished run): pass --resume to continue it or --overwrite to restart")
     auto = "cuda" if torch.cuda.is_available() else "cpu"
-    device = torch.device(auto if args.device == "auto" else args.device)
+    try:
+        device = torch.device(auto if args.device == "auto" else args.device)
+    except (RuntimeError, ValueError) as err:
+        _error(parser, f"--device {args.device!r}: {err}. Use --device auto, cpu, cuda or cuda:N.")
     config = {key: str(getattr(args, key)) if key == "demos" else getattr(args, key) for key in RESUME_KEYS}
 
     # ------------------------------------------------------------------ data

@@ -313,3 +313,15 @@ def test_python_dash_m_exits_2_with_one_line(tmp_path):
     )
     assert done.returncode == 2 and "Traceback" not in done.stderr
     assert done.stderr.strip().splitlines() == [done.stderr.strip()] and "holds 'abc'" in done.stderr
+
+
+# ---------------------------------------------------------------------- examples.finetune_encoder
+def test_finetune_encoder_refuses_bad_input(tmp_path, garbage, capsys):
+    from examples import finetune_encoder
+
+    out = str(tmp_path / "w.pth")
+    demos = save_demos(tmp_path / "d.npz")
+    fails(finetune_encoder.main, ["--demos", str(garbage), "--out", out], capsys, "--demos", "is not a demo .npz")
+    fails(finetune_encoder.main, ["--demos", str(demos), "--out", out, "--seed", "-1"], capsys, "--seed")
+    fails(finetune_encoder.main, ["--demos", str(demos), "--out", out, "--device", "gpu9"], capsys, "--device")
+    assert not (tmp_path / "w.pth").exists()
