@@ -51,7 +51,7 @@ from ads_wrappers.atomic import atomic_write
 from ads_wrappers.scale import RewardScale
 from sb3_integration.callback import ADSCallback
 
-__all__ = ["CheckpointError", "UntrustedRunError", "buffer_pickle_nbytes", "load_run", "save_run"]
+__all__ = ["CheckpointError", "UntrustedRunError", "buffer_pickle_nbytes", "load_run", "load_weights", "save_run"]
 
 WEIGHTS_FILE = "weights.pt"
 STATE_FILE = "ads_state.json"
@@ -356,6 +356,33 @@ def _load_sb3_zip(path: Path, algo_class: type, env, device: str, trust: bool, k
         raise _damaged(path / MODEL_FILE, err) from None
 
 
+def load_weights(path_dir: str | os.PathLike[str], model: BaseAlgorithm) -> dict[str, Any]:
+    """Load the networks and optimisers saved by :func:`save_run` into ``model`` (built with the run's
+    settings), without unpickling anything; return the saved weights file's contents.
+
+    Enough to act with a saved policy (``model.predict``); :func:`load_run` restores the rest.
+
+    :raises CheckpointError: a missing or damaged file, or weights that do not fit ``model``
+    """
+    path = Path(path_dir)
+    try:
+        weights = th.load(path / WEIGHTS_FILE, map_location=model.device, weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path / WEIGHTS_FILE} is missing: the directory holds no complete save.") from None
+    except Exception as err:  # torch raises many kinds for a damaged or non-weights file
+        raise _damaged(path / WEIGHTS_FILE, err) from None
+    try:
+        model.set_parameters(weights["parameters"], exact_match=True, device=model.device)
+    except (ValueError, RuntimeError, KeyError, TypeError) as err:
+        reason = " ".join(str(err).split())[:300]
+        raise CheckpointError(
+            f"{path / WEIGHTS_FILE} does not fit the model given ({reason}): build it with the run's settings."
+        ) from None
+    for name, tensor in weights.get("variables", {}).items():
+        _attr(model, name).data.copy_(tensor)
+    return weights
+
+
 def _load_weights(path: Path, model: BaseAlgorithm, state: dict[str, Any]) -> None:
     saved = state.get("model", {})
     mine = _model_counters(model)
@@ -365,20 +392,7 @@ def _load_weights(path: Path, model: BaseAlgorithm, state: dict[str, Any]) -> No
                 f"{path} was saved from a model with {key} {saved[key]!r}, the model given has {mine[key]!r}: "
                 "build the model with the run's settings (the same algorithm, env and number of envs)."
             )
-    try:
-        weights = th.load(path / WEIGHTS_FILE, map_location=model.device, weights_only=True)
-    except FileNotFoundError:
-        raise CheckpointError(f"{path / WEIGHTS_FILE} is missing: the directory holds no complete save.") from None
-    except Exception as err:  # torch raises many kinds for a damaged or non-weights file
-        raise _damaged(path / WEIGHTS_FILE, err) from None
-    try:
-        model.set_parameters(weights["parameters"], exact_match=True, device=model.device)
-    except (ValueError, RuntimeError, KeyError) as err:
-        raise CheckpointError(
-            f"{path / WEIGHTS_FILE} does not fit the model given ({err}): build it with the run's settings."
-        ) from None
-    for name, tensor in weights.get("variables", {}).items():
-        _attr(model, name).data.copy_(tensor)
+    weights = load_weights(path, model)
     model.num_timesteps = int(saved.get("num_timesteps", state["num_timesteps"]))
     model._n_updates = int(saved.get("n_updates", 0))
     model._episode_num = int(saved.get("episode_num", 0))

@@ -177,7 +177,8 @@ def test_gaifo_methods_train_through_the_registry(name):
     ready = buf.rewards[: buf.size(), 0][buf.ready[: buf.size(), 0]]
     assert ready.size == 75 and np.all(ready != 0)  # 3 episodes relabelled with the discriminator's logits
     assert reward.n_steps == model._n_updates > 0 and callback.n_learner_reward_steps == reward.n_steps
-    assert 0.0 < callback.gamma < 1.0 and callback.n_train_episodes == 3 and callback.n_evals == 1
+    assert 0.0 < callback.gamma < 1.0 and callback.n_train_episodes == 3
+    assert callback.n_evals == 2  # at step 50 and the final policy at 80
     if method.update_mode == "episodes":
         assert callback.n_updates == callback.n_train_episodes
 
@@ -300,10 +301,9 @@ def test_examples_train_gaifo_on_metaworld_state(tmp_path):
     config = json.loads((directory / "config.json").read_text())
     assert config["method"]["reward"] == "gaifo" and config["method"]["wrapper_reward"] == "none"
     assert config["hyperparameters"]["replay_buffer_kwargs"]["reward_scale"] == 1.0
-    with open(directory / "checkpoint" / "ads_state.pkl", "rb") as f:
-        state = pickle.load(f)
-    assert state["learner_reward"]["n_steps"] > 0 and state["reward_scale"]["value"] == 1.0
+    state = json.loads((directory / "checkpoint" / "ads_state.json").read_text())
+    steps = th.load(directory / "checkpoint" / "weights.pt", weights_only=True)["learner_reward"]["n_steps"]
+    assert steps > 0 and state["reward_scale"]["value"] == 1.0
     # resume to 600 frames: the discriminator is restored and keeps training
     resumed = train_main([*args, "--frames", "600", "--resume"])
-    with open(resumed / "checkpoint" / "ads_state.pkl", "rb") as f:
-        assert pickle.load(f)["learner_reward"]["n_steps"] > state["learner_reward"]["n_steps"]
+    assert th.load(resumed / "checkpoint" / "weights.pt", weights_only=True)["learner_reward"]["n_steps"] > steps

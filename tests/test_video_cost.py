@@ -19,13 +19,13 @@ TASK = "door-unlock-v3"  # 63 agent steps per episode: 64 frames with the reset 
 TINY = [
     "--task", TASK, "--obs", "state", "--method", "ot-ads", "--eval-episodes", "1", "--num-demos", "2",
     "--batch-size", "32", "--buffer-size", "2000", "--hidden", "32,32", "--learning-starts", "64",
-    "--no-progress", "--torch-threads", "1", "--frames", "128", "--eval-freq", "126", "--checkpoint-freq", "0",
+    "--no-progress", "--torch-threads", "1", "--frames", "128", "--eval-freq", "128", "--checkpoint-freq", "0",
 ]  # fmt: skip
 
 
 @pytest.fixture(scope="module")
 def video_run(tmp_path_factory):
-    """A tiny state run whose only (hence final) evaluation is at 126 frames."""
+    """A tiny state run whose only (hence final) evaluation is at 128 frames."""
     tmp = tmp_path_factory.mktemp("video_run")
     directory = train_main([*TINY, "--demo-dir", str(tmp / "demos"), "--logdir", str(tmp / "runs")])
     return tmp, directory
