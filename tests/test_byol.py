@@ -76,7 +76,11 @@ def test_ema_update_matches_reference(tau, seed):
     ema_update_(target, online, tau)
     for (name, xi), xi0, theta in zip(target.named_parameters(), before.parameters(), online.parameters()):
         expected = [tau * a + (1 - tau) * b for a, b in zip(xi0.flatten().tolist(), theta.flatten().tolist())]
-        np.testing.assert_allclose(xi.flatten().tolist(), expected, rtol=1e-6, atol=1e-7, err_msg=name)
+        # float32 in place: tau and 1 - tau rounded, two products and a sum (fused or not, by CPU kernel), each
+        # off by at most eps32 / 2 of the inputs' magnitude: 3 eps32 bounds it, also where the result nears 0
+        magnitude = max(float(xi0.abs().max()), float(theta.abs().max()))
+        atol = 3 * float(np.finfo(np.float32).eps) * magnitude
+        np.testing.assert_allclose(xi.flatten().tolist(), expected, rtol=0, atol=atol, err_msg=name)
     for b_target, b_online in zip(target.buffers(), online.buffers()):
         assert torch.equal(b_target, b_online)  # running statistics are copied
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 import types
 import urllib.error
@@ -34,6 +35,21 @@ def _random_encoder(**kwargs) -> ResNet50Encoder:
 @pytest.fixture(scope="module")
 def encoder() -> ResNet50Encoder:
     return _random_encoder()
+
+
+# Float32 convolutions of the same frames in another batch size (or on another CPU) use other kernels, which
+# sum each output's K products in another order: that moves it by about eps32 * sqrt(K) of the layer's output
+# scale (rounding errors add like a random walk; eps32 * K is the worst case), and the errors of the network's
+# D layers add up. ResNet-50: K <= 512 * 3 * 3 = 4608 (layer4's 3x3 convs), D = 53 convolutions, so
+# D * sqrt(K) * eps32 = 4.3e-4 of the features' RMS. Measured here: 4.4e-6 of the RMS between batch sizes
+# 1, 2 and 5 and against a float64 forward pass; on an AMD EPYC 2.3e-5 absolute, the same order. A chunk
+# that is shuffled or misaligned moves features by the difference between frames, about the RMS.
+_RESNET_FLOAT32_TOLERANCE = 53 * math.sqrt(512 * 3 * 3) * float(np.finfo(np.float32).eps)
+
+
+def _feature_atol(features: np.ndarray) -> float:
+    """Absolute tolerance of float32 ResNet-50 features whose kernels may differ (see above)."""
+    return _RESNET_FLOAT32_TOLERANCE * float(np.sqrt(np.mean(np.square(features, dtype=np.float64))))
 
 
 def _frames(batch: int, size: int, stack: int = 1, seed: int = 0) -> np.ndarray:
@@ -172,7 +188,12 @@ def test_explicit_layout_checks_channels():
 def test_encode_chunks_match_one_batch(encoder):
     x = _frames(5, 32, stack=2, seed=3)
     whole = encoder.encode(x, batch_size=5)
-    np.testing.assert_allclose(encoder.encode(x, batch_size=2), whole, rtol=1e-5, atol=1e-5)
+    atol = _feature_atol(whole)
+    for batch_size in (1, 2, 3):
+        np.testing.assert_allclose(encoder.encode(x, batch_size=batch_size), whole, rtol=0, atol=atol)
+    # the tolerance still tells frames apart: a misaligned or shuffled chunk would fail
+    assert not np.allclose(np.roll(whole, 1, axis=0), whole, rtol=0, atol=atol)
+    assert not np.allclose(whole[[0, 1, 3, 2, 4]], whole, rtol=0, atol=atol)
     assert encoder.encode(x[:0]).shape == (0, 2048)
     with pytest.raises(ValueError, match="batch_size"):
         encoder.encode(x, batch_size=0)
@@ -357,7 +378,9 @@ def test_r3m_loads_the_convnet_and_pools(encoder, tmp_path):
     assert r3m.output_dim(x.shape[1:]) == 2048
     expected = encoder.trunk(encoder.preprocess(x)).mean(dim=(2, 3))
     torch.testing.assert_close(r3m(x), expected)
-    np.testing.assert_allclose(r3m.encode(x, batch_size=1), expected.numpy(), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(
+        r3m.encode(x, batch_size=1), expected.numpy(), rtol=0, atol=_feature_atol(expected.numpy())
+    )
     state = r3m_state_dict(tmp_path / "model.pt")
     assert set(state) == set(encoder.state_dict()) and not any("lang" in k for k in state)
     _fake_r3m_checkpoint(encoder, tmp_path / "plain.pt", prefix="convnet.")  # saved without DataParallel
