@@ -239,13 +239,20 @@ class ProgressRecognizer:
         :param episode_costs: per episode, the ``(N, n, L)`` cost matrix against every demo
             (``info["ads"]["costs"]`` of the reward wrapper, ``inf`` in padded demo columns)
         :return: the new ``k``
+        :raises ValueError: on a matrix of another shape, or one holding NaN
         """
         costs = [np.asarray(c) for c in episode_costs]
-        for c in costs:
+        for i, c in enumerate(costs):
             if c.ndim != 3 or c.shape[0] != self.num_demos:
                 raise ValueError(
                     f"Expected an ({self.num_demos}, n, L) cost matrix per episode (one row block per demo), "
                     f"got shape {c.shape}: pass info['ads']['costs'] of a wrapper built on the same demos."
+                )
+            if np.isnan(c).any():
+                raise ValueError(
+                    f"The cost matrix of episode {i} holds NaN: costs are finite, or inf beyond each demo's "
+                    "length, never NaN. NaN comes from NaN observations or encoder features: fix them (the "
+                    "ADSRewardWrapper refuses them)."
                 )
         if not costs:
             return self.k

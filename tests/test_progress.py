@@ -254,3 +254,22 @@ def test_consistent_demos_do_not_warn(rule):
         warnings.simplefilter("error")
         rec = ProgressRecognizer(demos, rule=rule)
     assert rec.unrejectable_prefixes == []
+
+
+@pytest.mark.parametrize("rule", ["paper", "reference"])
+def test_nan_costs_raise_and_leave_k_alone(rule):
+    t = np.linspace(0.0, 1.0, 12)[:, None]
+    demos = [np.hstack([t, t**2]) + 0.01 * i for i in range(3)]
+    rec = ProgressRecognizer(demos, rule=rule)
+    k = rec.k
+    nan = np.full((3, 12, 12), np.nan)
+    with pytest.raises(ValueError, match="episode 1 holds NaN"):
+        rec.update([np.zeros((3, 12, 12)), nan])
+    one = np.zeros((3, 12, 12))
+    one[2, 5, 7] = np.nan
+    with pytest.raises(ValueError, match="never NaN"):
+        rec.update([one])
+    assert rec.k == k and rec.num_updates == 0
+    padded = np.full((3, 12, 14), np.inf)  # inf beyond the demos' length is legal
+    padded[:, :, :12] = np.abs(np.arange(12)[:, None] - np.arange(12)[None, :])  # an expert: frame i nearest i
+    assert rec.update([padded]) > k
