@@ -216,6 +216,9 @@ def cpu_state_preset(
                                          exploration N(0, 0.4), policy noise 0.1 clipped at 0.3,
                                          policy delay 1; DrQ-v2: one gradient step per update
     =======================  ==========  ==========================================================
+
+    ``overrides`` replace these values; ``policy_kwargs`` is merged over the preset's (``net_arch`` stays
+    [256, 256] unless given).
     """
     sizes: dict[str, Any] = {
         "batch_size": 256,
@@ -224,5 +227,7 @@ def cpu_state_preset(
         "learning_starts": CPU_STATE_SEED_FRAMES // int(action_repeat),
         "train_freq": CPU_STATE_TRAIN_FREQ,
     }
+    policy_kwargs = overrides.pop("policy_kwargs", None) or {}
     sizes.update(overrides)
+    sizes["policy_kwargs"] = {**sizes["policy_kwargs"], **policy_kwargs}  # net_arch stays 256 unless given
     return drq_hyperparams(algo, "state", action_dim=action_dim, env=env, action_repeat=action_repeat, **sizes)

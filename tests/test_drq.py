@@ -531,3 +531,18 @@ def test_critic_interface_matches_sb3():
     assert len(qs) == 2 and all(q.shape == (4, 1) for q in qs)
     q1 = critic.q1_forward(batch.observations, batch.actions)
     assert th.allclose(q1, qs[0])
+
+
+def test_partial_policy_kwargs_merge_over_the_presets():
+    """A user's policy_kwargs change only their keys: the preset's (or Table 1's) net_arch stays."""
+    cpu = cpu_state_preset(action_dim=4, policy_kwargs=dict(activation_fn=th.nn.Tanh))
+    assert cpu["policy_kwargs"] == {"net_arch": [256, 256], "activation_fn": th.nn.Tanh}
+    assert cpu_state_preset(action_dim=4, policy_kwargs=dict(net_arch=[64]))["policy_kwargs"] == {"net_arch": [64]}
+    assert cpu_state_preset(action_dim=4, policy_kwargs=None)["policy_kwargs"] == {"net_arch": [256, 256]}
+    pixels = drq_hyperparams("td3", action_dim=4, policy_kwargs=dict(activation_fn=th.nn.Tanh))
+    assert pixels["policy_kwargs"] == {"net_arch": [1024, 1024], "feature_dim": 50, "activation_fn": th.nn.Tanh}
+    state = drq_hyperparams("sac", "state", policy_kwargs=dict(feature_dim=8))
+    assert state["policy_kwargs"] == {"net_arch": [1024, 1024], "feature_dim": 8}
+    mine = dict(activation_fn=th.nn.Tanh)
+    cpu_state_preset(action_dim=4, policy_kwargs=mine)
+    assert mine == dict(activation_fn=th.nn.Tanh)  # the caller's dict is not modified
