@@ -20,15 +20,33 @@ key                 type                 meaning
 The rewards are unscaled: the learner owns the reward scale (:class:`~ads_wrappers.scale.RewardScale`;
 in Stable-Baselines3 the ``ADSReplayBuffer`` holds it). :func:`check_payload` validates a payload
 and names the problem and the fix.
+
+Claims: until a consumer has registered with it, the wrapper also puts a token (a plain string) under
+``info[claim_key(INFO_KEY)]`` on the step that ends its first episode. A consumer that reads the payload in
+the wrapper's process (e.g. ``ADSReplayBuffer`` under a ``DummyVecEnv``) passes it to
+:func:`claim_rewards`, which registers the consumer with that wrapper; a token from another process
+(``SubprocVecEnv`` workers) claims nothing.
 """
 
 from __future__ import annotations
 
+import uuid
+import weakref
 from typing import Any, TypedDict
 
 import numpy as np
 
-__all__ = ["INFO_KEY", "PAYLOAD_KEYS", "ADSPayload", "PayloadError", "check_payload", "make_payload"]
+__all__ = [
+    "INFO_KEY",
+    "PAYLOAD_KEYS",
+    "ADSPayload",
+    "PayloadError",
+    "check_payload",
+    "claim_key",
+    "claim_rewards",
+    "make_payload",
+    "offer_claim",
+]
 
 #: key of the payload in the final ``info`` of an episode
 INFO_KEY = "ads"
@@ -137,3 +155,33 @@ def make_payload(
         "episode_length": int(rewards.shape[0]),
     }
     return check_payload(payload)
+
+
+# tokens of the wrappers of this process that wait for a consumer (weak: a dropped wrapper leaves)
+_CLAIMANTS: weakref.WeakValueDictionary[str, Any] = weakref.WeakValueDictionary()
+
+
+def claim_key(info_key: str = INFO_KEY) -> str:
+    """Key of the claim token in the final ``info`` of a wrapper's first episode (``"ads_claim"``)."""
+    return f"{info_key}_claim"
+
+
+def offer_claim(wrapper: Any) -> str:
+    """A fresh token through which a consumer in this process can register with ``wrapper``."""
+    token = uuid.uuid4().hex
+    _CLAIMANTS[token] = wrapper
+    return token
+
+
+def claim_rewards(token: Any, name: str) -> bool:
+    """Register ``name`` as a consumer with the wrapper that issued ``token``, if it lives in this process.
+
+    :param token: ``info.get(claim_key(info_key))`` of an episode's final info (``None`` is ignored)
+    :param name: who consumes the payload, e.g. ``"ADSReplayBuffer"``
+    :return: whether a wrapper was found
+    """
+    wrapper = _CLAIMANTS.get(token) if isinstance(token, str) else None
+    if wrapper is None:
+        return False
+    wrapper.register_consumer(name)
+    return True

@@ -573,7 +573,8 @@ class OTRewarder:
     """Per-frame OT proxy rewards of an episode against a fixed set of demos, in one batched call.
 
     :param demo_features: one ``(T_i, d)`` array or tensor per demo (lengths may differ)
-    :param metric: ``"cosine"`` or ``"euclidean"``
+    :param metric: ``"euclidean"`` (default, as ``ProgressRecognizer`` and ``ADSRewardWrapper``'s ``"auto"``
+        on state vectors) or ``"cosine"`` (``"auto"``'s choice for encoder features)
     :param epsilon: entropic regularisation of Sinkhorn (reference: 0.01)
     :param n_iters: Sinkhorn iterations (reference: 100)
     :param device: torch device for costs and Sinkhorn
@@ -594,7 +595,7 @@ class OTRewarder:
     def __init__(
         self,
         demo_features: Sequence[np.ndarray | torch.Tensor],
-        metric: Metric = "cosine",
+        metric: Metric = "euclidean",
         epsilon: float = 0.01,
         n_iters: int = 100,
         device: torch.device | str = "cpu",

@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from ads_wrappers.contract import INFO_KEY, ADSPayload, make_payload
+from ads_wrappers.contract import INFO_KEY, ADSPayload, claim_key, make_payload, offer_claim
 from ads_wrappers.demos import DemoSet
 from ads_wrappers.ot import METRICS, Metric, OTRewarder
 from ads_wrappers.rewards import RewardSource, make_reward_source
@@ -27,7 +27,10 @@ UNCLAIMED_MESSAGE = (
     "sees only the placeholder reward 0.0 and trains on nothing. With Stable-Baselines3 use "
     "replay_buffer_class=sb3_integration.ADSReplayBuffer and callback=sb3_integration.ADSCallback(...) "
     "(it registers itself); in your own loop read info[{key!r}]['rewards'] at episode end and call "
-    "wrapper.register_consumer('my-loop') (or pass on_unclaimed='ignore'). See the README."
+    "wrapper.register_consumer('my-loop') (or pass on_unclaimed='ignore'). See the README. A false alarm "
+    "only if the rewards are read in another process than this wrapper's (ADSReplayBuffer without "
+    "ADSCallback claims them itself in a DummyVecEnv, but cannot reach SubprocVecEnv workers): register "
+    "there with vec_env.env_method('register_consumer', 'ADSReplayBuffer')."
 )
 
 
@@ -69,6 +72,43 @@ def encode_frames(
     return np.concatenate(outs)
 
 
+def resolve_metric(metric: str, frame_ndim: int, encoder: object | None) -> Metric:
+    """The cost metric ``"auto"`` stands for: euclidean for vector frames (``frame_ndim == 1``) without an
+    encoder (the reference code on states), cosine otherwise (its choice for ResNet features); other
+    values are checked and returned."""
+    if metric == "auto":
+        metric = "euclidean" if frame_ndim == 1 and encoder is None else "cosine"
+    if metric not in METRICS:
+        raise ValueError(f"Unknown metric {metric!r}: use 'auto' or one of {METRICS}.")
+    return metric  # type: ignore[return-value]
+
+
+def demos_outside_bounds(observations: Sequence[np.ndarray], space: gym.spaces.Box, margin: float = 0.05) -> str | None:
+    """A description of the dims where demo observations pass the space's finite bounds by more than
+    ``margin`` of the bound's range (of ``max(|bound|, 1)`` where only one side is finite), else ``None``."""
+    low = np.asarray(space.low, dtype=np.float64).reshape(-1)
+    high = np.asarray(space.high, dtype=np.float64).reshape(-1)
+    flat = [np.asarray(o).reshape(len(o), -1) for o in observations]  # no copy of (pixel) demos
+    lowest = np.min([f.min(axis=0) for f in flat], axis=0).astype(np.float64)
+    highest = np.max([f.max(axis=0) for f in flat], axis=0).astype(np.float64)
+    both = np.isfinite(low) & np.isfinite(high)
+    with np.errstate(invalid="ignore"):  # inf - inf where a side is unbounded: no bound there
+        scale = np.where(both, high - low, np.maximum(np.abs(np.where(np.isfinite(low), low, high)), 1.0))
+        beyond = np.fmax(
+            np.where(np.isfinite(low), low - lowest, 0.0), np.where(np.isfinite(high), highest - high, 0.0)
+        )
+    bad = np.flatnonzero(beyond > margin * scale)
+    if not bad.size:
+        return None
+    worst = bad[np.argsort(-beyond[bad] / scale[bad])][:5]
+    parts = [
+        f"dim {d}: demos span [{lowest[d]:.4g}, {highest[d]:.4g}], bounds [{low[d]:.4g}, {high[d]:.4g}], "
+        f"{beyond[d]:.4g} beyond"
+        for d in worst
+    ]
+    return f"{bad.size} of {low.size} dims ({'; '.join(parts)}{'; ...' if bad.size > len(worst) else ''})"
+
+
 def _check_finite(array: np.ndarray, what: str) -> None:
     if np.issubdtype(array.dtype, np.floating) and not np.isfinite(array).all():
         raise ValueError(
@@ -93,9 +133,13 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     The wrapper keeps no reward scale: the consumer owns one :class:`~ads_wrappers.scale.RewardScale`
     (in Stable-Baselines3 the ``ADSReplayBuffer`` does). A consumer registers with
-    :meth:`register_consumer` (``ADSCallback`` does so at training start); otherwise the end of the
-    first episode warns (``on_unclaimed``), because a learner reading only the step reward would
-    train on zeros.
+    :meth:`register_consumer` (``ADSCallback`` does so at training start; ``ADSReplayBuffer`` claims the
+    first episode's payload through its token, :func:`~ads_wrappers.contract.claim_rewards`, when it runs
+    in this process); otherwise the first step after the first episode ended warns (``on_unclaimed``),
+    because a learner reading only the step reward would train on zeros.
+
+    Demo observations that pass the observation space's finite bounds by more than 5 % of their range
+    (demos recorded in another env, or scaled differently) warn once, naming the dims and how far.
 
     Truncation curricula: after :meth:`set_horizon` ``(L)`` every episode that takes its first step afterwards ends
     (``truncated=True``) after ``L`` agent steps, unless the env ends it earlier, and its rewards come
@@ -132,14 +176,17 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     :param cost_view: optional ``cost_view(env) -> frame`` called after reset and every step (e.g. a
         224 px render); then ``demos.cost_views`` are encoded instead of ``demos.observations``
     :param metric: ``"cosine"``, ``"euclidean"`` or ``"auto"`` (euclidean for vector frames without
-        an encoder, as the reference code on states; cosine otherwise, as on ResNet features)
+        an encoder, as the reference code on states and the default of ``OTRewarder`` and
+        ``ProgressRecognizer``; cosine otherwise, as the reference code on ResNet features, so giving an
+        ``encoder`` switches ``"auto"`` to cosine). The resolved metric is :attr:`metric`.
     :param epsilon: Sinkhorn regularisation (reference 0.01)
     :param n_iters: Sinkhorn iterations (reference 100)
     :param device: torch device for the encoder and OT
     :param encode_batch_size: frames per encoder call
     :param info_key: key of the episode summary in ``info``
-    :param on_unclaimed: at the end of the first episode with no registered consumer: ``"warn"``
-        (once), ``"raise"`` (:class:`UnclaimedRewardsError`) or ``"ignore"``
+    :param on_unclaimed: with no registered consumer at the first step after the first episode ended (its
+        consumer has read that episode's info by then): ``"warn"`` (once), ``"raise"``
+        (:class:`UnclaimedRewardsError`) or ``"ignore"``
     :param reward: the reward source: ``"ot"`` (default; built with ``epsilon``, ``n_iters``, ``device``),
         ``"goal"``, ``"lis"``, another name of :data:`ads_wrappers.rewards.REWARD_SOURCES`, or a
         :class:`~ads_wrappers.rewards.RewardSource` instance
@@ -204,6 +251,15 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if cost_view is None:
             demos.validate(env.observation_space)
             demo_frames = demos.observations
+            outside = demos_outside_bounds(demo_frames, env.observation_space)
+            if outside is not None:
+                warnings.warn(
+                    f"ADSRewardWrapper: the demo observations lie outside the env's observation space in {outside}. "
+                    "Were the demos recorded in this env, with the same observation wrappers (scaling, "
+                    "normalisation)? Rewards from such demos measure distances the agent cannot close.",
+                    UserWarning,
+                    stacklevel=2,
+                )
         else:
             if demos.cost_views is None:
                 raise ValueError(
@@ -211,19 +267,17 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                     "cost_view (DemoSet.from_policy(..., cost_view=...)) or drop cost_view."
                 )
             demo_frames = demos.cost_views
-        if metric == "auto":
-            vector = len(demo_frames[0].shape) == 2
-            metric = "euclidean" if vector and encoder is None else "cosine"
-        if metric not in METRICS:
-            raise ValueError(f"Unknown metric {metric!r}: use 'auto' or one of {METRICS}.")
+        metric = resolve_metric(metric, demo_frames[0].ndim - 1, encoder)
         self.encoder = encoder
         self.cost_view = cost_view
+        #: the cost metric in use (``"auto"`` resolved: see the ``metric`` parameter)
         self.metric: Metric = metric
         self.info_key = info_key
         self.encode_batch_size = int(encode_batch_size)
         self.on_unclaimed: OnUnclaimed = on_unclaimed
         self.consumers: set[str] = set()
         self._checked_consumers = False
+        self._claim_pending = False  # the first episode ended unclaimed: check at the next step
         self.num_demos = len(demos)
         if rewarder is None:
             features = [self._encode(frames, f"Features of demo {i}") for i, frames in enumerate(demo_frames)]
@@ -291,9 +345,16 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """
         self.consumers.add(str(name))
 
-    def _check_claimed(self) -> None:
+    def _offer_claim(self, info: dict[str, Any]) -> None:
+        """At the first episode end: nothing to check, or a token for the consumer and a check at the next step."""
         self._checked_consumers = True
-        if self.consumers or self.on_unclaimed == "ignore":
+        if not self.consumers and self.on_unclaimed != "ignore":
+            info[claim_key(self.info_key)] = offer_claim(self)
+            self._claim_pending = True
+
+    def _check_claimed(self) -> None:
+        self._claim_pending = False
+        if self.consumers:
             return
         message = UNCLAIMED_MESSAGE.format(key=self.info_key)
         if self.on_unclaimed == "raise":
@@ -344,6 +405,8 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if self._needs_reset:
             raise RuntimeError("ADSRewardWrapper.step() called before reset() or after the episode ended: reset first.")
+        if self._claim_pending:
+            self._check_claimed()
         obs, env_reward, terminated, truncated, info = self.env.step(action)
         info = dict(info)
         info["env_reward"] = float(env_reward)
@@ -357,5 +420,5 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self._frames = []
             self._needs_reset = True
             if not self._checked_consumers:
-                self._check_claimed()
+                self._offer_claim(info)
         return obs, 0.0, terminated, truncated, info

@@ -54,7 +54,7 @@ from stable_baselines3.common.buffers import NStepReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-from ads_wrappers.contract import INFO_KEY, check_payload
+from ads_wrappers.contract import INFO_KEY, check_payload, claim_key, claim_rewards
 from ads_wrappers.scale import RewardScale
 
 __all__ = [
@@ -62,6 +62,7 @@ __all__ = [
     "ADSReplayBuffer",
     "MissingADSInfoError",
     "NoReadyTransitionsError",
+    "PayloadOnRunningEpisodeError",
     "check_gamma",
     "missing_ads_message",
 ]
@@ -80,6 +81,10 @@ class NoReadyTransitionsError(RuntimeError):
 
 class MissingADSInfoError(RuntimeError):
     """An episode ended without the ``info["ads"]`` relabelling payload."""
+
+
+class PayloadOnRunningEpisodeError(ValueError):
+    """``add()`` got the ``info["ads"]`` payload on a step whose ``done`` flag is False (e.g. ``done=terminated``)."""
 
 
 def missing_ads_message(env_index: int, info_key: str = INFO_KEY) -> str:
@@ -166,6 +171,15 @@ class ADSReplayBuffer(NStepReplayBuffer):
         self.n_orphaned_transitions = 0
         self._reward_override: Callable[[np.ndarray], np.ndarray] | None = None
 
+    @property
+    def gamma(self) -> float:
+        """Discount of the n-step returns, read at sample time, in the open interval (0, 1)."""
+        return self._gamma
+
+    @gamma.setter
+    def gamma(self, value: float) -> None:
+        self._gamma = check_gamma(value, "ADSReplayBuffer.gamma")
+
     # ------------------------------------------------------------------ storage
     def add(
         self,
@@ -176,6 +190,7 @@ class ADSReplayBuffer(NStepReplayBuffer):
         done: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
+        self.check_done_flags(done, infos)
         pos = self.pos
         row = self.ready[pos]
         if row.any():  # overwriting the oldest ready transitions
@@ -188,6 +203,24 @@ class ADSReplayBuffer(NStepReplayBuffer):
         if done.any():
             for e in np.flatnonzero(done):
                 self._relabel_episode(int(e), pos, infos[e])
+
+    def check_done_flags(self, done: np.ndarray, infos: list[dict[str, Any]]) -> None:
+        """Raise :class:`PayloadOnRunningEpisodeError` if an info carries the payload on a step not flagged done.
+
+        The wrapper puts ``info["ads"]`` on the step that ends an episode, by termination *or* truncation;
+        a ``done`` of ``terminated`` alone would drop every truncated episode's rewards without a word.
+        """
+        done = np.asarray(done).reshape(self.n_envs)
+        if done.all():
+            return
+        for e in np.flatnonzero(~done):
+            if infos[e] and self.info_key in infos[e]:
+                raise PayloadOnRunningEpisodeError(
+                    f"ADSReplayBuffer.add: env {e}'s info carries info[{self.info_key!r}] (its episode ended) but "
+                    f"done[{e}] is False, so the episode's rewards would be dropped. Pass done = terminated or "
+                    "truncated (what Stable-Baselines3's VecEnvs give; they also set info['TimeLimit.truncated'] "
+                    "so that time limits are still bootstrapped)."
+                )
 
     def _relabel_episode(self, e: int, last_pos: int, info: dict[str, Any] | None) -> None:
         ads = info.get(self.info_key) if info else None
@@ -216,6 +249,7 @@ class ADSReplayBuffer(NStepReplayBuffer):
         self.ready[idx, e] = True
         self.episode_lengths[e] = 0
         self.n_relabelled_episodes += 1
+        claim_rewards(info.get(claim_key(self.info_key)), type(self).__name__)
 
     def set_reward_override(self, fn: Callable[[np.ndarray], np.ndarray] | None) -> None:
         """Compute each ended episode's rewards with ``fn`` instead of reading ``info["ads"]["rewards"]``.
@@ -286,6 +320,8 @@ class ADSReplayBuffer(NStepReplayBuffer):
     def __setstate__(self, state: dict[str, Any]) -> None:
         if "scale" not in state:  # a buffer pickled before RewardScale: a float (or None) reward_scale
             state["scale"] = RewardScale(10.0, state.pop("reward_scale", None))
+        if "gamma" in state:  # a buffer pickled before gamma became a checked property
+            state["_gamma"] = check_gamma(state.pop("gamma"), "ADSReplayBuffer.gamma")
         self.__dict__.update(state)
         self._reward_override = None  # never pickled (see set_reward_override)
 
@@ -383,9 +419,12 @@ class ADSReplayBuffer(NStepReplayBuffer):
         return self.observations[batch_inds, env_indices], self.next_observations[last_slots, env_indices]
 
 
-def check_gamma(gamma: Any) -> float:
-    """``float(gamma)`` when it lies in the open interval (0, 1), else ``ValueError``."""
+def check_gamma(gamma: Any, what: str = "gamma") -> float:
+    """``float(gamma)`` when it lies in the open interval (0, 1), else ``ValueError`` naming ``what``."""
     value = float(gamma)
     if not (0.0 < value < 1.0):
-        raise ValueError(f"gamma must lie in the open interval (0, 1), got {gamma!r}")
+        raise ValueError(
+            f"{what} must lie in the open interval (0, 1), got {gamma!r}: with 1 or more the n-step returns and "
+            "Q-values grow without bound, with 0 or less the future is ignored or flipped (the baselines use 0.99)."
+        )
     return value

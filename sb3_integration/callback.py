@@ -363,6 +363,13 @@ class ADSCallback(BaseCallback):
             )
         if buf.info_key != self.info_key:
             raise ValueError(f"buffer info_key {buf.info_key!r} differs from the callback's {self.info_key!r}")
+        try:
+            check_gamma(model.gamma, f"{type(model).__name__}(gamma=...)")
+        except ValueError as err:
+            raise ValueError(
+                f"ADSCallback: {err} Pass gamma in (0, 1) to the algorithm (the schedule then sets model.gamma "
+                "and the replay buffer's gamma together at training start)."
+            ) from err
         model_n = int(getattr(model, "n_steps", 1))
         if model_n > 1 and buf.n_steps != model_n:
             if buf.n_steps_explicit:

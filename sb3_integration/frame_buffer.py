@@ -139,6 +139,7 @@ class ADSFrameReplayBuffer(ADSReplayBuffer):
         done: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
+        self.check_done_flags(done, infos)  # before any frame is stored
         obs = np.asarray(obs).reshape((self.n_envs, *self.obs_shape))
         next_obs = np.asarray(next_obs).reshape((self.n_envs, *self.obs_shape))
         self._store_frames(obs, next_obs)

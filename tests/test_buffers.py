@@ -14,12 +14,14 @@ from hypothesis import strategies as st
 from stable_baselines3 import TD3
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+from ads_wrappers import UnclaimedRewardsError
 from ads_wrappers.contract import INFO_KEY, PayloadError
 from ads_wrappers.scale import RewardScale
 from sb3_integration.buffers import (
     ADSReplayBuffer,
     MissingADSInfoError,
     NoReadyTransitionsError,
+    PayloadOnRunningEpisodeError,
 )
 
 # ---------------------------------------------------------------------------------------------
@@ -439,3 +441,62 @@ def test_td3_builds_and_fills_the_buffer(n_steps):
     check_samples(model.replay_buffer, n_batches=5)
     if n_steps == 1:
         np.testing.assert_allclose(model.replay_buffer.sample(16).discounts.numpy(), 0.9)
+
+
+# ----------------------------------------------------------------- loud when wrong
+@pytest.mark.parametrize("bad", [1.0, 1.5, 0.0, -0.3, float("nan")])
+def test_gamma_outside_the_unit_interval_is_refused_everywhere(bad):
+    with pytest.raises(ValueError, match=r"gamma must lie in the open interval \(0, 1\)"):
+        make_buffer(gamma=bad)
+    buf = make_buffer(gamma=0.9)
+    with pytest.raises(ValueError, match=r"ADSReplayBuffer.gamma must lie in the open interval"):
+        buf.gamma = bad
+    assert buf.gamma == 0.9  # unchanged
+    buf.gamma = 0.5
+    assert buf.gamma == 0.5 and pickle.loads(pickle.dumps(buf)).gamma == 0.5
+
+
+def test_unpickles_a_buffer_saved_with_a_plain_gamma_attribute():
+    buf = make_buffer(size=16, gamma=0.7)
+    state = dict(buf.__dict__)
+    state["gamma"] = state.pop("_gamma")  # the layout before gamma was a checked property
+    old = ADSReplayBuffer.__new__(ADSReplayBuffer)
+    old.__setstate__(state)
+    assert old.gamma == 0.7 and "gamma" not in old.__dict__
+
+
+def test_the_payload_on_a_step_not_flagged_done_raises():
+    """``done=terminated`` drops truncated episodes: the payload on a running step names the fix."""
+    buf = make_buffer(size=32)
+    venv = dummy(horizons=(4,), terminate_every=0)  # every episode is truncated
+    obs = venv.reset()
+    for _ in range(3):
+        actions = np.zeros((1, 1), dtype=np.float32)
+        new_obs, _, dones, infos = venv.step(actions)
+        buf.add(obs, new_obs, actions, np.zeros(1), dones, infos)
+        obs = new_obs
+    new_obs, _, dones, infos = venv.step(np.zeros((1, 1), dtype=np.float32))
+    assert dones[0] and infos[0]["TimeLimit.truncated"] and INFO_KEY in infos[0]  # SB3: done = term | trunc
+    terminated = dones & ~np.array([info["TimeLimit.truncated"] for info in infos])
+    before = (buf.pos, buf.n_ready)
+    with pytest.raises(PayloadOnRunningEpisodeError, match="done = terminated or truncated"):
+        buf.add(obs, new_obs, np.zeros((1, 1)), np.zeros(1), terminated, infos)
+    assert (buf.pos, buf.n_ready) == before  # refused before anything was stored
+    buf.add(obs, new_obs, np.zeros((1, 1)), np.zeros(1), dones, infos)  # SB3's flags: relabelled
+    assert buf.n_ready == 4
+
+
+def test_the_buffer_claims_the_wrappers_rewards_in_a_dummy_vec_env():
+    """ADSReplayBuffer without ADSCallback: the wrapper's unclaimed-rewards check sees the buffer's claim."""
+    from ads_wrappers import ADSRewardWrapper
+    from tests.envs import PointReach, expert_demos
+
+    demos = expert_demos(PointReach(horizon=5), n=2)
+    venv = DummyVecEnv([lambda: ADSRewardWrapper(PointReach(horizon=5), demos, on_unclaimed="raise")] * 2)
+    model = TD3("MlpPolicy", venv, learning_starts=10, batch_size=8, replay_buffer_class=ADSReplayBuffer,
+                policy_kwargs=dict(net_arch=[8]), seed=0, device="cpu")  # fmt: skip
+    model.learn(20)  # past the first episodes: an unclaimed wrapper would raise
+    assert venv.get_attr("consumers") == [{"ADSReplayBuffer"}] * 2 and model.replay_buffer.n_ready > 0
+    lonely = DummyVecEnv([lambda: ADSRewardWrapper(PointReach(horizon=5), demos, on_unclaimed="raise")])
+    with pytest.raises(UnclaimedRewardsError, match="no consumer"):  # SB3's default buffer reads no payload
+        TD3("MlpPolicy", lonely, learning_starts=0, policy_kwargs=dict(net_arch=[8]), device="cpu").learn(8)

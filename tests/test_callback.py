@@ -444,3 +444,20 @@ def test_episodes_mode_evaluates_without_updating_from_evaluations():
     model.learn(60, callback=cb)
     assert cb.n_evals == 3 and "env_success_rate" in cb.last_eval
     assert sum(rec.calls) == cb.n_train_episodes  # only training episodes fed the recognizer
+
+
+@pytest.mark.parametrize("bad", [1.5, 1.0, 0.0])
+def test_a_model_gamma_outside_the_unit_interval_is_refused(bad):
+    model = make_model(gamma=bad)
+    assert model.replay_buffer.gamma == 0.99  # SB3 gives a custom buffer class no gamma
+    with pytest.raises(ValueError, match=rf"ADSCallback: TD3\(gamma=\.\.\.\) must lie in the open interval.*got {bad}"):
+        model.learn(4, callback=ADSCallback(FakeRecognizer(), fixed_gamma=0.9))
+    with pytest.raises(ValueError, match="open interval"):
+        ADSCallback(FakeRecognizer()).attach(model)
+
+
+def test_the_callback_makes_the_buffer_gamma_the_models():
+    model = make_model(gamma=0.9, replay_buffer_kwargs=dict(n_steps=3, gamma=0.5))
+    callback = ADSCallback(FakeRecognizer(), fixed_gamma=0.95)
+    model.learn(4, callback=callback)
+    assert model.gamma == model.replay_buffer.gamma == callback.gamma == 0.95

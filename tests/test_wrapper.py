@@ -3,6 +3,7 @@
 import pickle
 import warnings
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -11,7 +12,9 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from ads_wrappers import ADSRewardWrapper, DemoSet, OTRewarder, RewardScale, UnclaimedRewardsError
-from ads_wrappers.contract import INFO_KEY, PAYLOAD_KEYS, check_payload
+from ads_wrappers.contract import INFO_KEY, PAYLOAD_KEYS, check_payload, claim_key, claim_rewards
+from ads_wrappers.progress import ProgressRecognizer
+from ads_wrappers.wrapper import UNCLAIMED_MESSAGE, demos_outside_bounds, resolve_metric
 from tests.envs import PointReach, expert, expert_demos
 
 
@@ -83,21 +86,61 @@ def test_reward_scale_is_the_consumers_not_the_wrappers(demos):
         RewardScale(value=-1.0)
 
 
+def _episode_and_a_step(env):
+    """One episode, then the first step of the next: where the unclaimed check runs."""
+    *_, info = run_episode(env)
+    env.reset(seed=1)
+    env.step(env.action_space.sample())
+    return info
+
+
 def test_unclaimed_rewards_warn_once_raise_or_ignore(demos):
     env = ADSRewardWrapper(PointReach(horizon=5), demos)
-    with pytest.warns(UserWarning, match=rf"no consumer of info\[{INFO_KEY!r}\].*ADSReplayBuffer.*ADSCallback.*README"):
-        run_episode(env)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        run_episode(env)  # once only
+        *_, info = run_episode(env)  # the episode's consumer may still claim it: no verdict yet
+    assert isinstance(info[claim_key()], str)
+    with pytest.warns(UserWarning, match=rf"no consumer of info\[{INFO_KEY!r}\].*ADSReplayBuffer.*ADSCallback.*README"):
+        env.reset()
+        env.step(env.action_space.sample())
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        info = _episode_and_a_step(env)  # once only
+        assert claim_key() not in info  # the token comes with the first episode only
         registered = ADSRewardWrapper(PointReach(horizon=5), demos)
         registered.register_consumer("my-loop")
-        run_episode(registered)
-        run_episode(ADSRewardWrapper(PointReach(horizon=5), demos, on_unclaimed="ignore"))
+        assert claim_key() not in _episode_and_a_step(registered)
+        _episode_and_a_step(ADSRewardWrapper(PointReach(horizon=5), demos, on_unclaimed="ignore"))
     with pytest.raises(UnclaimedRewardsError, match="register_consumer"):
-        run_episode(ADSRewardWrapper(PointReach(horizon=5), demos, on_unclaimed="raise"))
+        _episode_and_a_step(ADSRewardWrapper(PointReach(horizon=5), demos, on_unclaimed="raise"))
     with pytest.raises(ValueError, match="on_unclaimed"):
         ADSRewardWrapper(PointReach(), demos, on_unclaimed="loud")
+
+
+def test_a_consumer_claims_the_first_episode_through_its_token(demos):
+    env = ADSRewardWrapper(PointReach(horizon=5), demos, on_unclaimed="raise")
+    *_, info = run_episode(env)
+    assert claim_rewards(info[claim_key()], "my-loop") and env.consumers == {"my-loop"}
+    _episode_and_a_step(env)  # claimed: no UnclaimedRewardsError
+    assert not claim_rewards("a token of another process", "x") and not claim_rewards(None, "x")
+    other = ADSRewardWrapper(PointReach(horizon=5), demos)
+    *_, other_info = run_episode(other)
+    token = pickle.loads(pickle.dumps(other_info))[claim_key()]  # a plain string, as from a SubprocVecEnv worker
+    assert token == other_info[claim_key()] != info[claim_key()]
+
+
+def test_unclaimed_warning_names_the_subproc_false_alarm(demos):
+    venv = SubprocVecEnv([lambda: ADSRewardWrapper(PointReach(horizon=3), demos)], start_method="fork")
+    try:
+        venv.reset()
+        for _ in range(3):
+            *_, infos = venv.step(np.zeros((1, 2), dtype=np.float32))
+        assert not claim_rewards(infos[0][claim_key()], "ADSReplayBuffer")  # the wrapper lives in the worker
+        venv.env_method("register_consumer", "ADSReplayBuffer")  # what the warning tells to do
+        assert venv.get_attr("consumers") == [{"ADSReplayBuffer"}]
+    finally:
+        venv.close()
+    assert "SubprocVecEnv" in UNCLAIMED_MESSAGE and "env_method('register_consumer'" in UNCLAIMED_MESSAGE
 
 
 def test_cost_view_and_encoder_module():
@@ -211,3 +254,35 @@ def test_shared_rewarder_one_copy_same_payloads(demos):
         np.testing.assert_array_equal(info_shared[INFO_KEY][key], info_alone[INFO_KEY][key])
     with pytest.raises(ValueError, match="shared rewarder"):
         ADSRewardWrapper(PointReach(), demos[:2], rewarder=first.rewarder)
+
+
+def test_demos_outside_the_observation_space_warn_naming_dims_and_distance(demos):
+    space = PointReach().observation_space
+    assert np.isfinite(space.low).all() and np.isfinite(space.high).all()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ADSRewardWrapper(PointReach(), demos)  # demos of this env: silent
+    far = [d.copy() for d in demos]
+    far[1][:, 0] = space.high[0] + 3.0 * (space.high[0] - space.low[0])  # dim 0 far above its bound
+    with pytest.warns(UserWarning, match=r"outside the env's observation space in 1 of \d+ dims \(dim 0: .* beyond"):
+        ADSRewardWrapper(PointReach(), far)
+    assert demos_outside_bounds(far, space) is not None and demos_outside_bounds(demos, space) is None
+    near = [d.copy() for d in demos]
+    near[0][:, 1] = space.low[1] - 0.01 * (space.high[1] - space.low[1])  # within the 5 % margin
+    assert demos_outside_bounds(near, space) is None
+    half_open = gym.spaces.Box(np.array([0.0, -np.inf]), np.array([np.inf, np.inf]), dtype=np.float64)
+    below = [np.array([[-2.0, -1e9], [1.0, 5.0]])]
+    assert demos_outside_bounds(below, half_open).startswith("1 of 2 dims (dim 0: ")  # dim 1 has no bound
+
+
+def test_metric_defaults_agree_and_auto_is_visible(demos):
+    env = ADSRewardWrapper(PointReach(horizon=20), demos, on_unclaimed="ignore")
+    assert env.metric == env.rewarder.metric == "euclidean"  # 'auto' on states
+    assert OTRewarder(demos).metric == ProgressRecognizer(demos).metric == env.make_recognizer().metric == env.metric
+    frames, _, info = run_episode(env, seed=5)
+    np.testing.assert_array_equal(info[INFO_KEY]["costs"], OTRewarder(demos).compute(frames).costs)
+    encoded = ADSRewardWrapper(PointReach(), demos, encoder=lambda x: np.asarray(x) * 2.0, on_unclaimed="ignore")
+    assert encoded.metric == encoded.make_recognizer().metric == "cosine"  # 'auto' with an encoder
+    assert resolve_metric("auto", 1, None) == "euclidean" and resolve_metric("auto", 3, None) == "cosine"
+    with pytest.raises(ValueError, match="Unknown metric"):
+        resolve_metric("manhattan", 1, None)
