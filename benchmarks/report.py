@@ -3,7 +3,7 @@
 Usage::
 
     python -m benchmarks.report benchmarks/results/study [MORE_DIRS[:LABEL] ...] [--out DIR]
-        [--reference ot-ads] [--threshold 0.5]
+        [--reference ot-ads] [--threshold 0.5] [--compare benchmarks/results/study_utd1]
 
 It reads every ``DIR/TASK/METHOD/seedK/eval.csv`` (``DIR:LABEL`` names that directory's methods
 ``LABEL/METHOD``) and writes into ``--out`` (default: the first ``DIR``):
@@ -23,6 +23,10 @@ It reads every ``DIR/TASK/METHOD/seedK/eval.csv`` (``DIR:LABEL`` names that dire
   ``curves_k.png`` and, when logged, ``curves_grasp.png`` / ``curves_near.png``: one panel per task, one
   line per method.
 
+With ``--compare STUDY_DIR`` the report also places each run among that study's seeds of the same task
+and method, cut at the run's frames (:mod:`benchmarks.placement`): one seed is a coin toss, the study over
+seeds is the result.
+
 Everything is written atomically; the bootstrap is seeded, so the report is reproducible.
 """
 
@@ -39,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from ads_wrappers.atomic import atomic_write, atomic_write_text, check_writable_file
+from benchmarks.placement import placement, placement_markdown
 from benchmarks.stats import (
     final_success,
     frames_to_threshold,
@@ -339,6 +344,10 @@ def build_parser() -> CliParser:
     parser.add_argument("--reference", default="ot-ads", help="method compared against every other one")
     parser.add_argument("--threshold", type=_fraction, default=0.5, help="success level for 'frames to reach'")
     parser.add_argument("--reps", type=int_arg(1), default=2000, help="bootstrap resamples")
+    parser.add_argument(
+        "--compare", type=Path, default=None, metavar="STUDY_DIR",
+        help="also place each run among the seeds of this committed study (same task and method, same frames)",
+    )  # fmt: skip
     return parser
 
 
@@ -372,6 +381,13 @@ def main(argv: Sequence[str] | None = None) -> dict:
     summary = summarise(data, args.reference, args.threshold, args.reps)
     summary["media"] = run_media(args.directories, out)
     markdown = to_markdown(summary)
+    if args.compare is not None:
+        try:
+            study = collect([args.compare])
+        except ReportError as err:
+            parser.fail(f"--compare: {err}")
+        summary["placement"] = placement(data, study, args.reference, args.reps)
+        markdown += "\n".join(placement_markdown(summary["placement"], str(args.compare))) + "\n"
     atomic_write_text(out / "report.md", markdown)
     atomic_write_text(out / "report.json", json.dumps(summary, indent=2, default=float) + "\n")
     paths = [out / "report.md", out / "report.json", *plot_curves(data, out)]

@@ -53,6 +53,7 @@ __all__ = [
     "die_with_parent",
     "find_runs",
     "lock_run_dir",
+    "positive_float",
     "frames_arg",
     "int_arg",
     "read_eval_csv",
@@ -215,6 +216,17 @@ def int_arg(minimum: int) -> Callable[[str], int]:
         return value
 
     return whole_number
+
+
+def positive_float(text: str) -> float:
+    """An argparse ``type``: a finite number > 0 (e.g. a learning rate), else an error saying so."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
 
 
 def frames_arg(minimum: int = 1) -> Callable[[str], int]:

@@ -111,6 +111,7 @@ from .common import (
     frames_arg,
     int_arg,
     lock_run_dir,
+    positive_float,
     read_eval_csv,
     run_dir,
     seed_arg,
@@ -257,7 +258,7 @@ def build_parser(prog: str = "python -m examples.train") -> CliParser:
     learner.add_argument("--batch-size", type=_positive_int, default=None, help="override the preset")
     learner.add_argument("--buffer-size", type=_positive_int, default=None, help="override the preset")
     learner.add_argument("--hidden", type=_hidden, default=None, help="MLP sizes, e.g. 256,256 (override)")
-    learner.add_argument("--lr", type=float, default=None, help="learning rate (override the preset)")
+    learner.add_argument("--lr", type=positive_float, default=None, help="learning rate (override the preset)")
     learner.add_argument(
         "--learning-starts",
         type=frames_arg(0),

@@ -10,6 +10,6 @@ DEMOS=demos/door-unlock-v3-state.npz
 [ -f "$DEMOS" ] || "$PY" -m examples.generate_demos --task door-unlock-v3 --num-demos 10 --obs state --out "$DEMOS"
 "$PY" -m benchmarks.sweep --tasks door-unlock-v3 --methods ot-ads ot --seeds 1 --frames 100000 --jobs 2 \
   --logdir runs/main -- --eval-freq 10000 --eval-episodes 10 --demo-dir demos "$@"
-"$PY" -m benchmarks.report runs/main --reps 1000 > /dev/null
+"$PY" -m benchmarks.report runs/main --reps 1000 --compare benchmarks/results/study_utd1 > /dev/null
 "$PY" -m examples.plot runs/main
 echo "report: runs/main/report.md, curves: runs/main/curves_*.png, runs/main/plots/*.png" >&2

@@ -86,6 +86,24 @@ def test_report_on_known_runs(tmp_path):
     assert labelled["again/ot-ads"] == labelled["ot-ads"]
 
 
+def test_a_users_run_is_placed_among_the_study_seeds(tmp_path):
+    from benchmarks.placement import placement
+
+    _fake_study(tmp_path / "study")
+    mine = tmp_path / "mine"
+    write_eval_csv(run_dir(mine, "task-v3", "ot-ads", 1) / "eval.csv", _rows([0.2, 0.4]))  # 2 evaluations
+    result = placement(report.collect([mine]), report.collect([tmp_path / "study"]), reps=200)
+    (run,) = result["runs"]
+    # the study's ot-ads seeds cut at 2000 frames (their first two evaluations): means 0.2, 0.4 and 0.1
+    assert run["frames"] == 2000 and run["score"] == pytest.approx(0.3)
+    assert run["study_scores"] == pytest.approx([0.1, 0.2, 0.4]) and run["rank"] == 2 and run["of"] == 3
+    (cell,) = result["improvement"]
+    assert cell["other"] == "ot" and cell["frames"] == 2000 and cell["seeds"] == [3, 3]
+    report.main([str(mine), "--reps", "200", "--compare", str(tmp_path / "study")])
+    text = (mine / "report.md").read_text()
+    assert "Your runs beside the committed study" in text and "| 2 of 3 |" in text and "One seed proves nothing" in text
+
+
 def test_sweep_plans_and_resumes(tmp_path):
     args = sweep.build_parser().parse_args(
         ["--tasks", "t-v3", "--methods", "ot", "ot-ads", "--seeds", "1", "2", "--frames", "100",
