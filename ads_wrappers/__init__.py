@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 _EXPORTS = {
     "ADSRewardWrapper": "wrapper",
     "UnclaimedRewardsError": "wrapper",
+    "NonFiniteActionError": "wrapper",
     "INFO_KEY": "contract",
     "ADSPayload": "contract",
     "PayloadError": "contract",
@@ -84,6 +85,7 @@ __all__ = [
     "TieredTruncation",
     "TrainingProgress",
     "UnclaimedRewardsError",
+    "NonFiniteActionError",
     "WeightsUnavailableError",
     "batched_lis_length",
     "check_payload",
@@ -137,7 +139,7 @@ if TYPE_CHECKING:
         TrainingProgress,
         schedule_from_spec,
     )
-    from ads_wrappers.wrapper import ADSRewardWrapper, UnclaimedRewardsError, encode_frames
+    from ads_wrappers.wrapper import ADSRewardWrapper, NonFiniteActionError, UnclaimedRewardsError, encode_frames
 
 
 def __getattr__(name: str) -> Any:

@@ -38,6 +38,10 @@ class UnclaimedRewardsError(RuntimeError):
     """An episode ended and nobody consumes the relabelled rewards (``on_unclaimed="raise"``)."""
 
 
+class NonFiniteActionError(ValueError):
+    """``step`` got an action holding NaN or inf: the policy that chose it diverged (or its input did)."""
+
+
 def encode_frames(
     encoder: FeatureEncoder | torch.nn.Module | None, frames: np.ndarray, batch_size: int = 64
 ) -> np.ndarray:
@@ -407,6 +411,12 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise RuntimeError("ADSRewardWrapper.step() called before reset() or after the episode ended: reset first.")
         if self._claim_pending:
             self._check_claimed()
+        if isinstance(action, np.ndarray | float) and not np.all(np.isfinite(action)):
+            raise NonFiniteActionError(
+                "ADSRewardWrapper.step() got an action holding NaN or inf: the policy diverged (non-finite "
+                "weights, e.g. a learning rate too large) or its input was not finite. Nothing from this "
+                "point is a result: lower the learning rate and start again."
+            )
         obs, env_reward, terminated, truncated, info = self.env.step(action)
         info = dict(info)
         info["env_reward"] = float(env_reward)

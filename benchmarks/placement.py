@@ -74,15 +74,20 @@ def placement_markdown(result: Mapping[str, Any], study_name: str) -> list[str]:
         return []
     lines = ["", f"Your runs beside the committed study `{study_name}` (mean success over the evaluations up "
              "to your run's frames; the study's runs cut at the same frames):", ""]  # fmt: skip
-    lines += ["| task | method | seed | frames | yours | study seeds (sorted) | beats |", "|---|---|---|---|---|---|---|"]
+    lines += [
+        "| task | method | seed | frames | yours | study seeds (sorted) | beats |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in result["runs"]:
         study = ", ".join(f"{s:.2f}" for s in r["study_scores"])
         lines.append(f"| {r['task']} | {r['method']} | {r['seed']} | {r['frames']} | {r['score']:.2f} | {study} | "
                      f"{r['rank']:g} of {r['of']} |")  # fmt: skip
     for c in result["improvement"]:
-        p = c["estimate"]
-        lines += ["", f"In the study ({c['seeds'][0]} x {c['seeds'][1]} seeds, up to {c['frames']} frames), one seed "
-                  f"of {c['reference']} beats one seed of {c['other']} with P {p:.2f} [{c['low']:.2f}, {c['high']:.2f}]: "
-                  f"on a single seed each, about {1 - p:.0%} of comparisons go the other way. One seed proves "
-                  "nothing; the study over seeds is the result."]  # fmt: skip
+        p, seeds = c["estimate"], f"{c['seeds'][0]} x {c['seeds'][1]} seeds, up to {c['frames']} frames"
+        lines += [
+            "",
+            f"In the study ({seeds}), one seed of {c['reference']} beats one seed of {c['other']} with P "
+            f"{p:.2f} [{c['low']:.2f}, {c['high']:.2f}]: on a single seed each, about {1 - p:.0%} of "
+            "comparisons go the other way. One seed proves nothing; the study over seeds is the result.",
+        ]
     return lines

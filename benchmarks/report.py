@@ -21,7 +21,9 @@ It reads every ``DIR/TASK/METHOD/seedK/eval.csv`` (``DIR:LABEL`` names that dire
 * ``report.json`` -- the same numbers;
 * ``curves_success.png`` (mean over seeds with a 95 % bootstrap band), ``curves_gamma.png``,
   ``curves_k.png`` and, when logged, ``curves_grasp.png`` / ``curves_near.png``: one panel per task, one
-  line per method.
+  line per method (a grid of panels);
+* ``performance_profile.png``: per method, the fraction of runs whose mean success exceeds each level
+  (all tasks, equal weight per task), with a stratified-bootstrap band.
 
 With ``--compare STUDY_DIR`` the report also places each run among that study's seeds of the same task
 and method, cut at the run's frames (:mod:`benchmarks.placement`): one seed is a coin toss, the study over
@@ -49,6 +51,7 @@ from benchmarks.stats import (
     frames_to_threshold,
     interquartile_mean,
     mean_success,
+    performance_profile,
     probability_of_improvement,
     stratified_bootstrap_ci,
 )
@@ -190,6 +193,14 @@ def summarise(data: dict, reference: str = "ot-ads", threshold: float = 0.5, rep
             tasks = sorted(set(auc[ref]) & set(auc[other]))
             key = other if ref == reference else f"{other} (vs {ref})"
             improvement[key] = {"estimate": est, "low": low, "high": high, "tasks": tasks, "reference": ref}
+    per_task_improvement = []
+    for ref in references:
+        label = ref[: -len(reference)]
+        for other in (m for m in sorted(auc) if m != ref and (m.startswith(label) if label else True)):
+            for task in sorted(set(auc[ref]) & set(auc[other])):
+                est, low, high = probability_of_improvement({task: auc[ref][task]}, {task: auc[other][task]}, reps=reps)
+                per_task_improvement.append({"task": task, "reference": ref, "other": other, "estimate": est,
+                                             "low": low, "high": high})  # fmt: skip
     iqm = {}
     for method, per_task in auc.items():
         est, low, high = stratified_bootstrap_ci(per_task, interquartile_mean, reps=reps)
@@ -199,6 +210,7 @@ def summarise(data: dict, reference: str = "ot-ads", threshold: float = 0.5, rep
         "threshold": threshold,
         "table": table,
         "improvement": improvement,
+        "per_task_improvement": per_task_improvement,
         "iqm": iqm,
         "cost_shares": cost_shares(data),
     }
@@ -238,6 +250,11 @@ def to_markdown(summary: dict) -> str:
         lines += ["| other method | tasks | P(improvement) [95% CI] |", "|---|---|---|"]
         for other, cell in summary["improvement"].items():
             lines.append(f"| {other} | {', '.join(cell['tasks'])} | {_fmt(cell)} |")
+    if summary.get("per_task_improvement"):
+        lines += ["", "Per task, the probability that the reference beats each method on a seed:", ""]
+        lines += ["| task | reference | other method | P(improvement) [95% CI] |", "|---|---|---|---|"]
+        for c in summary["per_task_improvement"]:
+            lines.append(f"| {c['task']} | {c['reference']} | {c['other']} | {_fmt(c)} |")
     if summary["iqm"]:
         lines += ["", "Interquartile mean of the mean success over all runs of all tasks:", ""]
         lines += ["| method | tasks | IQM [95% CI] |", "|---|---|---|"]
@@ -299,8 +316,12 @@ def plot_curves(data: dict, out: Path, dpi: int = 110) -> list[Path]:
         logged = (r.get(key) is not None for t in tasks for m in data[t] for rows in data[t][m].values() for r in rows)
         if not any(logged):
             continue
-        fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.2), squeeze=False)
-        for ax, task in zip(axes[0], tasks):
+        ncols = min(3, len(tasks))
+        nrows = math.ceil(len(tasks) / ncols)
+        fig, axes = plt.subplots(nrows, ncols, figsize=(4.2 * ncols, 3.2 * nrows), squeeze=False)
+        for ax in axes.flat[len(tasks) :]:
+            ax.set_visible(False)
+        for ax, task in zip(axes.flat, tasks):
             for method in methods:
                 runs = data[task].get(method)
                 if not runs:
@@ -319,6 +340,37 @@ def plot_curves(data: dict, out: Path, dpi: int = 110) -> list[Path]:
         written.append(atomic_write(out / name, lambda f, fig=fig: fig.savefig(f, format="png", dpi=dpi)))
         plt.close(fig)
     return written
+
+
+def plot_profile(data: dict, out: Path, reps: int = 1000, dpi: int = 110) -> Path | None:
+    """``performance_profile.png``: per method, the fraction of runs (all tasks, equal weight per task) whose
+    mean success over evaluations exceeds each level, with a 95 % stratified-bootstrap band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scores: dict[str, dict[str, np.ndarray]] = {}
+    for task, methods in data.items():
+        for method, runs in methods.items():
+            scores.setdefault(method, {})[task] = np.array([mean_success(rows) for rows in runs.values()])
+    if not scores:
+        return None
+    taus = np.linspace(0.0, 1.0, 101)
+    fig, ax = plt.subplots(figsize=(5.0, 3.6))
+    for i, (method, per_task) in enumerate(sorted(scores.items())):
+        profile, low, high = performance_profile(per_task, taus, reps=reps)
+        color = matplotlib.colormaps["tab10"](i % 10)
+        ax.plot(taus, profile, color=color, label=f"{method} ({len(per_task)} tasks)")
+        ax.fill_between(taus, low, high, color=color, alpha=0.2, linewidth=0)
+    ax.set_xlabel(r"mean success over evaluations $\tau$")
+    ax.set_ylabel(r"fraction of runs with score $> \tau$")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = atomic_write(out / "performance_profile.png", lambda f: fig.savefig(f, format="png", dpi=dpi))
+    plt.close(fig)
+    return path
 
 
 def _fraction(text: str) -> float:
@@ -390,7 +442,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
         markdown += "\n".join(placement_markdown(summary["placement"], str(args.compare))) + "\n"
     atomic_write_text(out / "report.md", markdown)
     atomic_write_text(out / "report.json", json.dumps(summary, indent=2, default=float) + "\n")
-    paths = [out / "report.md", out / "report.json", *plot_curves(data, out)]
+    profile = plot_profile(data, out, reps=min(args.reps, 1000))
+    paths = [out / "report.md", out / "report.json", *plot_curves(data, out), *([profile] if profile else [])]
     print(markdown)
     for path in paths:
         print(path, file=sys.stderr)

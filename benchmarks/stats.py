@@ -20,6 +20,7 @@ __all__ = [
     "interquartile_mean",
     "mean_success",
     "probability_of_improvement",
+    "performance_profile",
     "stratified_bootstrap_ci",
 ]
 
@@ -123,3 +124,29 @@ def probability_of_improvement(
     alpha = (1.0 - confidence) / 2.0
     low, high = np.quantile(samples, [alpha, 1.0 - alpha], method="lower")
     return estimate, float(low), float(high)
+
+
+def performance_profile(
+    scores: Mapping[str, np.ndarray], taus: np.ndarray, reps: int = 2000, confidence: float = 0.95, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The fraction of runs whose score exceeds each ``tau`` (Agarwal et al. 2021's performance profile),
+    pooled over tasks with equal weight per task, with a stratified bootstrap band (runs resampled within tasks).
+
+    :param scores: per task, the scores of one method over its seeds
+    :param taus: the score levels
+    :return: ``(profile, low, high)``, each of ``taus``' shape
+    """
+    tasks = [np.asarray(v, dtype=np.float64) for v in scores.values() if len(v)]
+    taus = np.asarray(taus, dtype=np.float64)
+    if not tasks:
+        nan = np.full(taus.shape, np.nan)
+        return nan, nan.copy(), nan.copy()
+
+    def profile(per_task: list[np.ndarray]) -> np.ndarray:
+        return np.mean([(v[:, None] > taus[None, :]).mean(0) for v in per_task], axis=0)
+
+    rng = np.random.default_rng(seed)
+    samples = np.stack([profile([v[rng.integers(0, len(v), len(v))] for v in tasks]) for _ in range(reps)])
+    alpha = (1.0 - confidence) / 2.0
+    low, high = np.quantile(samples, [alpha, 1.0 - alpha], axis=0, method="lower")
+    return profile(tasks), low, high

@@ -94,6 +94,7 @@ from pathlib import Path
 
 from stable_baselines3.common.callbacks import CallbackList
 
+from ads_wrappers.wrapper import NonFiniteActionError
 from sb3_integration.bco import BCO
 from sb3_integration.callback import ADSCallback
 from sb3_integration.guards import DivergedError, DivergenceGuard
@@ -436,7 +437,7 @@ def _train(args: argparse.Namespace, method: Method, device: str, directory: Pat
             reset_num_timesteps=checkpoint is None,
             progress_bar=False,
         )
-    except DivergedError as err:
+    except (DivergedError, NonFiniteActionError) as err:
         monitor.close_progress_bar()
         write_json(directory / FAILED_FILE, {"reason": str(err), "frames": int(model.num_timesteps) * action_repeat})
         raise RunFailed(f"{directory}: {err}") from None

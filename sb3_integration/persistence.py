@@ -342,7 +342,12 @@ def _read_state(path: Path, trust: bool) -> tuple[dict[str, Any], bool]:
                 return pickle.load(f), True
         except Exception as err:  # a trusted pickle can fail in any way; say which file
             raise _damaged(path / LEGACY_STATE_FILE, err) from None
-    raise CheckpointError(f"{path} holds no ADS run ({STATE_FILE} missing): save one with save_run first.")
+    if (path / WEIGHTS_FILE).is_file():  # the weights are there: a save cut short, or a deleted file
+        raise CheckpointError(
+            f"{path / STATE_FILE} is missing: the checkpoint is incomplete. Resume from an earlier copy of the "
+            "directory, or start the run again (examples.train: --overwrite)."
+        )
+    raise CheckpointError(f"{path} holds no ADS run (no {STATE_FILE}): save one with save_run first.")
 
 
 def _load_sb3_zip(path: Path, algo_class: type, env, device: str, trust: bool, kwargs: dict) -> BaseAlgorithm:

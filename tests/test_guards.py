@@ -11,12 +11,13 @@ import sys
 import textwrap
 import time
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
-from ads_wrappers import ADSRewardWrapper
+from ads_wrappers import ADSRewardWrapper, NonFiniteActionError
 from examples.common import FAILED_FILE, RunDirLocked, lock_run_dir, read_eval_csv
 from sb3_integration.callback import ADSCallback
 from sb3_integration.guards import DivergedError, DivergenceGuard, first_non_finite
@@ -60,9 +61,32 @@ def test_nan_weights_stop_training_before_the_next_evaluation(demos):
             return super().evaluate()
 
     ads = Counting(eval_env=ADSRewardWrapper(PointMass(), demos), eval_freq=40, n_eval_episodes=1)
-    with pytest.raises(DivergedError, match=r"diverged at step 3\d: the action .* lower the learning rate"):
+    # the ADS wrapper refuses the NaN action before the env sees it (PointMass would turn it into NaN states)
+    with pytest.raises(NonFiniteActionError, match="the policy diverged .* lower the learning rate"):
         model.learn(200, callback=CallbackList([DivergenceGuard(), PoisonActor(at=30), ads]))
     assert evals == []  # the NaN policy was never evaluated (first evaluation due at step 40)
+
+
+class ActionBlind(gym.Env):
+    """Ignores its actions (as MuJoCo clamps a NaN control with only a warning): only the guard can tell."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(3, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(3, np.float32), 0.0, False, False, {}
+
+
+def test_the_guard_stops_at_the_first_nan_action_of_an_env_that_ignores_it():
+    from stable_baselines3 import TD3
+
+    model = TD3("MlpPolicy", ActionBlind(), learning_starts=10, policy_kwargs=dict(net_arch=[8]), seed=0)
+    with pytest.raises(DivergedError, match=r"diverged at step 3\d: the action the policy chose is not finite"):
+        model.learn(100, callback=CallbackList([DivergenceGuard(), PoisonActor(at=30)]))
 
 
 def test_nan_parameters_are_found_at_the_periodic_check(demos):
@@ -110,7 +134,10 @@ def test_one_writer_per_run_directory(tmp_path):
     with lock_run_dir(tmp_path / "run"):  # released on exit
         pass
     # a writer killed with -9 leaves no stale lock behind
-    code = f"from examples.common import lock_run_dir\nwith lock_run_dir({str(tmp_path / 'k')!r}):\n print('held', flush=True)\n input()"
+    code = (
+        "from examples.common import lock_run_dir\n"
+        f"with lock_run_dir({str(tmp_path / 'k')!r}):\n print('held', flush=True)\n input()"
+    )
     child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stdin=subprocess.PIPE, text=True)
     assert child.stdout.readline().strip() == "held"
     with pytest.raises(RunDirLocked, match=f"PID {child.pid}"):
@@ -159,8 +186,8 @@ def test_a_child_dies_with_its_parent_even_by_kill_9(tmp_path):
 
 
 def test_cli_a_diverged_run_exits_1_and_is_marked_failed(tmp_path, capsys):
-    from tests.test_train_cli import _state_args
     from examples.train import main as train_main
+    from tests.test_train_cli import _state_args
 
     argv = _state_args(tmp_path, "--lr", "1e30", "--learning-starts", "64", frames=512)
     with pytest.raises(SystemExit) as info:
@@ -171,7 +198,7 @@ def test_cli_a_diverged_run_exits_1_and_is_marked_failed(tmp_path, capsys):
     failed = json.loads((directory / FAILED_FILE).read_text())
     assert "not finite" in failed["reason"] and 64 < failed["frames"] <= 512
     rows = read_eval_csv(directory / "eval.csv") if (directory / "eval.csv").is_file() else []
-    assert all(r["frames"] < failed["frames"] for r in rows)  # nothing evaluated after the divergence
+    assert all(r["frames"] <= failed["frames"] for r in rows)  # nothing evaluated after the divergence
     with pytest.raises(SystemExit) as info:  # a resume would diverge again: refused, with the way out
         train_main([*argv, "--resume"])
     assert info.value.code == 2 and "--overwrite" in capsys.readouterr().err

@@ -125,7 +125,8 @@ def test_every_method_trains(name):
     assert env.get_attr("reward_source")[0].name == method.wrapper_reward
     assert 0.0 < callback.gamma < 1.0 and model.gamma == model.replay_buffer.gamma == callback.gamma
     assert callback.gamma == method.schedule(callback.progress()).gamma
-    assert callback.n_train_episodes == len(lengths.episodes) >= 1 and callback.n_evals == 1
+    assert callback.n_train_episodes == len(lengths.episodes) >= 1
+    assert callback.n_evals == 2  # at step 50 and the final policy at 60
     assert callback.eval_env.horizon is None  # evaluations keep the full horizon
     if method.schedule.truncates:
         assert 1 <= callback.horizon <= HORIZON and env.get_attr("horizon")[0] == callback.horizon

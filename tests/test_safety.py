@@ -119,3 +119,35 @@ def test_a_model_built_with_other_settings_is_refused(saved_run, tmp_path):
     with pytest.raises(CheckpointError, match="does not fit the model"):
         load_run(_copy(run, tmp_path), wider)
     assert (run / MODEL_FILE).is_file()  # SB3's zip is still exported for SB3 tools
+
+
+def test_cli_resume_refuses_planted_and_damaged_checkpoints(tmp_path, capsys):
+    pytest.importorskip("metaworld")
+    import shutil
+
+    from examples.train import main as train_main
+    from tests.test_train_cli import _state_args
+
+    directory = train_main(_state_args(tmp_path, frames=256))
+    checkpoint = directory / "checkpoint"
+    pristine = tmp_path / "pristine"
+    shutil.copytree(checkpoint, pristine)
+    marker = tmp_path / "marker"
+
+    def resume_error() -> str:
+        with pytest.raises(SystemExit) as info:
+            train_main(_state_args(tmp_path, "--resume", frames=384))
+        err = capsys.readouterr().err
+        assert info.value.code == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+        return err
+
+    (checkpoint / STATE_FILE).unlink()  # an older-format (or planted) pickle in its place
+    (checkpoint / LEGACY_STATE_FILE).write_bytes(pickle.dumps(Payload(str(marker))))
+    assert "pickled files" in resume_error() and not marker.exists()
+    for file in (WEIGHTS_FILE, BUFFER_FILE, STATE_FILE):
+        shutil.rmtree(checkpoint)
+        shutil.copytree(pristine, checkpoint)
+        data = (checkpoint / file).read_bytes()
+        (checkpoint / file).write_bytes(data[: len(data) // 3])
+        err = resume_error()
+        assert file in err and "damaged" in err and "--overwrite" in err

@@ -45,6 +45,18 @@ def test_probability_of_improvement_against_a_double_loop():
     assert stats.probability_of_improvement({"a": np.ones(3)}, {"a": np.zeros(3)}, reps=50)[:3] == (1.0, 1.0, 1.0)
 
 
+def test_performance_profile_against_a_loop():
+    rng = np.random.default_rng(1)
+    scores = {"a": rng.random(5), "b": rng.random(3)}
+    taus = np.array([0.0, 0.25, 0.5, 0.9, 1.0])
+    slow = [np.mean([np.mean([v > tau for v in vals]) for vals in scores.values()]) for tau in taus]
+    profile, low, high = stats.performance_profile(scores, taus, reps=300)
+    assert profile == pytest.approx(slow) and profile[-1] == 0.0
+    assert np.all(low <= profile + 1e-12) and np.all(profile <= high + 1e-12) and np.all(np.diff(profile) <= 0)
+    const, lo, hi = stats.performance_profile({"a": np.full(4, 0.5)}, taus, reps=50)  # nothing to resample
+    assert np.array_equal(const, lo) and np.array_equal(const, hi) and const.tolist() == [1, 1, 0, 0, 0]
+
+
 def test_stratified_bootstrap_resamples_within_tasks():
     # two tasks with constant scores: any within-task resample keeps the pooled mean at 0.5
     est, low, high = stats.stratified_bootstrap_ci({"a": np.zeros(4), "b": np.ones(4)}, reps=200)
@@ -79,7 +91,15 @@ def test_report_on_known_runs(tmp_path):
     assert summary["improvement"]["ot"]["estimate"] == pytest.approx(1.0)
     text = (tmp_path / "report.md").read_text()
     assert "| task-v3 | ot-ads | 3 |" in text and "P(improvement)" in text
-    for name in ("curves_success.png", "curves_gamma.png", "curves_k.png", "curves_grasp.png"):
+    cell = summary["per_task_improvement"][0]
+    assert (cell["task"], cell["other"], cell["estimate"]) == ("task-v3", "ot", pytest.approx(1.0))
+    for name in (
+        "curves_success.png",
+        "curves_gamma.png",
+        "curves_k.png",
+        "curves_grasp.png",
+        "performance_profile.png",
+    ):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     labelled = report.collect([tmp_path, f"{tmp_path}:again"])["task-v3"]
     assert sorted(labelled) == ["again/ot", "again/ot-ads", "ot", "ot-ads"]
