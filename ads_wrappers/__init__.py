@@ -1,9 +1,9 @@
 """Framework-agnostic core of ADS: reward sources, schedules, progress recognizer, reward wrapper, demos.
 
-``ads_wrappers`` depends on numpy, torch, POT, Gymnasium and OpenCV only (never on an RL
-library): any learner can consume :class:`ADSRewardWrapper` through its ``info["ads"]`` contract.
-Names are imported lazily on first access, so ``import ads_wrappers.atomic`` (or plotting code)
-does not pay for torch.
+``ads_wrappers`` depends on numpy, torch, Gymnasium and OpenCV only (never on an RL library; POT is
+only the reference the tests compare the Sinkhorn solver with): any learner can consume
+:class:`ADSRewardWrapper` through its ``info["ads"]`` contract. Names are imported lazily on first
+access, so ``import ads_wrappers.atomic`` (or plotting code) does not pay for torch.
 """
 
 from __future__ import annotations

@@ -39,7 +39,7 @@ from sb3_integration.drq import DrQSAC, DrQSACPolicy, DrQTD3, DrQTD3Policy
 from sb3_integration.frame_buffer import ADSFrameReplayBuffer
 from sb3_integration.gaifo import GAIfOReward
 from sb3_integration.hyperparams import cpu_state_preset, drq_hyperparams
-from sb3_integration.methods import Method, UnknownMethodError, example_methods
+from sb3_integration.methods import Method, UnknownMethodError
 from sb3_integration.methods import parse_method as _registry_parse_method
 
 from .generate_demos import attempts_summary, check_demo_file, default_fast_render, generate_demos
@@ -48,7 +48,6 @@ from .monitor import EVAL_FILE, find_checkpoint
 
 __all__ = [
     "CONFIG_FILE",
-    "METHODS",
     "RESUME_EXEMPT",
     "Method",
     "TrainError",
@@ -107,7 +106,6 @@ class TrainError(ValueError):
 # Methods
 # --------------------------------------------------------------------------------------------------
 #: one method of every reward x schedule family, by name (any name of the registry works: see parse_method)
-METHODS: dict[str, Method] = {name: _registry_parse_method(name) for name in example_methods()}
 
 
 def parse_method(name: str) -> Method:

@@ -129,7 +129,6 @@ from .monitor import (
 )
 from .run_setup import (
     CONFIG_FILE,
-    METHODS,
     Method,
     TrainError,
     algo,
@@ -152,7 +151,7 @@ from .run_setup import (
 )
 from .video import VIDEO_FILE, FinalEvalVideo
 
-__all__ = ["METHODS", "Method", "TrainError", "build_parser", "cli", "main", "parse_method", "train"]
+__all__ = ["Method", "TrainError", "build_parser", "cli", "main", "parse_method", "train"]
 
 
 # --------------------------------------------------------------------------------------------------

@@ -240,7 +240,8 @@ class ADSReplayBuffer(NStepReplayBuffer):
         if override is None:
             self.rewards[idx, e] = self.scale(raw[length - n_write :])
         else:  # learner-side rewards (e.g. GAIfO) of the frames each transition leads to
-            raw = np.asarray(override(self.next_observations[idx, e]), dtype=np.float32)
+            frames = self.get_observations(idx, np.full(len(idx), e), next_obs=True)
+            raw = np.asarray(override(frames), dtype=np.float32)
             if raw.shape != (n_write,):
                 raise ValueError(f"the reward override returned shape {raw.shape} for {n_write} transitions")
             self.scale.fit(raw)
@@ -411,6 +412,15 @@ class ADSReplayBuffer(NStepReplayBuffer):
             rewards=self.to_torch(returns),
             discounts=self.to_torch(discounts),
         )
+
+    def get_observations(self, slots: np.ndarray, env_indices: np.ndarray, next_obs: bool = False) -> np.ndarray:
+        """The stored ``obs`` (or ``next_obs``) of the given (slot, env) pairs.
+
+        The one way to read stored observations outside sampling (storage subclasses such as
+        ``ADSFrameReplayBuffer`` keep none in ``observations`` / ``next_observations``).
+        """
+        source = self.next_observations if next_obs else self.observations
+        return source[np.asarray(slots), np.asarray(env_indices)]
 
     def _gather_observations(
         self, batch_inds: np.ndarray, last_slots: np.ndarray, env_indices: np.ndarray

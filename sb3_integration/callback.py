@@ -101,14 +101,24 @@ __all__ = ["ADSCallback", "EpisodeAccumulator", "EpisodeRecord", "update_mode_fo
 _UPDATE_MODES = ("episodes", "eval")
 #: the update mode each progress rule was designed with
 RULE_UPDATE_MODES = {"paper": "episodes", "reference": "eval"}
+#: The layout of :meth:`ADSCallback.state_dict`; a state from a newer layout is refused on load.
+STATE_VERSION = 2
 _DEFAULT_RULE = inspect.signature(ProgressRecognizer).parameters["rule"].default
 #: Meta-World's sub-goal flags (its info also holds them on other tasks, where they may be trivially on).
 DEFAULT_SUBGOAL_KEYS: tuple[str, ...] = ("near_object", "grasp_success")
 
 
 def update_mode_for_rule(rule: str | None) -> str:
-    """``"episodes"`` for the paper's rule (and unknown rules), ``"eval"`` for the reference rule."""
-    return RULE_UPDATE_MODES.get(rule, "episodes")  # type: ignore[arg-type]
+    """``"episodes"`` for the paper's rule, ``"eval"`` for the reference rule; ``"episodes"`` for a recognizer
+    that names no rule (``None``, e.g. one of your own); an unknown rule name is a ``ValueError``."""
+    if rule is None:
+        return "episodes"
+    if rule not in RULE_UPDATE_MODES:
+        raise ValueError(
+            f"unknown progress rule {rule!r}: use one of {sorted(RULE_UPDATE_MODES)}, or pass update_mode "
+            "('episodes' or 'eval') explicitly."
+        )
+    return RULE_UPDATE_MODES[rule]
 
 
 @dataclass(frozen=True)
@@ -731,12 +741,10 @@ class ADSCallback(BaseCallback):
         """Config, recognizer state, gamma and counters (the reward scale is the buffer's, not here)."""
         rec_state = self.recognizer.state_dict() if self.recognizer is not None else self._pending_recognizer_state
         return {
-            "version": 2,
+            "version": STATE_VERSION,
             "config": self.config(),
             "recognizer": rec_state,
-            "recognizer_class": None if self.recognizer is None else type(self.recognizer).__qualname__,
             "gamma": self.gamma,
-            "horizon": self.horizon,
             "k": self.k,
             "next_eval_step": self.next_eval_step,
             "last_eval_step": self.last_eval_step,
@@ -757,7 +765,15 @@ class ADSCallback(BaseCallback):
         }  # fmt: skip
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore counters and the recognizer state (applied now, or when the recognizer is built)."""
+        """Restore counters and the recognizer state (applied now, or when the recognizer is built).
+
+        :raises ValueError: for a state written by a newer layout (``state["version"]`` > this version's)
+        """
+        if int(state.get("version", 1)) > STATE_VERSION:
+            raise ValueError(
+                f"the ADS state has layout version {state['version']}, this library reads up to {STATE_VERSION}: "
+                "it was written by a newer version; upgrade the library to load it."
+            )
         if state.get("recognizer") is not None:
             if self.recognizer is not None:
                 self.recognizer.load_state_dict(state["recognizer"])

@@ -203,7 +203,7 @@ class GAIfOReward:
     def _agent_observations(self, n: int) -> np.ndarray:
         buffer = self.model.replay_buffer
         slots, envs = buffer.sample_ready_indices(n)
-        return buffer.next_observations[slots, envs]  # the frames that the rewards score
+        return buffer.get_observations(slots, envs, next_obs=True)  # the frames that the rewards score
 
     def train_step(self, expert_obs: np.ndarray, agent_obs: np.ndarray) -> dict[str, float]:
         """One Adam step on BCE(expert -> 1, agent -> 0) + gradient penalty, on these observations."""

@@ -24,6 +24,9 @@ keyword                  value        source
 ``gradient_steps``       1            DrQ-v2 (one update per update step)
 ``learning_starts``      2000         DrQ-v2 ``num_seed_frames: 4000`` frames / ``action_repeat`` 2
 ``image_pad``            4            DrQ-v2 random shift ``pad=4`` (DrQTD3 / DrQSAC keyword)
+``drqv2_update``         True         DrQ-v2's TD3 update (pixels, TD3 only; :class:`~sb3_integration.drq.DrQTD3`):
+                                      the target's next action from the online actor on online-encoder
+                                      features, actor loss on the min of both critics, no actor target
 =======================  ===========  ==================================================================
 
 ``learning_starts`` is in agent steps (SB3 counts calls to ``env.step``), i.e. frames divided by
@@ -179,6 +182,8 @@ def drq_hyperparams(
             target_noise_clip=TABLE1["policy_noise_clip"],
             policy_delay=TABLE1["delayed_policy_update"],
         )
+        if obs == "pixels":  # DrQ-v2's own update (online encoder and actor for the target, no actor target)
+            params["drqv2_update"] = True
     else:
         params.update(ent_coef="auto_0.1", target_update_interval=1)
     return _apply_overrides(params, dict(overrides))

@@ -109,6 +109,7 @@ def save_run(
         _save_buffer(path / BUFFER_FILE, buffer)
     else:
         (path / BUFFER_FILE).unlink(missing_ok=True)  # a stale buffer from an older save must not be resumed
+    state["format"] = _FORMAT
     state["num_timesteps"] = int(model.num_timesteps)
     state["reward_scale"] = buffer.scale.state_dict()
     text = json.dumps(state, indent=1, default=_json_default).encode()
@@ -298,7 +299,12 @@ def load_run(
     if hasattr(model.replay_buffer, "enlarge"):
         model.replay_buffer.enlarge(int(model.buffer_size))
     _restore_scale(model.replay_buffer, state.get("reward_scale"))
-    callback = ADSCallback.from_state_dict(state, recognizer=recognizer, eval_env=eval_env, **(callback_kwargs or {}))
+    try:
+        callback = ADSCallback.from_state_dict(
+            state, recognizer=recognizer, eval_env=eval_env, **(callback_kwargs or {})
+        )
+    except (KeyError, TypeError, ValueError) as err:  # a state this version does not read
+        raise CheckpointError(f"{path / STATE_FILE}: not an ADS callback state this version reads ({err})") from None
     callback.attach(model)
     return model, callback
 
@@ -330,9 +336,16 @@ def _read_state(path: Path, trust: bool) -> tuple[dict[str, Any], bool]:
         raise CheckpointError(f"{path} holds no ADS run (not a directory): save one with save_run first.")
     if (path / STATE_FILE).is_file():
         try:
-            return json.loads((path / STATE_FILE).read_text()), False
+            state = json.loads((path / STATE_FILE).read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
             raise _damaged(path / STATE_FILE, err) from None
+        if not isinstance(state, dict) or int(state.get("format", _FORMAT)) > _FORMAT:
+            found = state.get("format") if isinstance(state, dict) else type(state).__name__
+            raise CheckpointError(
+                f"{path / STATE_FILE} has format {found}, this library reads up to {_FORMAT}: it was written "
+                "by a newer version (upgrade the library) or is not an ADS state."
+            )
+        return state, False
     if (path / LEGACY_STATE_FILE).is_file():
         if not trust:
             present = [n for n in (LEGACY_STATE_FILE, LEGACY_BUFFER_FILE, MODEL_FILE) if (path / n).exists()]

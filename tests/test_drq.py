@@ -476,7 +476,9 @@ def test_drq_hyperparams_table1_td3():
     assert hp["policy_kwargs"] == {"net_arch": [1024, 1024], "feature_dim": 50}
     assert hp["target_policy_noise"] == 0.1 and hp["target_noise_clip"] == 0.3 and hp["policy_delay"] == 1
     assert hp["train_freq"] == 2 and hp["gradient_steps"] == 1 and hp["learning_starts"] == 2000
-    assert hp["image_pad"] == 4
+    assert hp["image_pad"] == 4 and hp["drqv2_update"] is True  # the paper's learner: DrQ-v2's own update
+    assert "drqv2_update" not in drq_hyperparams("td3", "state", action_dim=4)  # plain TD3 has no such keyword
+    assert "drqv2_update" not in drq_hyperparams("sac", action_dim=4)
     noise = hp["action_noise"]
     assert isinstance(noise, NormalActionNoise)
     np.testing.assert_array_equal(noise._sigma, np.full(4, TABLE1["exploration_noise_std"]))
@@ -509,6 +511,7 @@ def test_hyperparams_are_accepted_by_constructors(algo):
     algo_cls = DrQTD3 if algo == "td3" else DrQSAC
     model = algo_cls("DrQPolicy", env, **drq_hyperparams(algo, env=env, **small))
     assert model.batch_size == 512 and model.train_freq.frequency == 2
+    assert getattr(model, "drqv2_update", None) is (True if algo == "td3" else None)
     assert model.policy.critic.trunk[0].out_features == 50
 
     state_env = gym.make("Pendulum-v1")

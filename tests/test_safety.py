@@ -151,3 +151,23 @@ def test_cli_resume_refuses_planted_and_damaged_checkpoints(tmp_path, capsys):
         (checkpoint / file).write_bytes(data[: len(data) // 3])
         err = resume_error()
         assert file in err and "damaged" in err and "--overwrite" in err
+
+
+def test_formats_and_rules_are_checked_on_load(saved_run, tmp_path):
+    from sb3_integration.callback import STATE_VERSION, update_mode_for_rule
+
+    run, demos = saved_run
+    shared = _copy(run, tmp_path)
+    state = json.loads((shared / STATE_FILE).read_text())
+    assert state["format"] == 3 and state["version"] == STATE_VERSION
+    assert "recognizer_class" not in state and "horizon" not in state  # nothing is saved that is never read
+    (shared / STATE_FILE).write_text(json.dumps({**state, "format": 99}))
+    with pytest.raises(CheckpointError, match="format 99.*newer version"):
+        load_run(shared, _fresh(demos))
+    (shared / STATE_FILE).write_text(json.dumps({**state, "version": STATE_VERSION + 1}))
+    with pytest.raises(CheckpointError, match="newer version"):
+        load_run(shared, _fresh(demos))
+    assert update_mode_for_rule("paper") == "episodes" and update_mode_for_rule("reference") == "eval"
+    assert update_mode_for_rule(None) == "episodes"
+    with pytest.raises(ValueError, match="unknown progress rule 'papr'"):
+        update_mode_for_rule("papr")

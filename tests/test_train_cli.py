@@ -320,3 +320,18 @@ def test_update_ratio_overrides_reach_the_learner(extra, n_envs, expected):
 
 def test_update_ratio_flags_refuse_zero(capsys):
     assert "--train-freq" in _error(capsys, ["--task", TASK, "--train-freq", "0"])
+
+
+@pytest.mark.parametrize("method", ["gaifo-ads"])
+def test_pixel_gaifo_runs_through_the_frame_buffer(tmp_path, method):
+    """GAIfO on pixels reads the frames it scores through the buffer's accessor (ADSFrameReplayBuffer keeps
+    no next_observations array), both when relabelling an episode and when training the discriminator."""
+    directory = train_main([
+        *TINY, "--obs", "pixels", "--method", method, "--cost-encoder", "identity", "--img-size", "32",
+        "--fast-render", "--frames", "256", "--eval-freq", "252", "--buffer-size", "500", "--batch-size", "16",
+        "--demo-dir", str(tmp_path / "demos"), "--logdir", str(tmp_path / "runs"), "--checkpoint-freq", "0",
+    ])  # fmt: skip
+    config = json.loads((directory / "config.json").read_text())
+    assert config["algo"] == "DrQTD3" and config["method"]["reward"] == "gaifo"
+    rows = read_eval_csv(directory / "eval.csv")
+    assert [r["frames"] for r in rows] == [252, 256] and all(0 < r["gamma"] < 1 for r in rows)
