@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from ads_wrappers.atomic import check_writable_file
-from ads_wrappers.demos import AttemptsExhaustedError, DemoSet
+from ads_wrappers.demos import AttemptsExhaustedError, DemoCollectionError, DemoSet
 from ads_wrappers.envs.metaworld import (
     OBS_TYPES,
     MetaWorldSettings,
@@ -137,7 +137,22 @@ def build_parser(prog: str = "python -m examples.generate_demos") -> CliParser:
         prog=prog,
         description="Record scripted-expert demonstrations of a Meta-World v3 task.",
     )
-    parser.add_argument("--task", required=True, help="Meta-World v3 task, e.g. basketball-v3")
+    parser.add_argument("--task", default=None, help="Meta-World v3 task, e.g. basketball-v3 (or --env)")
+    parser.add_argument("--env", default=None, help="a registered Gymnasium env id instead of --task, e.g. Reacher-v5")
+    parser.add_argument("--env-kwargs", default=None, help="with --env: a JSON object passed to gymnasium.make")
+    parser.add_argument(
+        "--policy",
+        default=None,
+        help="with --env: the expert, an SB3 model zip (MODEL.zip[:td3], e.g. trained by the RL Zoo; it is "
+        "unpickled, so only a file you trust) or module:function taking an observation",
+    )
+    parser.add_argument("--action-repeat", type=int_arg(1), default=1, help="with --env: env steps per action")
+    parser.add_argument(
+        "--require-success",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="with --env: keep only episodes whose info reports success (default: when the env reports it)",
+    )
     parser.add_argument("--num-demos", type=int_arg(1), default=10)
     parser.add_argument("--obs", choices=OBS_TYPES, default="state", help="observation type")
     parser.add_argument("--out", type=Path, default=None, help="output .npz (default demos/<task>-<obs>.npz)")
@@ -193,27 +208,71 @@ def _record(args: argparse.Namespace, parser: CliParser) -> DemoSet:
         parser.fail(err)
 
 
+def _reports_success(env: Any, seed: int) -> bool:
+    """Whether one step of ``env`` (a random action after a reset) reports ``info["success"]``."""
+    env.reset(seed=seed)
+    info = env.step(env.action_space.sample())[-1]
+    return "success" in info
+
+
+def record_gym_demos(args: argparse.Namespace, parser: CliParser) -> DemoSet:
+    """Demos of ``--env`` from ``--policy`` (any Gymnasium env with Box state observations)."""
+    from .gym_envs import load_policy, make_gym_env, parse_env_kwargs
+
+    if args.policy is None:
+        parser.fail("--env needs --policy: an SB3 model zip (MODEL.zip[:algo]) or module:function")
+    if args.obs != "state":
+        parser.fail("--env records state observations only: drop --obs pixels")
+    try:
+        kwargs = parse_env_kwargs(args.env_kwargs)
+        env = make_gym_env(args.env, kwargs, args.seed, args.action_repeat, args.episode_length)
+        policy = load_policy(args.policy, env)
+    except ValueError as err:
+        parser.fail(err)
+    required = _reports_success(env, args.seed) if args.require_success is None else args.require_success
+    meta = {"task": args.env, "obs_type": "state", "action_repeat": args.action_repeat, "suite": "gymnasium",
+            "env_kwargs": kwargs, "policy": args.policy}  # fmt: skip
+    try:
+        demos = DemoSet.from_policy(
+            env, policy, args.num_demos, max_attempts=args.max_attempts, require_success=required, seed=args.seed,
+            progress=not args.no_progress, metadata=meta,
+        )  # fmt: skip
+    except AttemptsExhaustedError as err:
+        parser.fail(f"{attempts_summary(err)}: raise --max-attempts (default 5 x --num-demos) or lower --num-demos.")
+    except (DemoCollectionError, ValueError) as err:
+        parser.fail(err)
+    if not required:
+        demos.metadata["success_rate"] = "unknown"  # the env reports no success: nothing was checked
+    return demos
+
+
 def main(argv: list[str] | None = None, prog: str = "python -m examples.generate_demos") -> Path:
     """Run the command line; return the path written. Bad input exits with status 2 and a one-line message."""
     parser = build_parser(prog)
     args = parser.parse_args(argv)
-    try:
-        task_spec(args.task)
-    except ValueError as error:
-        parser.fail(f"{error} ({len(list_tasks())} tasks known, see ads_wrappers.envs.list_tasks())")
+    if (args.task is None) == (args.env is None):
+        parser.fail("give exactly one of --task (a Meta-World task) or --env (any Gymnasium env id)")
+    if args.env is None:
+        try:
+            task_spec(args.task)
+        except ValueError as error:
+            parser.fail(f"{error} ({len(list_tasks())} tasks known, see ads_wrappers.envs.list_tasks())")
     try:  # before recording: a bad --out must not cost the recording
-        out = demo_path(args.out if args.out is not None else Path("demos") / f"{args.task}-{args.obs}.npz")
+        name = args.task or args.env
+        out = demo_path(args.out if args.out is not None else Path("demos") / f"{name}-{args.obs}.npz")
     except ValueError as error:
         parser.fail(f"--out: {error} Choose another --out.")
-    demos = _record(args, parser)
+    demos = _record(args, parser) if args.env is None else record_gym_demos(args, parser)
     try:
         path = demos.save(out, compressed=args.compress)
     except OSError as error:
         parser.fail(f"--out: cannot write {out} ({error}): choose another --out.")
     meta = demos.metadata
+    rate = meta.get("success_rate")
+    rate_text = f"success rate {rate:.0%}" if isinstance(rate, float | int) else "success not reported by the env"
     print(
-        f"saved {len(demos)} demos of {args.task} ({args.obs}, {demos.lengths[0]} frames each, "
-        f"success rate {meta['success_rate']:.0%} over {meta['attempts']} episodes) to {path}",
+        f"saved {len(demos)} demos of {args.task or args.env} ({args.obs}, {demos.lengths[0]} frames each, "
+        f"{rate_text} over {meta.get('attempts')} episodes) to {path}",
         file=sys.stderr,
     )
     return path

@@ -44,6 +44,7 @@ from sb3_integration.methods import parse_method as _registry_parse_method
 
 from .generate_demos import attempts_summary, check_demo_file, default_fast_render, generate_demos
 from .generate_demos import demo_path as checked_demo_path
+from .gym_envs import make_gym_env, parse_env_kwargs
 from .monitor import EVAL_FILE, find_checkpoint
 
 __all__ = [
@@ -124,23 +125,15 @@ def parse_method(name: str) -> Method:
 # --------------------------------------------------------------------------------------------------
 def resolve_args(args: argparse.Namespace) -> argparse.Namespace:
     """Fill defaults that depend on other arguments; validate combinations."""
-    try:
-        spec = task_spec(args.task)
-    except ValueError as err:
-        raise TrainError(str(err)) from None
+    if (args.task is None) == (getattr(args, "env", None) is None):
+        raise TrainError("give exactly one of --task (a Meta-World task) or --env (any Gymnasium env id)")
+    if args.env is not None:
+        _resolve_gym_args(args)
+    else:
+        _resolve_metaworld_args(args)
     parse_method(args.method)
-    if args.cost_encoder is None:
-        args.cost_encoder = "resnet50" if args.obs == "pixels" else "identity"
-    if args.cost_encoder == "r3m" and str(args.resnet_weights).lower() == "imagenet":
-        raise TrainError("--cost-encoder r3m needs --resnet-weights /path/to/model.pt (R3M's ResNet-50 checkpoint)")
     if args.preset is None:
         args.preset = "paper" if args.obs == "pixels" else "cpu"
-    if args.episode_length is None:
-        args.episode_length = spec.episode_length
-    if args.camera is None:
-        args.camera = spec.camera
-    if getattr(args, "fast_render", False) is None:
-        args.fast_render = default_fast_render()
     if not 0.0 < args.ads_alpha < 1.0:
         raise TrainError(f"--ads-alpha must lie in (0, 1), got {args.ads_alpha}")
     if not 0.0 <= args.ads_lambda <= 1.0:
@@ -153,6 +146,52 @@ def resolve_args(args: argparse.Namespace) -> argparse.Namespace:
         raise TrainError("--resume and --overwrite exclude each other")
     demo_file(args)  # a --demos folder or a name numpy would change fails before the log directory is made
     return args
+
+
+def _resolve_metaworld_args(args: argparse.Namespace) -> None:
+    try:
+        spec = task_spec(args.task)
+    except ValueError as err:
+        raise TrainError(str(err)) from None
+    if args.cost_encoder is None:
+        args.cost_encoder = "resnet50" if args.obs == "pixels" else "identity"
+    if args.cost_encoder == "r3m" and str(args.resnet_weights).lower() == "imagenet":
+        raise TrainError("--cost-encoder r3m needs --resnet-weights /path/to/model.pt (R3M's ResNet-50 checkpoint)")
+    if args.env_kwargs is not None:
+        raise TrainError("--env-kwargs goes with --env (Meta-World tasks take their settings as flags)")
+    if args.action_repeat is None:
+        args.action_repeat = 2
+    if args.episode_length is None:
+        args.episode_length = spec.episode_length
+    if args.camera is None:
+        args.camera = spec.camera
+    if getattr(args, "fast_render", False) is None:
+        args.fast_render = default_fast_render()
+
+
+def _resolve_gym_args(args: argparse.Namespace) -> None:
+    """``--env``: state observations of any registered Gymnasium env; the run is named after the env id."""
+    import gymnasium as gym
+
+    if args.obs != "pixels" and args.cost_encoder in (None, "identity"):
+        args.cost_encoder = "identity"
+    else:
+        raise TrainError(
+            "--env runs state observations with the identity cost (pixels through an env's own render are "
+            "not supported yet): drop --obs pixels / --cost-encoder, or use --task for Meta-World pixels"
+        )
+    try:
+        gym.spec(args.env)
+        parse_env_kwargs(args.env_kwargs)
+    except gym.error.Error as err:
+        raise TrainError(f"--env {args.env}: {err}") from None
+    except ValueError as err:
+        raise TrainError(str(err)) from None
+    args.task = args.env
+    if args.action_repeat is None:
+        args.action_repeat = 1
+    args.fast_render = False if args.fast_render is None else args.fast_render
+    args.video = False  # the final-evaluation GIF renders Meta-World's cameras
 
 
 def uses_cost_view(args: argparse.Namespace) -> bool:
@@ -346,6 +385,8 @@ def demo_fix(args: argparse.Namespace, path: Path) -> str:
 def check_demo_metadata(demos: DemoSet, path: Path, args: argparse.Namespace) -> None:
     """Refuse demos recorded for another task, observation type or environment setting."""
     meta = demos.metadata
+    if args.env is not None:
+        return _check_gym_demo_metadata(demos, path, args)
     hint = demo_fix(args, path)
     for key, wanted in (("task", args.task), ("obs_type", args.obs)):
         if key not in meta:
@@ -367,6 +408,22 @@ def check_demo_metadata(demos: DemoSet, path: Path, args: argparse.Namespace) ->
     ]
     if diffs:
         raise TrainError(f"Demos {path} were recorded with other environment settings: {', '.join(diffs)}. {hint}")
+    if len(demos) < args.num_demos:
+        raise TrainError(f"Demos {path} hold {len(demos)} demos, fewer than --num-demos {args.num_demos}. {hint}")
+
+
+def gym_demo_command(args: argparse.Namespace, path: Path) -> str:
+    """The ``ads-demos`` command that records demos for an ``--env`` run."""
+    kwargs = f" --env-kwargs '{args.env_kwargs}'" if args.env_kwargs else ""
+    repeat = f" --action-repeat {args.action_repeat}" if args.action_repeat != 1 else ""
+    return f"ads-demos --env {args.env}{kwargs}{repeat} --policy MODEL.zip|module:function --out {path}"
+
+
+def _check_gym_demo_metadata(demos: DemoSet, path: Path, args: argparse.Namespace) -> None:
+    meta, hint = demos.metadata, f"Record demos of this env with {gym_demo_command(args, path)}."
+    for key, wanted in (("task", args.env), ("obs_type", "state"), ("action_repeat", args.action_repeat)):
+        if key in meta and meta[key] != wanted:
+            raise TrainError(f"Demos {path} were recorded with {key} {meta[key]!r}, not {wanted!r}. {hint}")
     if len(demos) < args.num_demos:
         raise TrainError(f"Demos {path} hold {len(demos)} demos, fewer than --num-demos {args.num_demos}. {hint}")
 
@@ -422,6 +479,11 @@ def load_demos(args: argparse.Namespace) -> tuple[DemoSet, Path]:
             demos = DemoSet.load(path)
         except DemoValidationError as err:
             raise TrainError(f"{err} {demo_fix(args, path)}") from None
+    elif args.env is not None:
+        raise TrainError(
+            f"Demo file {path} does not exist: an --env run has no scripted expert; record demos with "
+            f"{gym_demo_command(args, path)}"
+        )
     elif args.demos is not None:
         raise TrainError(f"Demo file {path} does not exist (--demos). Omit --demos to record demos on the fly.")
     else:
@@ -484,7 +546,11 @@ def _make_vec_env(
 
     def make(seed: int):
         def thunk():
-            env = make_metaworld_env(args.task, args.obs, seed=seed, settings=settings, render_cost_view=view)
+            if args.env is not None:
+                env = make_gym_env(args.env, parse_env_kwargs(args.env_kwargs), seed, args.action_repeat,
+                                   args.episode_length)  # fmt: skip
+            else:
+                env = make_metaworld_env(args.task, args.obs, seed=seed, settings=settings, render_cost_view=view)
             wrapper = ADSRewardWrapper(
                 Monitor(env),
                 demos,

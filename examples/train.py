@@ -188,7 +188,16 @@ def build_parser(prog: str = "python -m examples.train") -> CliParser:
         formatter_class=_HelpFormatter,
     )
     run = parser.add_argument_group("run")
-    run.add_argument("--task", required=True, help="Meta-World v3 task, e.g. basketball-v3%(default).0s")
+    run.add_argument("--task", default=None, help="Meta-World v3 task, e.g. basketball-v3 (or --env)%(default).0s")
+    run.add_argument(
+        "--env",
+        default=None,
+        help="any registered Gymnasium env id with Box state observations instead of --task, e.g. Reacher-v5 "
+        "(needs --demos or DEMO_DIR/ENV-state.npz: record them with ads-demos --env ENV --policy ...)%(default).0s",
+    )
+    run.add_argument(
+        "--env-kwargs", default=None, help="with --env: a JSON object passed to gymnasium.make%(default).0s"
+    )
     run.add_argument(
         "--method",
         default="ot-ads",
@@ -306,7 +315,12 @@ def build_parser(prog: str = "python -m examples.train") -> CliParser:
     )
 
     env = parser.add_argument_group("environment")
-    env.add_argument("--action-repeat", type=_positive_int, default=2)
+    env.add_argument(
+        "--action-repeat",
+        type=_positive_int,
+        default=None,
+        help="env steps per action (default 2 for --task, 1 for --env)",
+    )
     env.add_argument("--episode-length", type=_positive_int, default=None, help="env steps (default: task's)")
     env.add_argument("--camera", default=None, help="camera (default: task's)")
     env.add_argument("--img-size", type=_positive_int, default=84, help="agent frames (pixels)")

@@ -1,0 +1,167 @@
+"""Any registered Gymnasium env for ``ads-train --env`` / ``ads-demos --env``: making it, its success flag,
+and the expert a user already has (an SB3 model zip or a ``module:function`` policy).
+
+Meta-World stays a first-class ``--task`` (scripted experts, cameras, action repeat 2); ``--env ENV_ID``
+takes any env whose observation space is a ``Box`` of state vectors, with ``--env-kwargs`` passed to
+``gymnasium.make``. Success is read from ``info["success"]``, or ``info["is_success"]`` (SB3's key),
+copied to ``info["success"]`` by :class:`SuccessFlag`; an env that reports neither has no success rate,
+and its evaluations report the env's return.
+
+Example::
+
+    >>> env = make_gym_env("Pendulum-v1", seed=0)
+    >>> env.observation_space.shape
+    (3,)
+    >>> parse_env_kwargs('{"g": 9.81}')
+    {'g': 9.81}
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+__all__ = ["ActionRepeat", "SuccessFlag", "load_policy", "make_gym_env", "parse_env_kwargs", "reacher_expert"]
+
+
+class SuccessFlag(gym.Wrapper):
+    """Copies ``info["is_success"]`` (SB3's key) to ``info["success"]`` (the key ADS reads) if only it is set."""
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if "success" not in info and "is_success" in info:
+            info = {**info, "success": info["is_success"]}
+        return obs, reward, terminated, truncated, info
+
+
+class ActionRepeat(gym.Wrapper):
+    """Repeat each action ``repeat`` times, summing the rewards (``--action-repeat``; 1 leaves the env as it is)."""
+
+    def __init__(self, env: gym.Env, repeat: int) -> None:
+        super().__init__(env)
+        self.repeat = int(repeat)
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        total = 0.0
+        for _ in range(self.repeat):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            total += float(reward)
+            if terminated or truncated:
+                break
+        return obs, total, terminated, truncated, info
+
+
+def parse_env_kwargs(text: str | None) -> dict[str, Any]:
+    """``--env-kwargs``: a JSON object (``'{"reward_control_weight": 0.1}'``), else a ``ValueError`` saying so."""
+    if not text:
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"--env-kwargs must be a JSON object, e.g. '{{\"key\": 1}}' ({err})") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"--env-kwargs must be a JSON object, got {type(value).__name__}")
+    return value
+
+
+def make_gym_env(
+    env_id: str,
+    env_kwargs: dict[str, Any] | None = None,
+    seed: int | None = None,
+    action_repeat: int = 1,
+    max_episode_steps: int | None = None,
+) -> gym.Env:
+    """``gymnasium.make(env_id, **env_kwargs)`` with :class:`SuccessFlag` (and :class:`ActionRepeat`), seeded.
+
+    :raises ValueError: for an unknown id, bad kwargs, or an observation space that is not a ``Box``
+    """
+    try:
+        env = gym.make(env_id, max_episode_steps=max_episode_steps, **(env_kwargs or {}))
+    except gym.error.Error as err:  # unknown id, missing dependency, ...
+        raise ValueError(f"--env {env_id}: {err}") from None
+    except TypeError as err:
+        raise ValueError(f"--env {env_id}: {err} (check --env-kwargs)") from None
+    if not isinstance(env.observation_space, gym.spaces.Box):
+        env.close()
+        raise ValueError(
+            f"--env {env_id}: its observation space is {env.observation_space}, not a Box of state vectors; "
+            "ADS compares observations frame by frame (flatten Dict observations with gymnasium's "
+            "FlattenObservation in your own code)."
+        )
+    env = SuccessFlag(env)
+    if action_repeat > 1:
+        env = ActionRepeat(env, action_repeat)
+    if seed is not None:
+        env.reset(seed=seed)
+        env.action_space.seed(seed)
+    return env
+
+
+def load_policy(spec: str, env: gym.Env) -> Callable[[Any], Any]:
+    """``policy(obs) -> action`` from an SB3 model zip (``path.zip[:ALGO]``, ALGO default from the zip's
+    class name tried over SB3's algorithms) or a ``module:function`` taking the observation.
+
+    An SB3 zip is unpickled: pass only a file whose author you trust.
+
+    :raises ValueError: naming what could not be loaded
+    """
+    path, _, algo = spec.partition(".zip")
+    if spec.endswith(".zip") or algo.startswith(":"):
+        return _sb3_policy(Path(path + ".zip"), algo.lstrip(":") or None)
+    module_name, sep, function = spec.partition(":")
+    if not sep or not function:
+        raise ValueError(f"--policy {spec!r}: give an SB3 model zip (model.zip[:td3]) or module:function")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise ValueError(f"--policy {spec!r}: cannot import {module_name} ({err})") from None
+    fn = getattr(module, function, None)
+    if not callable(fn):
+        raise ValueError(f"--policy {spec!r}: {module_name} has no function {function}")
+    return fn
+
+
+def _sb3_policy(path: Path, algo: str | None) -> Callable[[Any], Any]:
+    import stable_baselines3 as sb3
+
+    if not path.is_file():
+        raise ValueError(f"--policy: {path} does not exist")
+    names = [algo.upper()] if algo else ["TD3", "SAC", "DDPG", "PPO", "A2C"]
+    errors = []
+    for name in names:
+        cls = getattr(sb3, name, None)
+        if cls is None:
+            raise ValueError(f"--policy {path}:{algo}: Stable-Baselines3 has no algorithm {algo}")
+        try:
+            model = cls.load(path, device="cpu")
+        except Exception as err:  # SB3 raises many kinds for a zip of another algorithm or a damaged file
+            errors.append(f"{name}: {type(err).__name__}")
+            continue
+        return lambda obs: model.predict(obs, deterministic=True)[0]
+    raise ValueError(f"--policy {path}: not an SB3 model zip of {', '.join(names)} ({'; '.join(errors)})")
+
+
+def reacher_expert(obs: np.ndarray) -> np.ndarray:
+    """A scripted expert for Gymnasium's ``Reacher-v5``: joint torques along the Jacobian transpose of the
+    fingertip-to-target vector (obs: cos q, sin q, target xy, q velocities, fingertip - target).
+
+    >>> a = reacher_expert(np.array([1, 1, 0, 0, 0.1, 0.1, 0, 0, 0.1, 0.0, 0.0]))
+    >>> a.shape, bool(np.all(np.abs(a) <= 1))
+    ((2,), True)
+    """
+    cos_q, sin_q = obs[0:2], obs[2:4]
+    q1, q2 = np.arctan2(sin_q[0], cos_q[0]), np.arctan2(sin_q[1], cos_q[1])
+    error = -np.asarray(obs[8:10], dtype=np.float64)  # target - fingertip
+    l1, l2 = 0.1, 0.11
+    jac = np.array([
+        [-l1 * np.sin(q1) - l2 * np.sin(q1 + q2), -l2 * np.sin(q1 + q2)],
+        [l1 * np.cos(q1) + l2 * np.cos(q1 + q2), l2 * np.cos(q1 + q2)],
+    ])  # fmt: skip
+    torque = 100.0 * jac.T @ error - 0.2 * np.asarray(obs[6:8], dtype=np.float64)  # ends 0.025 from the target (mean)
+    return np.clip(torque, -1.0, 1.0).astype(np.float32)

@@ -1,0 +1,97 @@
+"""``ads-train --env`` / ``ads-demos --env``: any registered Gymnasium env (here MuJoCo's Reacher-v5) from the
+command line: demos from the user's expert, OT and OT+ADS runs, resume, and the errors that name the fix."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+from ads_wrappers.demos import DemoSet  # noqa: E402
+from examples.common import read_eval_csv  # noqa: E402
+from examples.generate_demos import main as demos_main  # noqa: E402
+from examples.gym_envs import SuccessFlag, load_policy, make_gym_env, parse_env_kwargs  # noqa: E402
+from examples.train import main as train_main  # noqa: E402
+from tests.test_cli_errors import fails  # noqa: E402
+
+ENV = "Reacher-v5"
+POLICY = "examples.gym_envs:reacher_expert"
+
+
+@pytest.fixture(scope="module")
+def demo_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("gym_demos") / "reacher.npz"
+    demos_main(["--env", ENV, "--policy", POLICY, "--num-demos", "3", "--out", str(path), "--no-progress"])
+    return path
+
+
+def _train_args(tmp, demos, method="ot-ads", frames=300):
+    return ["--env", ENV, "--demos", str(demos), "--method", method, "--frames", str(frames), "--eval-freq", "150",
+            "--eval-episodes", "1", "--learning-starts", "100", "--num-demos", "3", "--batch-size", "32",
+            "--hidden", "32,32", "--checkpoint-freq", "150", "--logdir", str(tmp / "runs"),
+            "--no-progress"]  # fmt: skip
+
+
+def test_demos_from_a_module_function_expert(demo_file):
+    demos = DemoSet.load(demo_file)
+    assert len(demos) == 3 and list(demos.lengths) == [51, 51, 51]  # reset + 50 steps
+    meta = demos.metadata
+    assert meta["task"] == ENV and meta["obs_type"] == "state" and meta["suite"] == "gymnasium"
+    assert meta["success_rate"] == "unknown"  # Reacher reports no success: nothing was checked
+    final_distance = [np.linalg.norm(obs[-1][8:10]) for obs in demos.observations]
+    assert max(final_distance) < 0.1  # the scripted expert reaches its goals
+
+
+@pytest.mark.parametrize("method", ["ot-ads", "ot"])
+def test_ot_and_ot_ads_run_and_resume_on_a_gymnasium_env(tmp_path, demo_file, method):
+    directory = train_main(_train_args(tmp_path, demo_file, method))
+    assert directory == tmp_path / "runs" / ENV / method / "seed1"
+    config = json.loads((directory / "config.json").read_text())
+    assert config["args"]["env"] == ENV and config["args"]["action_repeat"] == 1 and config["algo"] == "TD3"
+    rows = read_eval_csv(directory / "eval.csv")
+    assert [r["frames"] for r in rows] == [150, 300] and all(r["frames"] == r["agent_steps"] for r in rows)
+    assert all(r["success_rate"] is None and np.isfinite(r["env_reward_mean"]) for r in rows)  # no success key
+    gammas = [r["gamma"] for r in rows]
+    assert gammas == pytest.approx([0.99, 0.99]) if method == "ot" else all(0 < g < 0.99 for g in gammas)
+    train_main([*_train_args(tmp_path, demo_file, method, frames=450), "--resume"])
+    assert [r["frames"] for r in read_eval_csv(directory / "eval.csv")] == [150, 300, 450]
+
+
+def test_gym_env_errors_name_the_fix(tmp_path, demo_file, capsys):
+    fails(train_main, ["--env", "NoSuchEnv-v0", "--demos", str(demo_file)], capsys, "--env NoSuchEnv-v0")
+    fails(train_main, ["--env", ENV, "--task", "door-unlock-v3"], capsys, "exactly one of --task")
+    fails(train_main, ["--env", ENV, "--obs", "pixels"], capsys, "state observations")
+    fails(train_main, ["--env", ENV, "--env-kwargs", "[1]"], capsys, "JSON object")
+    missing = tmp_path / "none.npz"
+    fails(train_main, ["--env", ENV, "--demos", str(missing), "--logdir", str(tmp_path)], capsys,
+          "ads-demos --env Reacher-v5", str(missing))  # fmt: skip
+    fails(demos_main, ["--env", ENV, "--out", str(missing)], capsys, "--policy")
+    fails(demos_main, ["--env", ENV, "--policy", "nomodule_xyz:f", "--out", str(missing)], capsys, "cannot import")
+    fails(demos_main, ["--env", ENV, "--policy", str(tmp_path / "absent.zip"), "--out", str(missing)], capsys,
+          "does not exist")  # fmt: skip
+    assert not missing.exists()
+
+
+def test_success_flag_and_kwargs():
+    import gymnasium as gym
+
+    class Env(gym.Env):
+        observation_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+        action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            return np.zeros(2, np.float32), {}
+
+        def step(self, action):
+            return np.zeros(2, np.float32), 0.0, False, False, {"is_success": True}
+
+    info = SuccessFlag(Env()).step(np.zeros(1))[-1]
+    assert info["success"] is True and info["is_success"] is True
+    assert parse_env_kwargs(None) == {} and parse_env_kwargs('{"a": 1}') == {"a": 1}
+    with pytest.raises(ValueError, match="not a Box"):
+        make_gym_env("Blackjack-v1")  # Tuple observations
+    with pytest.raises(ValueError, match="module:function"):
+        load_policy("just_a_name", Env())
