@@ -63,6 +63,7 @@ class RunSpec:
     obs: str
     logdir: str
     extra: tuple[str, ...] = ()
+    gym_env: bool = False  # ``task`` is a Gymnasium env id (``examples.train --env``), not a Meta-World task
 
     @property
     def directory(self) -> Path:
@@ -89,8 +90,8 @@ def run_state(spec: RunSpec) -> tuple[str, int]:
 def command(spec: RunSpec, state: str) -> list[str]:
     """The ``examples.train`` command line of a run in the given state."""
     cmd = [
-        sys.executable, "-m", "examples.train", "--task", spec.task, "--method", spec.method,
-        "--seed", str(spec.seed), "--frames", str(spec.frames), "--obs", spec.obs,
+        sys.executable, "-m", "examples.train", "--env" if spec.gym_env else "--task", spec.task,
+        "--method", spec.method, "--seed", str(spec.seed), "--frames", str(spec.frames), "--obs", spec.obs,
         "--logdir", str(spec.logdir), "--torch-threads", "1", "--no-progress", *spec.extra,
     ]  # fmt: skip
     if state == "resume":
@@ -140,13 +141,18 @@ def run_one(spec: RunSpec) -> dict:
             "seconds": round(time.time() - started, 1)}  # fmt: skip
 
 
+def _targets(args: argparse.Namespace) -> list[tuple[str, bool]]:
+    """``(name, is a Gymnasium env id)`` of every ``--tasks`` and ``--envs`` entry."""
+    return [(t, False) for t in args.tasks or ()] + [(e, True) for e in getattr(args, "envs", None) or ()]
+
+
 def plan(args: argparse.Namespace) -> list[RunSpec]:
     """Every (task, method, seed) of the sweep, seed by seed (all methods of a seed before the next seed,
     so that a sweep cut short leaves complete comparisons)."""
     extra = tuple(args.extra)
     return [
-        RunSpec(task, method, int(seed), int(args.frames), args.obs, str(args.logdir), extra)
-        for task, seed, method in itertools.product(args.tasks, args.seeds, args.methods)
+        RunSpec(task, method, int(seed), int(args.frames), args.obs, str(args.logdir), extra, gym)
+        for (task, gym), seed, method in itertools.product(_targets(args), args.seeds, args.methods)
     ]
 
 
@@ -192,7 +198,8 @@ def build_parser() -> CliParser:
         description="Run every (task, method, seed) as its own examples.train process, resumably; "
         "flags after -- go to every examples.train call.",
     )
-    parser.add_argument("--tasks", nargs="+", required=True)
+    parser.add_argument("--tasks", nargs="+", default=[], help="Meta-World tasks")
+    parser.add_argument("--envs", nargs="+", default=[], help="Gymnasium env ids (examples.train --env)")
     parser.add_argument("--methods", nargs="+", required=True)
     parser.add_argument("--seeds", nargs="+", type=seed_arg, required=True)
     parser.add_argument(
@@ -215,10 +222,17 @@ def check_study(args: argparse.Namespace) -> None:
 
     :raises ValueError: naming every unknown task and method, or the bad flag
     """
+    import gymnasium as gym
+
     from ads_wrappers.envs.metaworld import task_spec
     from sb3_integration.methods import UnknownMethodError, parse_method
 
-    problems = []
+    problems = [] if args.tasks or args.envs else ["give --tasks (Meta-World) and/or --envs (Gymnasium env ids)"]
+    for env_id in dict.fromkeys(args.envs):
+        try:
+            gym.spec(env_id)
+        except gym.error.Error as err:
+            problems.append(f"--envs: {err}")
     for task in dict.fromkeys(args.tasks):
         try:
             task_spec(task)

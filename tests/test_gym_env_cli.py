@@ -95,3 +95,19 @@ def test_success_flag_and_kwargs():
         make_gym_env("Blackjack-v1")  # Tuple observations
     with pytest.raises(ValueError, match="module:function"):
         load_policy("just_a_name", Env())
+
+
+def test_sweep_runs_gymnasium_envs(tmp_path, demo_file, capsys):
+    from benchmarks import sweep
+
+    argv = ["--envs", ENV, "--methods", "ot-ads", "--seeds", "1", "--frames", "200", "--logdir", str(tmp_path),
+            "--jobs", "1", "--", "--demos", str(demo_file), "--eval-freq", "100", "--eval-episodes", "1",
+            "--learning-starts", "50", "--num-demos", "3", "--hidden", "16", "--checkpoint-freq", "0"]  # fmt: skip
+    (spec,) = sweep.plan(sweep.build_parser().parse_args(argv))
+    assert spec.gym_env and sweep.command(spec, "new")[3:5] == ["--env", ENV]
+    (result,) = sweep.main(argv)
+    assert result["status"] == "finished", result
+    rows = read_eval_csv(tmp_path / ENV / "ot-ads" / "seed1" / "eval.csv")
+    assert [r["frames"] for r in rows] == [100, 200]
+    fails(sweep.main, ["--envs", "NoSuchEnv-v0", "--methods", "ot", "--seeds", "1", "--frames", "10"], capsys,
+          "--envs")  # fmt: skip
