@@ -183,6 +183,7 @@ class RunMonitor(BaseCallback):
         self.seen_evals = 0
         self.next_checkpoint: int | None = None
         self.last_checkpoint_frames: int | None = None
+        self.last_checkpoint_evals: int | None = None  # ADS evaluations the last checkpoint holds
 
     @property
     def frames(self) -> int:
@@ -284,7 +285,13 @@ class RunMonitor(BaseCallback):
         }
         path = save_checkpoint(self.directory, self.model, self.ads, self.args.save_buffer, state)
         self.last_checkpoint_frames = self.frames
+        self.last_checkpoint_evals = self.ads.n_evals
         return path
+
+    @property
+    def checkpoint_is_stale(self) -> bool:
+        """Whether training or an evaluation (e.g. the final one, which can move k) came after the last checkpoint."""
+        return self.last_checkpoint_frames != self.frames or self.last_checkpoint_evals != self.ads.n_evals
 
     def close_progress_bar(self) -> None:
         """Close the progress bar (also after an interruption)."""

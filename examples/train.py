@@ -463,7 +463,7 @@ def _train(args: argparse.Namespace, method: Method, device: str, directory: Pat
         raise
     finally:
         model.logger.close()
-    if monitor.last_checkpoint_frames != monitor.frames:
+    if monitor.checkpoint_is_stale:  # the final evaluation comes after the last periodic checkpoint
         monitor.checkpoint()
     venv.close()
     eval_env.close()
