@@ -539,9 +539,11 @@ def test_critic_interface_matches_sb3():
 def test_partial_policy_kwargs_merge_over_the_presets():
     """A user's policy_kwargs change only their keys: the preset's (or Table 1's) net_arch stays."""
     cpu = cpu_state_preset(action_dim=4, policy_kwargs=dict(activation_fn=th.nn.Tanh))
-    assert cpu["policy_kwargs"] == {"net_arch": [256, 256], "activation_fn": th.nn.Tanh}
-    assert cpu_state_preset(action_dim=4, policy_kwargs=dict(net_arch=[64]))["policy_kwargs"] == {"net_arch": [64]}
-    assert cpu_state_preset(action_dim=4, policy_kwargs=None)["policy_kwargs"] == {"net_arch": [256, 256]}
+    foreach = {"optimizer_kwargs": {"foreach": True}}  # the preset's Adam (bit-identical, faster)
+    assert cpu["policy_kwargs"] == {"net_arch": [256, 256], "activation_fn": th.nn.Tanh, **foreach}
+    narrow = cpu_state_preset(action_dim=4, policy_kwargs=dict(net_arch=[64]))["policy_kwargs"]
+    assert narrow == {"net_arch": [64], **foreach}
+    assert cpu_state_preset(action_dim=4, policy_kwargs=None)["policy_kwargs"] == {"net_arch": [256, 256], **foreach}
     pixels = drq_hyperparams("td3", action_dim=4, policy_kwargs=dict(activation_fn=th.nn.Tanh))
     assert pixels["policy_kwargs"] == {"net_arch": [1024, 1024], "feature_dim": 50, "activation_fn": th.nn.Tanh}
     state = drq_hyperparams("sac", "state", policy_kwargs=dict(feature_dim=8))

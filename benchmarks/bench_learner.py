@@ -1,0 +1,142 @@
+"""Where a TD3 gradient step of the CPU state preset spends its time, and which optimiser variants keep what
+is learned bit for bit.
+
+A 150k-frame state run spends about 75 % of its wall time in ``TD3.train``. This times SB3's own
+``TD3.train`` on the CPU state preset's shapes (256-wide networks, batch 256, 3-step returns, obs 39,
+action 4: door-unlock-v3), one thread, and splits one step into its parts with torch's profiler-free
+timers: sampling, the target (no grad), critic forward + backward + Adam, actor forward + backward + Adam,
+the two Polyak updates. Then it runs the same steps with Adam's ``foreach`` and ``fused`` implementations
+from the same start and says whether the parameters stay bit-identical to the default (for-loop) Adam.
+
+Usage::
+
+    python -m benchmarks.bench_learner [--steps 600] [--out benchmarks/results/bench_learner.json]
+
+Prints a table and writes JSON (atomically). Timings are noisy on a shared machine: compare the ratios
+of one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3 import TD3
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.utils import polyak_update
+from torch.nn import functional as F
+
+from ads_wrappers.atomic import atomic_write_text
+
+OBS, ACT = 39, 4
+
+
+class _Shapes(gym.Env):
+    observation_space = gym.spaces.Box(-1.0, 1.0, (OBS,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (ACT,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        return np.zeros(OBS, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(OBS, np.float32), 0.0, False, False, {}
+
+
+def make_model(optimizer_kwargs: dict[str, Any] | None = None, transitions: int = 5000) -> TD3:
+    """TD3 with the CPU state preset's shapes and a replay buffer filled with fixed random transitions."""
+    policy_kwargs: dict[str, Any] = {"net_arch": [256, 256]}
+    if optimizer_kwargs:
+        policy_kwargs["optimizer_kwargs"] = optimizer_kwargs
+    model = TD3("MlpPolicy", _Shapes(), batch_size=256, learning_rate=3e-4, policy_kwargs=policy_kwargs, n_steps=3,
+                seed=0, policy_delay=1, target_policy_noise=0.1, target_noise_clip=0.3, buffer_size=transitions,
+                learning_starts=0, device="cpu")  # fmt: skip
+    rng = np.random.default_rng(0)
+    for i in range(transitions):
+        obs, nxt = rng.standard_normal((2, 1, OBS)).astype(np.float32)
+        act = rng.uniform(-1, 1, (1, ACT)).astype(np.float32)
+        model.replay_buffer.add(obs, nxt, act, np.array([rng.standard_normal()]), np.array([i % 125 == 124]), [{}])
+    model.set_logger(configure(None, []))
+    return model
+
+
+def _train(model: TD3, steps: int) -> float:
+    th.manual_seed(1)
+    np.random.seed(1)
+    started = time.perf_counter()
+    model.train(gradient_steps=steps, batch_size=256)
+    return (time.perf_counter() - started) / steps
+
+
+def _parts(model: TD3, steps: int) -> dict[str, float]:
+    """Seconds per step of each part of TD3's update (as ``TD3.train`` does it, policy delay 1)."""
+    total = dict.fromkeys(("sample", "target", "critic", "actor", "polyak"), 0.0)
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        data = model.replay_buffer.sample(256)
+        t1 = time.perf_counter()
+        with th.no_grad():
+            noise = (th.randn_like(data.actions) * 0.1).clamp(-0.3, 0.3)
+            next_actions = (model.actor_target(data.next_observations) + noise).clamp(-1, 1)
+            next_q = th.min(th.cat(model.critic_target(data.next_observations, next_actions), 1), 1, keepdim=True)[0]
+            target = data.rewards + (1 - data.dones) * data.discounts * next_q
+        t2 = time.perf_counter()
+        loss = sum(F.mse_loss(q, target) for q in model.critic(data.observations, data.actions))
+        model.critic.optimizer.zero_grad()
+        loss.backward()
+        model.critic.optimizer.step()
+        t3 = time.perf_counter()
+        actor_loss = -model.critic.q1_forward(data.observations, model.actor(data.observations)).mean()
+        model.actor.optimizer.zero_grad()
+        actor_loss.backward()
+        model.actor.optimizer.step()
+        t4 = time.perf_counter()
+        polyak_update(model.critic.parameters(), model.critic_target.parameters(), 0.005)
+        polyak_update(model.actor.parameters(), model.actor_target.parameters(), 0.005)
+        t5 = time.perf_counter()
+        for key, dt in zip(total, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4), strict=True):
+            total[key] += dt
+    return {key: value / steps for key, value in total.items()}
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """Run the measurements; print the table; write the JSON."""
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.bench_learner", description=__doc__.split("\n")[0])
+    parser.add_argument("--steps", type=int, default=600, help="gradient steps per measurement")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/bench_learner.json"))
+    args = parser.parse_args(argv)
+    th.set_num_threads(1)
+    parts = _parts(make_model(), args.steps)
+    variants: dict[str, Any] = {}
+    reference = None
+    for name, kwargs in (("for-loop (default)", None), ("foreach", {"foreach": True}), ("fused", {"fused": True})):
+        model = make_model(kwargs)
+        _train(model, 20)  # warm-up (same for every variant, so they stay comparable)
+        per_step = _train(model, args.steps)
+        params = th.cat([p.detach().flatten() for p in model.policy.parameters()])
+        reference = params if reference is None else reference
+        variants[name] = {"ms_per_step": 1e3 * per_step, "bit_identical": bool(th.equal(params, reference)),
+                          "max_abs_diff": float((params - reference).abs().max())}  # fmt: skip
+    base = variants["for-loop (default)"]["ms_per_step"]
+    print(f"TD3 gradient step, CPU state preset shapes, 1 thread, {args.steps} steps")
+    print("| part | ms / step | share |\n|---|---|---|")
+    step = sum(parts.values())
+    for key, value in parts.items():
+        print(f"| {key} | {1e3 * value:.2f} | {value / step:.0%} |")
+    print("\n| Adam | ms / step | speed-up | parameters after the steps |\n|---|---|---|---|")
+    for name, v in variants.items():
+        same = "bit-identical" if v["bit_identical"] else f"differ (max {v['max_abs_diff']:.2g})"
+        print(f"| {name} | {v['ms_per_step']:.2f} | {base / v['ms_per_step']:.2f}x | {same} |")
+    result = {"steps": args.steps, "parts_s_per_step": parts, "adam_variants": variants,
+              "torch": th.__version__, "created": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
+    atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
+    return result
+
+
+if __name__ == "__main__":
+    main()
