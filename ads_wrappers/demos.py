@@ -335,7 +335,8 @@ class DemoSet:
             "source": "policy",
             "env_id": env.spec.id if env.spec is not None else None,
             "attempts": attempts,
-            "success_rate": successes / attempts,
+            # "unknown" when the env never reported its success flag: nothing was measured
+            "success_rate": successes / attempts if ever_reported else "unknown",
             "require_success": require_success,
             "success_key": success_key,
             "seed": seed,

@@ -20,7 +20,6 @@ FeatureEncoder = Callable[[np.ndarray], Any]
 CostView = Callable[[gym.Env], np.ndarray]
 OnUnclaimed = Literal["warn", "raise", "ignore"]
 _ON_UNCLAIMED = ("warn", "raise", "ignore")
-_REMOVED: Any = object()
 
 UNCLAIMED_MESSAGE = (
     "ADSRewardWrapper: an episode ended but no consumer of info[{key!r}] is registered, so the learner "
@@ -216,16 +215,7 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         on_unclaimed: OnUnclaimed = "warn",
         reward: str | RewardSource = "ot",
         rewarder: OTRewarder | None = None,
-        reward_scale: Any = _REMOVED,
-        auto_scale_target: Any = _REMOVED,
     ) -> None:
-        if reward_scale is not _REMOVED or auto_scale_target is not _REMOVED:
-            raise TypeError(
-                f"ADSRewardWrapper no longer scales rewards (info[{INFO_KEY!r}]['rewards'] is unscaled): drop "
-                "reward_scale/auto_scale_target here and give them to the learner, e.g. "
-                "ADSReplayBuffer(reward_scale=..., reward_scale_target=...) through replay_buffer_kwargs, "
-                "or ads_wrappers.RewardScale(target, value) in your own loop."
-            )
         if on_unclaimed not in _ON_UNCLAIMED:
             raise ValueError(f"on_unclaimed must be one of {_ON_UNCLAIMED}, got {on_unclaimed!r}.")
         gym.utils.RecordConstructorArgs.__init__(

@@ -241,8 +241,6 @@ def record_gym_demos(args: argparse.Namespace, parser: CliParser) -> DemoSet:
         parser.fail(f"{attempts_summary(err)}: raise --max-attempts (default 5 x --num-demos) or lower --num-demos.")
     except (DemoCollectionError, ValueError) as err:
         parser.fail(err)
-    if not required:
-        demos.metadata["success_rate"] = "unknown"  # the env reports no success: nothing was checked
     return demos
 
 

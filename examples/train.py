@@ -171,8 +171,22 @@ def _hidden(text: str) -> list[int]:
     return sizes
 
 
-class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
-    """Defaults in the help, and the method list (epilog) kept as written."""
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Each default in the help once (not for ``None``, on/off switches, or a help that names its own), and the
+    method list (epilog) kept as written."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (
+            "(default" in text
+            or default is None
+            or default is argparse.SUPPRESS
+            or isinstance(action, argparse._StoreTrueAction | argparse._StoreFalseAction)
+            or not action.option_strings
+        ):
+            return text
+        return f"{text} (default: %(default)s)" if text else "(default: %(default)s)"
 
 
 def build_parser(prog: str = "python -m examples.train") -> CliParser:
@@ -188,15 +202,15 @@ def build_parser(prog: str = "python -m examples.train") -> CliParser:
         formatter_class=_HelpFormatter,
     )
     run = parser.add_argument_group("run")
-    run.add_argument("--task", default=None, help="Meta-World v3 task, e.g. basketball-v3 (or --env)%(default).0s")
+    run.add_argument("--task", default=None, help="Meta-World v3 task, e.g. basketball-v3 (or --env)")
     run.add_argument(
         "--env",
         default=None,
         help="any registered Gymnasium env id with Box state observations instead of --task, e.g. Reacher-v5 "
-        "(needs --demos or DEMO_DIR/ENV-state.npz: record them with ads-demos --env ENV --policy ...)%(default).0s",
+        "(needs --demos or DEMO_DIR/ENV-state.npz: record them with ads-demos --env ENV --policy ...)",
     )
     run.add_argument(
-        "--env-kwargs", default=None, help="with --env: a JSON object passed to gymnasium.make%(default).0s"
+        "--env-kwargs", default=None, help="with --env: a JSON object passed to gymnasium.make"
     )
     run.add_argument(
         "--method",
@@ -229,7 +243,7 @@ def build_parser(prog: str = "python -m examples.train") -> CliParser:
         default=None,
         help="torch CPU threads (default: 1 for state runs -- fastest for small networks; torch's default for pixels)",
     )
-    run.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar%(default).0s")
+    run.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
 
     demos = parser.add_argument_group("demonstrations")
     demos.add_argument("--demos", type=Path, default=None, help="demo .npz (default DEMO_DIR/TASK-OBS.npz)")
@@ -244,7 +258,8 @@ def build_parser(prog: str = "python -m examples.train") -> CliParser:
         default=None,
         help="cost features (default: identity for state, resnet50 for pixels); resnet50 encodes the "
         "224 px cost view (layer4); r3m: R3M's ResNet-50 (2048-d pooled), --resnet-weights = its model.pt; "
-        "identity on pixels compares raw cost-view pixels (no weights needed)",
+        "identity on pixels compares the raw pixels of the agent's newest 84 px frame (no cost view is "
+        "rendered, no weights needed)",
     )
     cost.add_argument(
         "--resnet-weights",
@@ -256,7 +271,7 @@ def build_parser(prog: str = "python -m examples.train") -> CliParser:
     cost.add_argument("--ads-alpha", type=float, default=0.2, help="gamma = alpha ** (1 / k)")
 
     learner = parser.add_argument_group("learner")
-    learner.add_argument("--algo", choices=("td3", "sac"), default="td3")
+    learner.add_argument("--algo", choices=("td3", "sac"), default="td3", help="the off-policy learner")
     learner.add_argument(
         "--preset",
         choices=("cpu", "paper"),
@@ -311,7 +326,7 @@ def build_parser(prog: str = "python -m examples.train") -> CliParser:
         dest="save_buffer",
         action="store_false",
         help="do not save the replay buffer in checkpoints (smaller; a resumed run starts with an empty buffer)"
-        "%(default).0s",
+        "",
     )
 
     env = parser.add_argument_group("environment")

@@ -80,7 +80,7 @@ def test_reward_scale_is_the_consumers_not_the_wrappers(demos):
     clone = RewardScale()
     clone.load_state_dict(scale.state_dict())
     assert clone.value == fitted and RewardScale(value=2.5).fit(info2[INFO_KEY]["rewards"]) == 2.5
-    with pytest.raises(TypeError, match="ADSReplayBuffer"):
+    with pytest.raises(TypeError, match="reward_scale"):  # the wrapper never scales: the learner's buffer does
         ADSRewardWrapper(PointReach(), demos, reward_scale=3.0)
     with pytest.raises(ValueError, match="finite positive"):
         RewardScale(value=-1.0)
