@@ -2,8 +2,9 @@
 
 A :class:`DemoSet` holds N demos, each an array of ``T_i`` observations (lengths may differ),
 optionally a second view of the same frames for the cost encoder (e.g. 224 px renders), and
-JSON-serialisable metadata. It can be built from arrays, video files or policy rollouts,
-checked against an environment's observation space, and saved to / loaded from ``.npz``.
+JSON-serialisable metadata. It can be built from arrays, video files, policy rollouts or a local
+Minari dataset (and written as one), checked against an environment's observation space, and saved
+to / loaded from ``.npz``.
 """
 
 from __future__ import annotations
@@ -263,6 +264,43 @@ class DemoSet:
         }
         info.update(metadata or {})
         return cls(videos, None, info)
+
+    @classmethod
+    def from_minari(
+        cls,
+        dataset: Any,
+        *,
+        obs_key: str | None = None,
+        episodes: Sequence[int] | None = None,
+        metadata: Mapping[str, Any] | None = None,
+    ) -> DemoSet:
+        """Build a set from a *local* Minari dataset: one demo per episode, its observations only.
+
+        Needs the optional ``minari`` extra; nothing is downloaded. See
+        :func:`ads_wrappers.minari_io.load_minari_demos` for the parameters and errors.
+
+        :param dataset: a dataset id under the Minari datasets root (``MINARI_DATASETS_PATH``), a dataset
+            directory, or a ``minari.MinariDataset``
+        :param obs_key: for Dict observations, the Box key to keep
+        :param episodes: episode indices to keep (default all)
+        :param metadata: extra metadata, merged over ``source``, ``minari_dataset_id``, ...
+        """
+        from ads_wrappers.minari_io import load_minari_demos
+
+        return load_minari_demos(dataset, obs_key=obs_key, episodes=episodes, metadata=metadata)
+
+    def to_minari(self, dataset_id: str, **kwargs: Any) -> Any:
+        """Write the set as an observation-only Minari dataset (actions NaN, rewards 0; needs the ``minari`` extra).
+
+        See :func:`ads_wrappers.minari_io.save_minari_demos` for the keyword arguments
+        (``observation_space``, ``action_space``, ``env``, ``description``, ``author``, ...).
+
+        :param dataset_id: Minari id ``(namespace/)name-v<version>`` under the Minari datasets root
+        :return: the ``minari.MinariDataset`` written
+        """
+        from ads_wrappers.minari_io import save_minari_demos
+
+        return save_minari_demos(self, dataset_id, **kwargs)
 
     @classmethod
     def from_policy(
