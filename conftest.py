@@ -9,3 +9,6 @@ if importlib.util.find_spec("metaworld") is None or importlib.util.find_spec("mu
     # This module imports MuJoCo and Meta-World (the optional "metaworld" extra) when imported, so without
     # them its doctests cannot even be collected; the tests in tests/ skip their Meta-World cases likewise.
     collect_ignore.append("ads_wrappers/envs/metaworld.py")
+if importlib.util.find_spec("rl_zoo3") is None:
+    # Importing it patches the Zoo's Optuna samplers (the optional "zoo" extra).
+    collect_ignore.append("sb3_integration/zoo_tune.py")

@@ -1,0 +1,108 @@
+"""RL Zoo end to end: ``rl_zoo3.train`` in-process on the shipped YAML (tiny budgets), training and ``-optimize``."""
+
+from __future__ import annotations
+
+import json
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rl_zoo3")
+pytest.importorskip("mujoco")
+yaml = pytest.importorskip("yaml")
+
+from stable_baselines3 import TD3  # noqa: E402
+
+from sb3_integration.zoo import STATE_FILE  # noqa: E402
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "zoo"
+ENV = "Reacher-v5"
+
+
+@pytest.fixture(scope="module")
+def demos_path(tmp_path_factory) -> Path:
+    from examples.zoo.reacher_demos import record
+
+    return record(2).save(tmp_path_factory.mktemp("demos") / "reacher.npz")
+
+
+def _config(tmp_path: Path, demos: Path, **callback: object) -> Path:
+    """The shipped YAML with tiny budgets, absolute demos and ``callback`` keywords overridden."""
+    params = yaml.safe_load((EXAMPLES / "ads_td3.yml").read_text())[ENV]
+    params.update(learning_starts=100, batch_size=32, buffer_size=2000, policy_kwargs="dict(net_arch=[16])")
+    params["env_wrapper"][0]["sb3_integration.zoo.ADSZooWrapper"]["demos"] = str(demos)
+    cb = params["callback"][0]["sb3_integration.zoo.ADSZooCallback"]
+    cb.update(eval_freq=100, n_eval_episodes=2, verbose=0, **callback)
+    path = tmp_path / "ads_td3.yml"
+    path.write_text(yaml.safe_dump({ENV: params}))
+    return path
+
+
+def _zoo(monkeypatch, *args: str) -> None:
+    from rl_zoo3.train import train
+
+    argv = ["train", "--algo", "td3", "--env", ENV, "--seed", "0", "--device", "cpu", "--num-threads", "1", *args]
+    monkeypatch.setattr(sys, "argv", argv)
+    train()
+
+
+def _run_dir(tmp_path: Path) -> Path:
+    (run,) = (tmp_path / "logs" / "td3").glob(f"{ENV}_*")
+    return run
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_zoo_trains_td3_with_ads_rewards_and_reference_updates(tmp_path, demos_path, monkeypatch, capsys):
+    conf = _config(tmp_path, demos_path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        _zoo(monkeypatch, "-conf", str(conf), "--gym-packages", "sb3_integration.zoo", "-n", "300",
+             "-f", str(tmp_path / "logs"), "--eval-freq", "150", "--eval-episodes", "1")  # fmt: skip
+    assert not [w for w in caught if "no consumer" in str(w.message)]  # the Zoo's EvalCallback env included
+    run = _run_dir(tmp_path)
+    state = json.loads((run / STATE_FILE).read_text())
+    buffer = state["buffer"]
+    assert buffer["n_ready"] == 300 and buffer["n_relabelled_episodes"] == 6  # 6 Reacher episodes of 50 steps
+    assert buffer["ready_nonzero_rewards"] > 250 and buffer["reward_scale"] is not None  # OT rewards, not zeros
+    assert state["update_mode"] == "eval" and state["n_evals"] == 3 and state["n_updates"] == 3
+    alpha = state["recognizer_kwargs"]["alpha"]
+    assert state["gamma"] == pytest.approx(alpha ** (1 / state["k"])) and state["gamma"] != 0.99
+    assert buffer["gamma"] == state["gamma"]
+    model = TD3.load(run / f"{ENV}.zip", device="cpu")
+    assert model.gamma == pytest.approx(state["gamma"])  # the Zoo saved the ADS discount
+    out = capsys.readouterr().out
+    assert "| ads/" in out and "progress_k" in out and "| eval/" in out  # SB3's table: a section, then its keys
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_zoo_paper_rule_updates_from_training_episodes(tmp_path, demos_path, monkeypatch):
+    conf = _config(tmp_path, demos_path, rule="paper", alpha=0.3, lam=0.8)
+    _zoo(monkeypatch, "-conf", str(conf), "--gym-packages", "sb3_integration.zoo", "-n", "200",
+         "-f", str(tmp_path / "logs"))  # fmt: skip
+    state = json.loads((_run_dir(tmp_path) / STATE_FILE).read_text())
+    assert state["update_mode"] == "episodes" and state["n_evals"] == 0
+    assert state["n_updates"] == state["n_train_episodes"] == 4
+    assert state["recognizer_kwargs"] == {"rule": "paper", "alpha": 0.3, "lam": 0.8}
+    assert state["gamma"] == pytest.approx(0.3 ** (1 / state["k"]))
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_zoo_optimize_tunes_ads_alpha_and_lambda(tmp_path, demos_path, monkeypatch):
+    conf = _config(tmp_path, demos_path, save_path=str(tmp_path / "last_trial"))
+    _zoo(monkeypatch, "-conf", str(conf), "--gym-packages", "sb3_integration.zoo_tune", "-n", "150",
+         "-f", str(tmp_path / "logs"), "-optimize", "--n-trials", "2", "--n-jobs", "1", "--sampler", "random",
+         "--pruner", "none", "--n-evaluations", "1", "--eval-episodes", "1", "--no-optim-plots")  # fmt: skip
+    (report,) = (tmp_path / "logs" / "td3").glob("report_*.csv")
+    import pandas as pd
+
+    trials = pd.read_csv(report)
+    assert len(trials) == 2 and {"params_ads_alpha", "params_ads_lam"} <= set(trials.columns)
+    assert trials["state"].eq("COMPLETE").all() and np.isfinite(trials["value"]).all()
+    last = json.loads((tmp_path / "last_trial" / STATE_FILE).read_text())  # the second trial's callback
+    assert last["recognizer_kwargs"]["alpha"] == pytest.approx(trials["params_ads_alpha"].iloc[-1])
+    assert last["recognizer_kwargs"]["lam"] == pytest.approx(trials["params_ads_lam"].iloc[-1])
+    assert last["recognizer_kwargs"]["alpha"] != 0.2  # not the YAML's value
