@@ -16,6 +16,7 @@ yaml = pytest.importorskip("yaml")
 
 from stable_baselines3 import TD3  # noqa: E402
 
+from ads_wrappers.demos import DemoSet  # noqa: E402
 from sb3_integration.zoo import STATE_FILE  # noqa: E402
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "zoo"
@@ -44,7 +45,8 @@ def _config(tmp_path: Path, demos: Path, **callback: object) -> Path:
 def _zoo(monkeypatch, *args: str) -> None:
     from rl_zoo3.train import train
 
-    argv = ["train", "--algo", "td3", "--env", ENV, "--seed", "0", "--device", "cpu", "--num-threads", "1", *args]
+    env = [] if "--env" in args else ["--env", ENV]
+    argv = ["train", "--algo", "td3", *env, "--seed", "0", "--device", "cpu", "--num-threads", "1", *args]
     monkeypatch.setattr(sys, "argv", argv)
     train()
 
@@ -106,3 +108,29 @@ def test_zoo_optimize_tunes_ads_alpha_and_lambda(tmp_path, demos_path, monkeypat
     assert last["recognizer_kwargs"]["alpha"] == pytest.approx(trials["params_ads_alpha"].iloc[-1])
     assert last["recognizer_kwargs"]["lam"] == pytest.approx(trials["params_ads_lam"].iloc[-1])
     assert last["recognizer_kwargs"]["alpha"] != 0.2  # not the YAML's value
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_zoo_metaworld_yaml_runs_with_env_kwargs(tmp_path, monkeypatch):
+    pytest.importorskip("metaworld")
+    from ads_wrappers.envs import expert_policy, make_metaworld_env
+
+    env = make_metaworld_env("reach-v3")
+    demos = DemoSet.from_policy(env, expert_policy("reach-v3"), 2, seed=0, progress=False).save(tmp_path / "d.npz")
+    env.close()
+    env_id = "ADS/MetaWorld-v0"
+    params = yaml.safe_load((EXAMPLES / "ads_td3_metaworld.yml").read_text())[env_id]
+    params.update(learning_starts=50, batch_size=16, buffer_size=1000, policy_kwargs="dict(net_arch=[16])")
+    params["env_wrapper"][0]["sb3_integration.zoo.ADSZooWrapper"]["demos"] = str(demos)
+    params["callback"][0]["sb3_integration.zoo.ADSZooCallback"].update(eval_freq=64, n_eval_episodes=1, verbose=0)
+    conf = tmp_path / "mw.yml"
+    conf.write_text(yaml.safe_dump({env_id: params}))
+    # The Zoo (2.9.2) gives the YAML's env_kwargs to the training envs only: its EvalCallback env needs the flag.
+    _zoo(monkeypatch, "--env", env_id, "-conf", str(conf), "--gym-packages", "sb3_integration.zoo", "-n", "128",
+         "-f", str(tmp_path / "logs"), "--eval-env-kwargs", "task:'reach-v3'", "obs_type:'state'")  # fmt: skip
+    (run,) = (tmp_path / "logs" / "td3").glob("ADS-MetaWorld-v0_*")
+    state = json.loads((run / STATE_FILE).read_text())
+    assert state["demo_horizon"] == 63 and state["n_evals"] == 2 and state["n_updates"] == 2
+    assert state["buffer"]["n_relabelled_episodes"] == 2 and state["buffer"]["ready_nonzero_rewards"] > 100
+    assert state["gamma"] == pytest.approx(0.2 ** (1 / state["k"]))

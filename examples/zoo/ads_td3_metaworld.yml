@@ -2,7 +2,9 @@
 # (ads_wrappers.envs.make_metaworld_env: action repeat 2, the task's episode length, info["success"]).
 #   ads-demos --task reach-v3 --num-demos 10 --out demos/reach-v3-state.npz
 #   python -m rl_zoo3.train --algo td3 --env ADS/MetaWorld-v0 -conf examples/zoo/ads_td3_metaworld.yml \
-#       --gym-packages sb3_integration.zoo
+#       --gym-packages sb3_integration.zoo --eval-env-kwargs task:"'reach-v3'" obs_type:"'state'"
+# (the Zoo 2.9.2 gives the YAML's env_kwargs to its training envs only; its EvalCallback env needs
+# --eval-env-kwargs; ADS's own evaluation env is rebuilt from the training env's spec and needs nothing)
 # The env id ADS/MetaWorld-v0 is registered by importing sb3_integration.zoo (--gym-packages); the task
 # and its settings are env_kwargs (those of make_metaworld_env; keep them equal to the demos' settings).
 ADS/MetaWorld-v0:
