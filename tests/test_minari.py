@@ -12,7 +12,6 @@ from ads_wrappers.demos import DemoSet, DemoValidationError
 from ads_wrappers.envs.pointmass import PointMass, expert_action
 
 minari = pytest.importorskip("minari")
-pytest.importorskip("jax")  # DataCollector's episode buffers need minari[create]
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")  # Minari's metadata advice (author, permalink)
 
 
@@ -23,6 +22,7 @@ def _datasets_root(tmp_path, monkeypatch):
 
 def _collect(env: gym.Env, dataset_id: str, episodes: int, policy) -> list[np.ndarray]:
     """Record ``episodes`` episodes with Minari's DataCollector; return the observations seen."""
+    pytest.importorskip("jax")  # DataCollector's episode buffers need minari[create]
     collector = minari.DataCollector(env)
     seen = []
     for seed in range(episodes):
