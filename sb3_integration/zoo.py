@@ -48,6 +48,7 @@ from ads_wrappers.ot import OTRewarder
 from ads_wrappers.wrapper import ADSRewardWrapper
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.callback import ADSCallback
+from sb3_integration.methods import parse_method
 
 __all__ = [
     "ADS_KNOBS",
@@ -67,7 +68,7 @@ ADS_KNOBS: dict[str, tuple[str, float, float, bool]] = {
 }
 
 _DEMOS: dict[tuple[str, int], DemoSet] = {}
-_REWARDERS: dict[tuple[Any, ...], OTRewarder] = {}
+_REWARDERS: dict[tuple[Any, ...], OTRewarder] = {}  # (file, mtime), metric, epsilon, n_iters -> shared features
 _LIVE: weakref.WeakSet[ADSZooWrapper] = weakref.WeakSet()
 
 
@@ -129,10 +130,10 @@ class ADSZooWrapper(ADSRewardWrapper):
         on_unclaimed: str = "warn",
     ) -> None:
         if isinstance(demos, DemoSet):
-            demo_set, key = demos, ("DemoSet", id(demos))
+            demo_set, rewarder_key = demos, None  # in-memory demos: no shared features
         else:
             demo_set, key = _load_demos(demos)
-        rewarder_key = (key, metric, float(epsilon), int(n_iters))
+            rewarder_key = (key, metric, float(epsilon), int(n_iters))
         super().__init__(
             env,
             demo_set,
@@ -141,9 +142,10 @@ class ADSZooWrapper(ADSRewardWrapper):
             n_iters=n_iters,
             reward=reward,
             on_unclaimed=on_unclaimed,  # type: ignore[arg-type]
-            rewarder=_REWARDERS.get(rewarder_key),
+            rewarder=None if rewarder_key is None else _REWARDERS.get(rewarder_key),
         )
-        _REWARDERS.setdefault(rewarder_key, self.rewarder)
+        if rewarder_key is not None:
+            _REWARDERS.setdefault(rewarder_key, self.rewarder)
         #: the keyword arguments to build the same wrapper around another env (the ADS evaluation env)
         self.zoo_kwargs: dict[str, Any] = dict(
             demos=demos, metric=metric, reward=reward, epsilon=epsilon, n_iters=n_iters, on_unclaimed=on_unclaimed
@@ -187,7 +189,8 @@ class ADSZooCallback(ADSCallback):
     :param lam: ADS's lambda (the LIS acceptance ratio)
     :param eval_freq: steps between ADS evaluations (reference rule; measurements only with the paper rule)
     :param n_eval_episodes: deterministic episodes per ADS evaluation
-    :param schedule: a schedule spec (:mod:`ads_wrappers.schedules`), default ADS's own gamma
+    :param schedule: a schedule name of the method registry (``ads``, ``exp500k``, ``trunc-k``, ``gamma0.95``, ...:
+        :mod:`sb3_integration.methods`) or a schedule spec dict (:mod:`ads_wrappers.schedules`); default ADS's gamma
     :param fixed_gamma: a constant discount instead (the OT baseline); k is still tracked
     :param frames_per_step: env frames per agent step (action repeat), for schedules in frames
     :param success_key: info key of the env's success flag
@@ -203,7 +206,7 @@ class ADSZooCallback(ADSCallback):
         lam: float = 0.9,
         eval_freq: int = 10_000,
         n_eval_episodes: int = 10,
-        schedule: dict[str, Any] | None = None,
+        schedule: str | dict[str, Any] | None = None,
         fixed_gamma: float | None = None,
         frames_per_step: int = 1,
         success_key: str = "success",
@@ -216,7 +219,7 @@ class ADSZooCallback(ADSCallback):
             eval_env=_EVAL_ENV_LATER if rule == "reference" else None,  # type: ignore[arg-type]
             eval_freq=int(eval_freq),
             n_eval_episodes=int(n_eval_episodes),
-            schedule=schedule,
+            schedule=parse_method(f"ot-{schedule}").schedule if isinstance(schedule, str) else schedule,
             fixed_gamma=None if fixed_gamma is None else float(fixed_gamma),
             frames_per_step=int(frames_per_step),
             success_key=success_key,

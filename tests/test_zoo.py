@@ -134,3 +134,42 @@ def test_zoo_metaworld_yaml_runs_with_env_kwargs(tmp_path, monkeypatch):
     assert state["demo_horizon"] == 63 and state["n_evals"] == 2 and state["n_updates"] == 2
     assert state["buffer"]["n_relabelled_episodes"] == 2 and state["buffer"]["ready_nonzero_rewards"] > 100
     assert state["gamma"] == pytest.approx(0.2 ** (1 / state["k"]))
+
+
+def test_zoo_wrapper_reads_demos_once_and_shares_the_features(demos_path):
+    import gymnasium as gym
+
+    from sb3_integration.zoo import ADSZooWrapper
+
+    first = ADSZooWrapper(gym.make(ENV), demos=str(demos_path))
+    second = ADSZooWrapper(gym.make(ENV), demos=str(demos_path), on_unclaimed="ignore")
+    assert first.rewarder is second.rewarder and first.metric == "euclidean"
+    assert second.zoo_kwargs["on_unclaimed"] == "ignore" and second.zoo_env_spec.max_episode_steps == 50
+    assert ADSZooWrapper(gym.make(ENV), demos=str(demos_path), metric="cosine").rewarder is not first.rewarder
+    with pytest.raises(FileNotFoundError, match="ads-demos"):
+        ADSZooWrapper(gym.make(ENV), demos="no/such/demos.npz")
+
+
+def test_zoo_callback_takes_yaml_values():
+    from ads_wrappers.schedules import ConstantGamma
+    from sb3_integration.zoo import ADSZooCallback
+
+    callback = ADSZooCallback(rule="paper", alpha="0.3", lam=0.85, schedule="gamma0.95", eval_freq=500.0)
+    assert callback.update_mode == "episodes" and callback.eval_env is None and callback.eval_freq == 500
+    assert callback.recognizer_kwargs == {"rule": "paper", "alpha": 0.3, "lam": 0.85}
+    assert isinstance(callback.schedule, ConstantGamma) and callback.schedule.spec()["gamma"] == 0.95
+    assert ADSZooCallback().update_mode == "eval"  # the reference rule: its evaluation env comes at training start
+
+
+def test_tuned_trial_params_convert_back_to_buffer_overrides():
+    from rl_zoo3 import hyperparams_opt
+
+    from sb3_integration.zoo import register_ads_tuning
+
+    register_ads_tuning(["td3"])
+    register_ads_tuning(["td3"])  # idempotent: wrapped once
+    params = {"one_minus_gamma": 0.01, "batch_size_pow": 5, "learning_rate": 1e-3, "train_freq": 1, "tau": 0.005,
+              "noise_type": None, "noise_std": 0.1, "net_arch": "small", "ads_alpha": 0.1, "ads_lam": 0.8}  # fmt: skip
+    converted = hyperparams_opt.HYPERPARAMS_CONVERTER["td3"](params)
+    assert converted["replay_buffer_kwargs"] == {"ads_overrides": {"alpha": 0.1, "lam": 0.8}}
+    assert "ads_alpha" not in converted and converted["batch_size"] == 32
