@@ -225,7 +225,9 @@ class ProgressRecognizer:
             "recognizer.unrejectable_prefixes). The demos' reference scores (how well they follow each other) are "
             "too low there. Demos must show the same behaviour in the same order: record them from one "
             "task-variation distribution with a consistent expert, drop outlier demos, use more frames per demo, "
-            "or use a cost encoder under which the demos agree."
+            "or use a cost encoder under which the demos agree. Demos that go to different goals (a "
+            "goal-conditioned env such as Reacher) disagree by construction: compare goal-relative features "
+            "(e.g. a cost on the effector-to-goal vector, through an encoder) or record demos for one goal."
         )
 
     def threshold(self, prefix: int) -> float:
