@@ -261,7 +261,8 @@ def load_run(
     :param model: a model built with the run's settings (algorithm, policy, hyperparameters, env):
         its weights, optimisers, counters and replay buffer are replaced by the saved ones. An
         algorithm *class* instead loads SB3's ``model.zip`` with ``algo_class.load`` (with ``env``,
-        ``device`` and ``load_kwargs``), which unpickles: only with ``trust=True``
+        ``device`` and ``load_kwargs``), which unpickles: only with ``trust=True``; so does a
+        directory of the older pickled format (loaded into the given model's class and env)
     :param env: the training env, when ``model`` is a class
     :param eval_env: eval env for ``update_mode="eval"`` runs
     :param recognizer: an already built recognizer (else built by the env's wrapper, with the
@@ -280,12 +281,11 @@ def load_run(
     state, legacy = _read_state(path, trust)
     if isinstance(model, type):
         model = _load_sb3_zip(path, model, env, device, trust, load_kwargs)
+    elif legacy:  # trusted (checked by _read_state): SB3's zip into a model of the given one's class and env
+        wanted = int(model.buffer_size)
+        model = _load_sb3_zip(path, type(model), model.get_env(), model.device, trust, load_kwargs)
+        buffer_size = max(wanted, buffer_size or 0)
     else:
-        if legacy:
-            raise CheckpointError(
-                f"{path} is an older (format 2) run directory without {WEIGHTS_FILE}: load it with the algorithm "
-                f"class and trust=True (it unpickles {MODEL_FILE}), then save_run it again."
-            )
         _load_weights(path, model, state)
     if int(model.num_timesteps) != int(state["num_timesteps"]):
         raise CheckpointError(

@@ -171,3 +171,23 @@ def test_formats_and_rules_are_checked_on_load(saved_run, tmp_path):
     assert update_mode_for_rule(None) == "episodes"
     with pytest.raises(ValueError, match="unknown progress rule 'papr'"):
         update_mode_for_rule("papr")
+
+
+def test_a_trusted_older_format_directory_resumes_into_a_built_model(saved_run, tmp_path):
+    """Format 2 (model.zip + ads_state.pkl + replay_buffer.pkl): refused untrusted, loaded when trusted."""
+    run, demos = saved_run
+    model, callback = load_run(_copy(run, tmp_path / "a"), _fresh(demos))
+    old = tmp_path / "old"
+    old.mkdir()
+    model.save(old / MODEL_FILE)
+    model.save_replay_buffer(old / LEGACY_BUFFER_FILE)
+    state = callback.state_dict()
+    state.update(num_timesteps=int(model.num_timesteps), reward_scale=model.replay_buffer.scale.state_dict())
+    (old / LEGACY_STATE_FILE).write_bytes(pickle.dumps(state))
+    with pytest.raises(UntrustedRunError):
+        load_run(old, _fresh(demos))
+    resumed, cb = load_run(old, _fresh(demos), trust=True)
+    assert resumed.num_timesteps == model.num_timesteps and cb.k == callback.k
+    assert resumed.replay_buffer.n_ready == model.replay_buffer.n_ready
+    for a, b in zip(resumed.policy.parameters(), model.policy.parameters(), strict=True):
+        assert th.equal(a, b)
