@@ -104,6 +104,32 @@ def _parts(model: TD3, steps: int) -> dict[str, float]:
     return {key: value / steps for key, value in total.items()}
 
 
+def sbx_ms_per_step(steps: int) -> float | None:
+    """SBX's (JAX) TD3 on the same shapes: milliseconds per gradient step after its compile, best of 3; ``None``
+    without ``sbx-rl``. Its update reads ``model.gamma``, not the n-step ``discounts`` of an ADS buffer, so it
+    is a speed reference here, not a learner of this library."""
+    try:
+        from sbx import TD3 as SbxTD3
+    except ImportError:
+        return None
+    model = SbxTD3("MlpPolicy", _Shapes(), batch_size=256, learning_rate=3e-4, policy_kwargs={"net_arch": [256, 256]},
+                   seed=0, policy_delay=1, target_policy_noise=0.1, target_noise_clip=0.3, buffer_size=5000,
+                   learning_starts=0)  # fmt: skip
+    rng = np.random.default_rng(0)
+    for i in range(5000):
+        obs, nxt = rng.standard_normal((2, 1, OBS)).astype(np.float32)
+        act = rng.uniform(-1, 1, (1, ACT)).astype(np.float32)
+        model.replay_buffer.add(obs, nxt, act, np.array([rng.standard_normal()]), np.array([i % 125 == 124]), [{}])
+    model.set_logger(configure(None, []))
+    model.train(gradient_steps=50, batch_size=256)  # compile
+    times = []
+    for _ in range(3):
+        started = time.perf_counter()
+        model.train(gradient_steps=steps, batch_size=256)
+        times.append((time.perf_counter() - started) / steps)
+    return 1e3 * min(times)
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """Run the measurements; print the table; write the JSON."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks.bench_learner", description=__doc__.split("\n")[0])
@@ -132,7 +158,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     for name, v in variants.items():
         same = "bit-identical" if v["bit_identical"] else f"differ (max {v['max_abs_diff']:.2g})"
         print(f"| {name} | {v['ms_per_step']:.2f} | {base / v['ms_per_step']:.2f}x | {same} |")
-    result = {"steps": args.steps, "parts_s_per_step": parts, "adam_variants": variants,
+    sbx = sbx_ms_per_step(args.steps)
+    if sbx is not None:
+        print(f"| SBX TD3 (JAX, its own Adam; not an ADS learner) | {sbx:.2f} | {base / sbx:.2f}x | - |")
+    result = {"steps": args.steps, "parts_s_per_step": parts, "adam_variants": variants, "sbx_ms_per_step": sbx,
               "torch": th.__version__, "created": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
     atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
     return result
