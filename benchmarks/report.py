@@ -155,25 +155,47 @@ def _median(values: np.ndarray) -> float:
     return float(np.quantile(values, 0.5, method="lower")) if len(values) else math.nan
 
 
+def score_key(methods: dict) -> str:
+    """A task's score: ``success_rate`` when any of its runs logged one, else ``env_reward_mean`` (an env
+    without a success flag, e.g. ``examples.train --env Reacher-v5``)."""
+    runs = (rows for by_seed in methods.values() for rows in by_seed.values())
+    logged = any(r.get("success_rate") is not None for rows in runs for r in rows)
+    return "success_rate" if logged else "env_reward_mean"
+
+
+def _per_seed(runs: dict, seeds: list[int], threshold: float, key: str) -> dict[str, np.ndarray]:
+    """Each score of each seed; returns (``mean_return``, ``final_return``) for tasks scored by the env's return."""
+    if key == "success_rate":
+        per_seed = {
+            "mean_success": np.array([mean_success(runs[s]) for s in seeds]),
+            "final_success": np.array([final_success(runs[s]) for s in seeds]),
+            "frames_to_threshold": np.array([frames_to_threshold(runs[s], threshold) for s in seeds]),
+        }
+    else:
+        per_seed = {
+            "mean_return": np.array([mean_success(runs[s], key) for s in seeds]),
+            "final_return": np.array([final_success(runs[s], key=key) for s in seeds]),
+        }
+    per_seed["wall_per_100k_frames_s"] = np.array([_wall_per_100k(runs[s]) for s in seeds])
+    for sub in SUBGOALS:
+        if all(any(r.get(sub) is not None for r in runs[s]) for s in seeds):
+            per_seed[sub] = np.array([mean_success(runs[s], sub) for s in seeds])
+    return per_seed
+
+
 def summarise(data: dict, reference: str = "ot-ads", threshold: float = 0.5, reps: int = 2000) -> dict:
-    """All numbers of the report (see the module docstring)."""
+    """All numbers of the report (see the module docstring). Tasks without a success flag are scored by the
+    env's return, in their own table and per-task P(improvement) only (returns do not pool across tasks)."""
     scores: dict[str, dict[str, dict[str, np.ndarray]]] = {}  # score -> method -> task -> per-seed
     table = []
     for task in sorted(data):
+        key = score_key(data[task])
         for method in sorted(data[task]):
             runs = data[task][method]
             seeds = sorted(runs)
-            per_seed = {
-                "mean_success": np.array([mean_success(runs[s]) for s in seeds]),
-                "final_success": np.array([final_success(runs[s]) for s in seeds]),
-                "frames_to_threshold": np.array([frames_to_threshold(runs[s], threshold) for s in seeds]),
-                "wall_per_100k_frames_s": np.array([_wall_per_100k(runs[s]) for s in seeds]),
-            }
-            for key in SUBGOALS:
-                if all(any(r.get(key) is not None for r in runs[s]) for s in seeds):
-                    per_seed[key] = np.array([mean_success(runs[s], key) for s in seeds])
+            per_seed = _per_seed(runs, seeds, threshold, key)
             last_frames = [runs[s][-1]["frames"] for s in seeds]
-            entry = {"task": task, "method": method, "seeds": seeds, "last_frames": last_frames}
+            entry = {"task": task, "method": method, "seeds": seeds, "last_frames": last_frames, "score": key}
             for name, values in per_seed.items():
                 stat = _median if name == "frames_to_threshold" else np.mean
                 est, low, high = stratified_bootstrap_ci({task: values}, stat, reps=reps)
@@ -194,11 +216,16 @@ def summarise(data: dict, reference: str = "ot-ads", threshold: float = 0.5, rep
             key = other if ref == reference else f"{other} (vs {ref})"
             improvement[key] = {"estimate": est, "low": low, "high": high, "tasks": tasks, "reference": ref}
     per_task_improvement = []
-    for ref in references:
+    by_task = {
+        m: {**scores.get("mean_return", {}).get(m, {}), **auc.get(m, {})}
+        for m in set(auc) | set(scores.get("mean_return", {}))
+    }
+    for ref in [m for m in sorted(by_task) if m == reference or m.endswith("/" + reference)]:
         label = ref[: -len(reference)]
-        for other in (m for m in sorted(auc) if m != ref and (m.startswith(label) if label else True)):
-            for task in sorted(set(auc[ref]) & set(auc[other])):
-                est, low, high = probability_of_improvement({task: auc[ref][task]}, {task: auc[other][task]}, reps=reps)
+        for other in (m for m in sorted(by_task) if m != ref and (m.startswith(label) if label else True)):
+            for task in sorted(set(by_task[ref]) & set(by_task[other])):
+                mine, theirs = {task: by_task[ref][task]}, {task: by_task[other][task]}
+                est, low, high = probability_of_improvement(mine, theirs, reps=reps)
                 per_task_improvement.append({"task": task, "reference": ref, "other": other, "estimate": est,
                                              "low": low, "high": high})  # fmt: skip
     iqm = {}
@@ -232,13 +259,23 @@ def to_markdown(summary: dict) -> str:
         f"median frames to {thr:.0%} (k frames) | grasp rate | near-object rate | wall s / 100k frames |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for e in summary["table"]:
+    for e in (e for e in summary["table"] if "mean_success" in e):
         sub = [(_fmt(e[key]) if key in e else "-") for key in ("grasp_rate", "near_object_rate")]
         lines.append(
             f"| {e['task']} | {e['method']} | {len(e['seeds'])} | {_fmt(e['mean_success'])} | "
             f"{_fmt(e['final_success'])} | {_fmt(e['frames_to_threshold'], 0, 1000.0)} | {sub[0]} | {sub[1]} | "
             f"{_fmt(e['wall_per_100k_frames_s'], 0)} |"
         )
+    returns = [e for e in summary["table"] if "mean_return" in e]
+    if returns:
+        lines += ["", "Tasks whose env reports no success, scored by the env's return per evaluation episode:", ""]
+        lines += [
+            "| task | method | seeds | mean return over evals [95% CI] | final return (last 3) |",
+            "|---|---|---|---|---|",
+        ]
+        for e in returns:
+            cells = f"{_fmt(e['mean_return'])} | {_fmt(e['final_return'])}"
+            lines.append(f"| {e['task']} | {e['method']} | {len(e['seeds'])} | {cells} |")
     ref = summary["reference"]
     if summary["improvement"]:
         lines += [
@@ -262,11 +299,10 @@ def to_markdown(summary: dict) -> str:
             lines.append(f"| {method} | {len(cell['tasks'])} | {_fmt(cell)} |")
     lines += ["", "Per seed (mean success over evals / final success / final k):", ""]
     for e in summary["table"]:
+        mean, final = ("mean_success", "final_success") if "mean_success" in e else ("mean_return", "final_return")
         cells = [
             f"s{s}: {m:.2f} / {f:.2f} / k {k}"
-            for s, m, f, k in zip(
-                e["seeds"], e["mean_success"]["per_seed"], e["final_success"]["per_seed"], e["final_k"]
-            )
+            for s, m, f, k in zip(e["seeds"], e[mean]["per_seed"], e[final]["per_seed"], e["final_k"], strict=True)
         ]
         lines.append(f"* {e['task']} {e['method']}: " + "; ".join(cells))
     if summary.get("cost_shares"):
@@ -351,7 +387,7 @@ def plot_profile(data: dict, out: Path, reps: int = 1000, dpi: int = 110) -> Pat
     import matplotlib.pyplot as plt
 
     scores: dict[str, dict[str, np.ndarray]] = {}
-    for task, methods in data.items():
+    for task, methods in ((t, m) for t, m in data.items() if score_key(m) == "success_rate"):
         for method, runs in methods.items():
             scores.setdefault(method, {})[task] = np.array([mean_success(rows) for rows in runs.values()])
     if not scores:

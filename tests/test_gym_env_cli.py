@@ -111,3 +111,20 @@ def test_sweep_runs_gymnasium_envs(tmp_path, demo_file, capsys):
     assert [r["frames"] for r in rows] == [100, 200]
     fails(sweep.main, ["--envs", "NoSuchEnv-v0", "--methods", "ot", "--seeds", "1", "--frames", "10"], capsys,
           "--envs")  # fmt: skip
+
+
+def test_the_report_scores_an_env_without_success_by_its_return(tmp_path, demo_file):
+    from benchmarks import report
+
+    for method in ("ot-ads", "ot"):
+        train_main(_train_args(tmp_path, demo_file, method))
+    summary = report.main([str(tmp_path / "runs"), "--reps", "100"])
+    entries = {e["method"]: e for e in summary["table"]}
+    assert all(e["score"] == "env_reward_mean" and "mean_success" not in e for e in entries.values())
+    rows = read_eval_csv(tmp_path / "runs" / ENV / "ot" / "seed1" / "eval.csv")
+    assert entries["ot"]["mean_return"]["estimate"] == pytest.approx(np.mean([r["env_reward_mean"] for r in rows]))
+    (cell,) = summary["per_task_improvement"]
+    assert cell["task"] == ENV and cell["other"] == "ot" and cell["estimate"] in (0.0, 0.5, 1.0)
+    assert summary["improvement"] == {} and summary["iqm"] == {}  # returns do not pool across tasks
+    text = (tmp_path / "runs" / "report.md").read_text()
+    assert "scored by the env's return" in text and f"| {ENV} | ot-ads | 1 |" in text
