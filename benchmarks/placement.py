@@ -33,6 +33,12 @@ def _cut(rows: list[dict], frames: int) -> list[dict]:
     return [r for r in rows if r["frames"] <= frames]
 
 
+def _scores(runs: Mapping[int, list[dict]], frames: int) -> np.ndarray:
+    """Mean success up to ``frames`` of each run that reached them and has an evaluation by then."""
+    cut = [_cut(r, frames) for r in runs.values() if r[-1]["frames"] >= frames]
+    return np.array([mean_success(r) for r in cut if r])
+
+
 def placement(data: Data, study: Data, reference: str = "ot-ads", reps: int = 2000) -> dict[str, Any]:
     """Each user run's score beside the study's seeds, and the study's P(reference beats each method).
 
@@ -47,8 +53,7 @@ def placement(data: Data, study: Data, reference: str = "ot-ads", reps: int = 20
             for seed, rows in sorted(data[task][method].items()):
                 frames = int(rows[-1]["frames"])
                 budgets[task] = min(budgets.get(task, frames), frames)
-                theirs = [_cut(r, frames) for r in study[task][method].values()]
-                scores = sorted(mean_success(r) for r in theirs if r and r[-1]["frames"] == frames)
+                scores = sorted(_scores(study[task][method], frames).tolist())
                 score = mean_success(rows)
                 rank = sum(s < score for s in scores) + 0.5 * sum(s == score for s in scores)
                 runs.append({"task": task, "method": method, "seed": seed, "frames": frames, "score": score,
@@ -58,9 +63,11 @@ def placement(data: Data, study: Data, reference: str = "ot-ads", reps: int = 20
         methods = study[task]
         if reference not in methods:
             continue
-        ref = {task: np.array([mean_success(_cut(r, frames)) for r in methods[reference].values()])}
+        ref = {task: _scores(methods[reference], frames)}
         for other in sorted(m for m in methods if m != reference):
-            oth = {task: np.array([mean_success(_cut(r, frames)) for r in methods[other].values()])}
+            oth = {task: _scores(methods[other], frames)}
+            if not (len(ref[task]) and len(oth[task])):  # no study evaluation up to these frames
+                continue
             est, low, high = probability_of_improvement(ref, oth, reps=reps)
             improvement.append({"task": task, "frames": frames, "reference": reference, "other": other,
                                 "seeds": [len(ref[task]), len(oth[task])], "estimate": est, "low": low,
@@ -79,7 +86,7 @@ def placement_markdown(result: Mapping[str, Any], study_name: str) -> list[str]:
         "|---|---|---|---|---|---|---|",
     ]
     for r in result["runs"]:
-        study = ", ".join(f"{s:.2f}" for s in r["study_scores"])
+        study = ", ".join(f"{s:.2f}" for s in r["study_scores"]) or "no study evaluation up to these frames"
         lines.append(f"| {r['task']} | {r['method']} | {r['seed']} | {r['frames']} | {r['score']:.2f} | {study} | "
                      f"{r['rank']:g} of {r['of']} |")  # fmt: skip
     for c in result["improvement"]:

@@ -119,6 +119,10 @@ def test_a_users_run_is_placed_among_the_study_seeds(tmp_path):
     assert run["study_scores"] == pytest.approx([0.1, 0.2, 0.4]) and run["rank"] == 2 and run["of"] == 3
     (cell,) = result["improvement"]
     assert cell["other"] == "ot" and cell["frames"] == 2000 and cell["seeds"] == [3, 3]
+    early = tmp_path / "early"  # before the study's first evaluation: nothing to compare, said so
+    write_eval_csv(run_dir(early, "task-v3", "ot-ads", 1) / "eval.csv", _rows([0.0], eval_freq=500))
+    result = placement(report.collect([early]), report.collect([tmp_path / "study"]), reps=50)
+    assert result["runs"][0]["of"] == 0 and result["improvement"] == []
     report.main([str(mine), "--reps", "200", "--compare", str(tmp_path / "study")])
     text = (mine / "report.md").read_text()
     assert "Your runs beside the committed study" in text and "| 2 of 3 |" in text and "One seed proves nothing" in text
