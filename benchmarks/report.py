@@ -20,7 +20,8 @@ It reads every ``DIR/TASK/METHOD/seedK/eval.csv`` (``DIR:LABEL`` names that dire
   episode beside its matched demo) and ``gamma_k.png``, embedded when present;
 * ``report.json`` -- the same numbers;
 * ``curves_success.png`` (mean over seeds with a 95 % bootstrap band), ``curves_gamma.png``,
-  ``curves_k.png`` and, when logged, ``curves_grasp.png`` / ``curves_near.png``: one panel per task, one
+  ``curves_k.png``, ``curves_return.png`` (the env's return) and, when logged, ``curves_grasp.png`` /
+  ``curves_near.png``: one panel per task, one
   line per method (a grid of panels);
 * ``performance_profile.png``: per method, the fraction of runs whose mean success exceeds each level
   (all tasks, equal weight per task), with a stratified-bootstrap band.
@@ -66,6 +67,7 @@ CURVES = {
     "k": ("curves_k.png", "progress k"),
     "grasp_rate": ("curves_grasp.png", "grasp rate"),
     "near_object_rate": ("curves_near.png", "near-object rate"),
+    "env_reward_mean": ("curves_return.png", "env return per episode"),
 }
 
 
@@ -259,6 +261,8 @@ def to_markdown(summary: dict) -> str:
         f"median frames to {thr:.0%} (k frames) | grasp rate | near-object rate | wall s / 100k frames |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
+    if not any("mean_success" in e for e in summary["table"]):
+        lines = []  # every task is scored by its return (next table)
     for e in (e for e in summary["table"] if "mean_success" in e):
         sub = [(_fmt(e[key]) if key in e else "-") for key in ("grasp_rate", "near_object_rate")]
         lines.append(
