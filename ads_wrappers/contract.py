@@ -40,11 +40,13 @@ __all__ = [
     "INFO_KEY",
     "PAYLOAD_KEYS",
     "ADSPayload",
+    "MissingADSInfoError",
     "PayloadError",
     "check_payload",
     "claim_key",
     "claim_rewards",
     "make_payload",
+    "missing_ads_message",
     "offer_claim",
 ]
 
@@ -68,6 +70,21 @@ PAYLOAD_KEYS = tuple(ADSPayload.__annotations__)
 
 class PayloadError(ValueError):
     """An ``info["ads"]`` payload breaks the contract of :mod:`ads_wrappers.contract`."""
+
+
+class MissingADSInfoError(RuntimeError):
+    """An episode ended without the ``info["ads"]`` relabelling payload."""
+
+
+def missing_ads_message(env_index: int, info_key: str = INFO_KEY) -> str:
+    """The error text for an episode of env ``env_index`` that ended without ``info[info_key]``."""
+    return (
+        f"An episode of env {env_index} ended but its final info has no {info_key!r} entry, so its "
+        "transitions cannot be relabelled. Wrap every environment (inside the VecEnv, each worker) "
+        "with ads_wrappers.ADSRewardWrapper(env, demos, ...), e.g. "
+        "make_vec_env(make_env, n_envs, wrapper_class=lambda e: ADSRewardWrapper(e, demos)), "
+        f"and keep its info_key equal to the consumer's info_key ({info_key!r})."
+    )
 
 
 def _array(payload: dict[str, Any], key: str, dtype: type, ndim: int) -> np.ndarray:

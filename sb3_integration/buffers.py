@@ -54,17 +54,22 @@ from stable_baselines3.common.buffers import NStepReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-from ads_wrappers.contract import INFO_KEY, check_payload, claim_key, claim_rewards
+from ads_wrappers.contract import (
+    INFO_KEY,
+    MissingADSInfoError,
+    check_payload,
+    claim_key,
+    claim_rewards,
+    missing_ads_message,
+)
 from ads_wrappers.scale import RewardScale
 
 __all__ = [
     "ADS_DEFAULT_N_STEPS",
     "ADSReplayBuffer",
-    "MissingADSInfoError",
     "NoReadyTransitionsError",
     "PayloadOnRunningEpisodeError",
     "check_gamma",
-    "missing_ads_message",
 ]
 
 #: n-step return length of the paper (Table 1) and of SB3's NStepReplayBuffer default.
@@ -79,23 +84,8 @@ class NoReadyTransitionsError(RuntimeError):
     """Raised by :meth:`ADSReplayBuffer.sample` before any episode has ended (nothing relabelled)."""
 
 
-class MissingADSInfoError(RuntimeError):
-    """An episode ended without the ``info["ads"]`` relabelling payload."""
-
-
 class PayloadOnRunningEpisodeError(ValueError):
     """``add()`` got the ``info["ads"]`` payload on a step whose ``done`` flag is False (e.g. ``done=terminated``)."""
-
-
-def missing_ads_message(env_index: int, info_key: str = INFO_KEY) -> str:
-    """The error text for an episode that ended without ``info[info_key]``."""
-    return (
-        f"An episode of env {env_index} ended but its final info has no {info_key!r} entry, so its "
-        "transitions cannot be relabelled. Wrap every environment (inside the VecEnv, each worker) "
-        "with ads_wrappers.ADSRewardWrapper(env, demos, ...), e.g. "
-        "make_vec_env(make_env, n_envs, wrapper_class=lambda e: ADSRewardWrapper(e, demos)), "
-        f"and keep its info_key equal to the buffer's info_key ({info_key!r})."
-    )
 
 
 class ADSReplayBuffer(NStepReplayBuffer):

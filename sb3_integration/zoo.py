@@ -266,8 +266,8 @@ class ADSZooCallback(ADSCallback):
 
     def evaluate(self) -> dict[str, float]:
         """ADS's evaluation (``ADSCallback.evaluate``) after syncing observation normalisation."""
-        if isinstance(self._eval_vec, VecNormalize):
-            sync_envs_normalization(self.model.get_env(), self._eval_vec)
+        if isinstance(self.evaluation.vec, VecNormalize):
+            sync_envs_normalization(self.model.get_env(), self.evaluation.vec)
         return super().evaluate()
 
     def _on_training_end(self) -> None:

@@ -15,11 +15,10 @@ from stable_baselines3 import TD3
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from ads_wrappers import UnclaimedRewardsError
-from ads_wrappers.contract import INFO_KEY, PayloadError
+from ads_wrappers.contract import INFO_KEY, MissingADSInfoError, PayloadError
 from ads_wrappers.scale import RewardScale
 from sb3_integration.buffers import (
     ADSReplayBuffer,
-    MissingADSInfoError,
     NoReadyTransitionsError,
     PayloadOnRunningEpisodeError,
 )

@@ -15,7 +15,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 from torch.nn import functional as F
 
 from ads_wrappers import ADSRewardWrapper
-from sb3_integration.buffers import ADSReplayBuffer, MissingADSInfoError
+from ads_wrappers.contract import MissingADSInfoError
+from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.callback import ADSCallback
 from tests.envs import PointReach, expert_demos
 from tests.test_buffers import FakeADSEnv, FakeRecognizer, dummy, reference
@@ -371,7 +372,7 @@ def test_subproc_wrappers_are_claimed(point_demos):
 
 
 def test_evaluation_uses_the_same_episode_bookkeeping(monkeypatch):
-    from sb3_integration import callback as callback_module
+    from sb3_integration import evaluation as callback_module
 
     calls = []
     real = callback_module.evaluate_policy

@@ -14,8 +14,8 @@ from gymnasium import spaces
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from ads_wrappers.contract import INFO_KEY
-from sb3_integration.buffers import ADSReplayBuffer, MissingADSInfoError, NoReadyTransitionsError
+from ads_wrappers.contract import INFO_KEY, MissingADSInfoError
+from sb3_integration.buffers import ADSReplayBuffer, NoReadyTransitionsError
 from sb3_integration.drq import DrQTD3, DrQTD3Policy
 from sb3_integration.frame_buffer import ADSFrameReplayBuffer, NotAFrameStackError
 

@@ -154,7 +154,8 @@ def test_cli_resume_refuses_planted_and_damaged_checkpoints(tmp_path, capsys):
 
 
 def test_formats_and_rules_are_checked_on_load(saved_run, tmp_path):
-    from sb3_integration.callback import STATE_VERSION, update_mode_for_rule
+    from sb3_integration.callback import STATE_VERSION
+    from sb3_integration.discount import update_mode_for_rule
 
     run, demos = saved_run
     shared = _copy(run, tmp_path)
