@@ -42,9 +42,10 @@ from matplotlib.ticker import EngFormatter, MaxNLocator
 
 from ads_wrappers.atomic import atomic_write, check_writable_file
 
-from .common import CliParser, EvalCsvError, atomic_write_text, find_runs, int_arg, read_eval_csv
+from .common import CliParser, EvalCsvError, RunInfo, atomic_write_text, int_arg
+from .runs import Groups, aggregate, group_runs, load_runs, method_order, seed_band
 
-__all__ = ["aggregate", "build_parser", "cli", "load_runs", "main", "plot_metric", "plot_run"]
+__all__ = ["aggregate", "build_parser", "cli", "main", "method_colors", "plot_metric", "plot_run", "task_grid"]
 
 METRICS = {
     "success_rate": ("success.png", "success rate"),
@@ -74,70 +75,32 @@ def build_parser(prog: str = "python -m examples.plot") -> CliParser:
 
 
 # --------------------------------------------------------------------------------------------------
-# Data
+# Data (examples.runs) and figures
 # --------------------------------------------------------------------------------------------------
-def load_runs(
-    logdirs: Sequence[str | os.PathLike[str]],
-    tasks: Sequence[str] | None = None,
-    methods: Sequence[str] | None = None,
-) -> dict[str, dict[str, list[list[dict]]]]:
-    """``{task: {method: [rows of seed 1, rows of seed 2, ...]}}`` of every run with at least one evaluation."""
-    data: dict[str, dict[str, list[list[dict]]]] = {}
-    for run in find_runs(logdirs):
-        if tasks is not None and run.task not in tasks:
-            continue
-        if methods is not None and run.method not in methods:
-            continue
-        try:
-            rows = read_eval_csv(run.path)
-        except EvalCsvError as err:  # its message starts with the path
-            print(f"warning: skipped {err}", file=sys.stderr)
-            continue
-        except OSError as err:
-            print(f"warning: skipped {run.path}: {err}", file=sys.stderr)
-            continue
-        if rows:
-            data.setdefault(run.task, {}).setdefault(run.method, []).append(rows)
-    return data
+def _warn_skipped(run: RunInfo, err: Exception) -> None:
+    """A run whose ``eval.csv`` cannot be read is left out of the plots, with a warning naming it."""
+    if isinstance(err, EvalCsvError):  # its message starts with the path
+        print(f"warning: skipped {err}", file=sys.stderr)
+    else:
+        print(f"warning: skipped {run.path}: {err}", file=sys.stderr)
 
 
-def aggregate(seeds: Sequence[Sequence[dict]], key: str) -> dict[str, np.ndarray]:
-    """Mean, std, min, max and count over seeds of ``key`` at each frame count any seed reached.
-
-    :return: arrays ``frames``, ``mean``, ``std``, ``min``, ``max``, ``n`` (frames without a value are left out)
-    """
-    values: dict[int, list[float]] = {}
-    for rows in seeds:
-        for row in rows:
-            value = row.get(key)
-            if value is None or (isinstance(value, float) and math.isnan(value)):
-                continue
-            values.setdefault(int(row["frames"]), []).append(float(value))
-    frames = np.array(sorted(values), dtype=np.int64)
-    stacks = [np.asarray(values[f]) for f in frames]
-    return {
-        "frames": frames,
-        "mean": np.array([s.mean() for s in stacks]),
-        "std": np.array([s.std() for s in stacks]),
-        "min": np.array([s.min() for s in stacks]),
-        "max": np.array([s.max() for s in stacks]),
-        "n": np.array([len(s) for s in stacks]),
-    }
-
-
-# --------------------------------------------------------------------------------------------------
-# Figures
-# --------------------------------------------------------------------------------------------------
-def _method_order(data: dict[str, dict[str, list]], methods: Sequence[str] | None) -> list[str]:
-    found = sorted({m for per_task in data.values() for m in per_task})
-    if methods is None:
-        return found
-    return [m for m in methods if m in found]
-
-
-def _colors(methods: Sequence[str]) -> dict[str, tuple]:
+def method_colors(methods: Sequence[str]) -> dict[str, tuple]:
+    """A ``tab10`` colour per method, in order (the same method keeps its colour across a script's figures)."""
     cmap = matplotlib.colormaps["tab10"]
     return {m: cmap(i % 10) for i, m in enumerate(methods)}
+
+
+def task_grid(n_panels: int, panel: tuple[float, float]) -> tuple[Figure, np.ndarray]:
+    """A bare ``Figure`` (no pyplot: Agg whatever the importer's backend, nothing to close) with up to three
+    panels a row, each ``panel`` inches; the axes (2-D) beyond ``n_panels`` are hidden."""
+    ncols = min(3, n_panels)
+    nrows = math.ceil(n_panels / ncols)
+    fig = Figure(figsize=(panel[0] * ncols, panel[1] * nrows))
+    axes = fig.subplots(nrows, ncols, squeeze=False)
+    for ax in axes.flat[n_panels:]:
+        ax.set_visible(False)
+    return fig, axes
 
 
 def _savefig(fig, path: Path, dpi: int) -> Path:
@@ -186,7 +149,7 @@ def plot_run(rows: Sequence[dict], path: str | os.PathLike[str], *, title: str =
 
 
 def plot_metric(
-    data: dict[str, dict[str, list[list[dict]]]],
+    data: Groups,
     key: str,
     path: Path,
     *,
@@ -197,37 +160,25 @@ def plot_metric(
 ) -> Path:
     """One panel per task, one line per method (mean over seeds, optional band); saved atomically to ``path``."""
     tasks = sorted(data)
-    order = _method_order(data, methods)
-    colors = _colors(order)
-    ncols = min(3, len(tasks))
-    nrows = math.ceil(len(tasks) / ncols)
-    # A bare Figure (no pyplot): renders with Agg whatever the importer's backend, and needs no closing.
-    fig = Figure(figsize=(4.6 * ncols, 3.4 * nrows))
-    axes = fig.subplots(nrows, ncols, squeeze=False)
+    order = method_order(data, methods)
+    colors = method_colors(order)
+    fig, axes = task_grid(len(tasks), (4.6, 3.4))
+    clip = (0.0, 1.0) if key == "success_rate" else None
     try:
-        for ax in axes.flat[len(tasks) :]:
-            ax.set_visible(False)
         for ax, task in zip(axes.flat, tasks):
             for method in order:
                 seeds = data[task].get(method)
                 if not seeds:
                     continue
-                agg = aggregate(seeds, key)
-                if agg["frames"].size == 0:
+                x, mean, low, high = seed_band([run.rows for run in seeds], key, band, clip=clip)
+                if x.size == 0:
                     continue
-                x, mean = agg["frames"], agg["mean"]
                 label = f"{method} ({len(seeds)} seed{'s' if len(seeds) != 1 else ''})"
                 color = colors[method]
                 style = "steps-post" if key in ("gamma", "k") else "default"  # both change at evaluations only
                 marker = "o" if x.size < 15 else None
                 ax.plot(x, mean, color=color, label=label, lw=1.8, marker=marker, ms=3, drawstyle=style)
                 if band != "none" and len(seeds) > 1:
-                    if band == "std":
-                        low, high = mean - agg["std"], mean + agg["std"]
-                        if key == "success_rate":
-                            low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
-                    else:
-                        low, high = agg["min"], agg["max"]
                     step = "post" if style == "steps-post" else None
                     ax.fill_between(x, low, high, color=color, alpha=0.2, lw=0, step=step)
             _style_axis(ax, key, task, ylabel)
@@ -241,7 +192,7 @@ def plot_metric(
         fig.clear()
 
 
-def _summary(data: dict[str, dict[str, list[list[dict]]]], methods: Sequence[str] | None) -> str:
+def _summary(data: Groups, methods: Sequence[str] | None) -> str:
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(
@@ -258,8 +209,8 @@ def _summary(data: dict[str, dict[str, list[list[dict]]]], methods: Sequence[str
         ]
     )
     for task in sorted(data):
-        for method in _method_order({task: data[task]}, methods):
-            seeds = data[task][method]
+        for method in method_order({task: data[task]}, methods):
+            seeds = [run.rows for run in data[task][method]]
             last = [rows[-1] for rows in seeds]
             final = [r["success_rate"] for r in last if r.get("success_rate") is not None]
             agg = aggregate(seeds, "success_rate")
@@ -291,7 +242,7 @@ def make_plots(
     missing = [str(d) for d in logdirs if not d.is_dir()]
     if missing:
         raise PlotError(f"not a directory: {', '.join(missing)}")
-    data = load_runs(logdirs, tasks, methods)
+    data = group_runs(load_runs(logdirs, tasks=tasks, methods=methods, on_error=_warn_skipped))
     if not data:
         raise PlotError(
             f"no evaluations found under {', '.join(str(d) for d in logdirs)}: expected "
