@@ -56,7 +56,7 @@ from benchmarks.stats import (
     probability_of_improvement,
     stratified_bootstrap_ci,
 )
-from examples.common import CliParser, EvalCsvError, find_runs, int_arg, read_eval_csv
+from examples.common import CliParser, EvalCsvError, find_runs, fraction_arg, int_arg, read_eval_csv
 
 __all__ = ["ReportError", "build_parser", "collect", "cost_shares", "main", "run_media", "summarise"]
 
@@ -413,16 +413,6 @@ def plot_profile(data: dict, out: Path, reps: int = 1000, dpi: int = 110) -> Pat
     return path
 
 
-def _fraction(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a success level in [0, 1], got {text!r}") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"a success level lies in [0, 1], got {value}")
-    return value
-
-
 def build_parser() -> CliParser:
     """Command-line parser of ``python -m benchmarks.report``; its errors are one line, exit status 2."""
     parser = CliParser(prog="python -m benchmarks.report", description=__doc__.split("\n")[0])
@@ -434,7 +424,8 @@ def build_parser() -> CliParser:
     )
     parser.add_argument("--out", type=Path, default=None, help="where to write (default: the first directory)")
     parser.add_argument("--reference", default="ot-ads", help="method compared against every other one")
-    parser.add_argument("--threshold", type=_fraction, default=0.5, help="success level for 'frames to reach'")
+    success_level = fraction_arg("a success level")
+    parser.add_argument("--threshold", type=success_level, default=0.5, help="success level for 'frames to reach'")
     parser.add_argument("--reps", type=int_arg(1), default=2000, help="bootstrap resamples")
     parser.add_argument(
         "--compare", type=Path, default=None, metavar="STUDY_DIR",

@@ -55,6 +55,7 @@ __all__ = [
     "lock_run_dir",
     "positive_float",
     "frames_arg",
+    "fraction_arg",
     "int_arg",
     "read_eval_csv",
     "seed_arg",
@@ -227,6 +228,21 @@ def positive_float(text: str) -> float:
     if not math.isfinite(value) or value <= 0:
         raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
     return value
+
+
+def fraction_arg(what: str = "a fraction") -> Callable[[str], float]:
+    """An argparse ``type``: a number in ``[0, 1]`` (``what`` names it in the errors, e.g. ``"a success level"``)."""
+
+    def fraction(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what} in [0, 1], got {text!r}") from None
+        if not 0.0 <= value <= 1.0:
+            raise argparse.ArgumentTypeError(f"{what} lies in [0, 1], got {value}")
+        return value
+
+    return fraction
 
 
 def frames_arg(minimum: int = 1) -> Callable[[str], int]:

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 
 import numpy as np
 import pytest
 
-from examples.common import FAILED_FILE, EvalCsvError, run_dir, write_eval_csv
+from examples.common import FAILED_FILE, EvalCsvError, fraction_arg, run_dir, write_eval_csv
 from examples.runs import (
     Run,
     aggregate,
@@ -123,3 +124,11 @@ def test_bands_over_seeds():
     assert np.array_equal(seed_band(seeds, "success_rate", reps=400)[2], low)  # seeded: the same band every time
     with pytest.raises(ValueError, match="band must be"):
         seed_band(seeds, "success_rate", "iqr")
+
+
+def test_fraction_arg():
+    level = fraction_arg("a success level")
+    assert level("0") == 0.0 and level("0.5") == 0.5 and level("1") == 1.0
+    for bad, message in (("x", "expected a success level in [0, 1]"), ("1.5", "lies in [0, 1]"), ("nan", "[0, 1]")):
+        with pytest.raises(argparse.ArgumentTypeError, match=message.replace("[", r"\[").replace("]", r"\]")):
+            level(bad)
