@@ -56,7 +56,8 @@ from benchmarks.stats import (
     probability_of_improvement,
     stratified_bootstrap_ci,
 )
-from examples.common import CliParser, EvalCsvError, find_runs, fraction_arg, int_arg, read_eval_csv
+from examples.common import CliParser, RunInfo, find_runs, fraction_arg, int_arg
+from examples.runs import Rows, any_logged, group_runs, load_runs, method_order, seed_band, seed_rows
 
 __all__ = ["ReportError", "build_parser", "collect", "cost_shares", "main", "run_media", "summarise"]
 
@@ -75,30 +76,29 @@ class ReportError(ValueError):
     """Input the report cannot use: a damaged ``eval.csv``, no runs, an unwritable ``--out`` (the message says)."""
 
 
-def collect(directories: Sequence[str | Path]) -> dict[str, dict[str, dict[int, list[dict]]]]:
-    """``{task: {method: {seed: eval rows}}}`` of every run with at least one evaluation.
+def collect(directories: Sequence[str | Path]) -> dict[str, dict[str, dict[int, Rows]]]:
+    """``{task: {method: {seed: eval rows}}}`` of every run with at least one evaluation (:mod:`examples.runs`).
 
     :param directories: study directories; ``PATH:LABEL`` names the methods of that directory
         ``LABEL/METHOD`` (to compare, e.g., two presets' runs of the same method side by side)
     :raises ReportError: for an ``eval.csv`` that cannot be read, naming it and why
     """
-    data: dict[str, dict[str, dict[int, list[dict]]]] = {}
+    runs = []
     for entry in directories:
         path, _, label = str(entry).partition(":")
-        for run in find_runs([Path(path)]):
-            try:
-                rows = read_eval_csv(run.path)
-            except (OSError, EvalCsvError) as err:  # a report never drops a seed silently
-                raise ReportError(
-                    f"{err}. Fix or move away {run.path.parent} (a report over fewer seeds would change its numbers)."
-                ) from None
-            if rows:
-                method = f"{label}/{run.method}" if label else run.method
-                data.setdefault(run.task, {}).setdefault(method, {})[run.seed] = rows
-    return data
+        runs += load_runs([Path(path)], label=label, on_error=_refuse)
+    groups = group_runs(runs)
+    return {task: {method: seed_rows(of) for method, of in by_method.items()} for task, by_method in groups.items()}
 
 
-def _wall_per_100k(rows: list[dict]) -> float:
+def _refuse(run: RunInfo, err: Exception) -> None:
+    """A report never drops a seed silently: an ``eval.csv`` it cannot read stops it, naming the file."""
+    raise ReportError(
+        f"{err}. Fix or move away {run.path.parent} (a report over fewer seeds would change its numbers)."
+    ) from None
+
+
+def _wall_per_100k(rows: Sequence[dict]) -> float:
     last = rows[-1]
     wall, frames = last.get("wall_time_s"), last.get("frames")
     return float(wall) / float(frames) * 1e5 if wall and frames else math.nan
@@ -160,8 +160,7 @@ def _median(values: np.ndarray) -> float:
 def score_key(methods: dict) -> str:
     """A task's score: ``success_rate`` when any of its runs logged one, else ``env_reward_mean`` (an env
     without a success flag, e.g. ``examples.train --env Reacher-v5``)."""
-    runs = (rows for by_seed in methods.values() for rows in by_seed.values())
-    logged = any(r.get("success_rate") is not None for rows in runs for r in rows)
+    logged = any_logged((rows for by_seed in methods.values() for rows in by_seed.values()), "success_rate")
     return "success_rate" if logged else "env_reward_mean"
 
 
@@ -323,50 +322,24 @@ def to_markdown(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _band(seeds: list[list[dict]], key: str, reps: int = 1000) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Frames, mean over seeds, and a 95 % bootstrap band of the mean at each evaluation."""
-    by_frames: dict[int, list[float]] = {}
-    for rows in seeds:
-        for row in rows:
-            if row.get(key) is not None:
-                by_frames.setdefault(int(row["frames"]), []).append(float(row[key]))
-    frames = np.array(sorted(by_frames))
-    mean, low, high = (np.empty(len(frames)) for _ in range(3))
-    rng = np.random.default_rng(0)
-    for i, f in enumerate(frames):
-        values = np.asarray(by_frames[f])
-        boots = values[rng.integers(0, len(values), (reps, len(values)))].mean(1)
-        mean[i] = values.mean()
-        low[i], high[i] = np.quantile(boots, [0.025, 0.975])
-    return frames, mean, low, high
-
-
 def plot_curves(data: dict, out: Path, dpi: int = 110) -> list[Path]:
     """One PNG per logged metric: a panel per task, a line per method (mean, 95 % band)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from examples.plot import method_colors, task_grid  # matplotlib: only when drawing
 
     written = []
     tasks = sorted(data)
-    methods = sorted({m for t in tasks for m in data[t]})
-    colors = {m: matplotlib.colormaps["tab10"](i % 10) for i, m in enumerate(methods)}
+    methods = method_order(data)
+    colors = method_colors(methods)
     for key, (name, label) in CURVES.items():
-        logged = (r.get(key) is not None for t in tasks for m in data[t] for rows in data[t][m].values() for r in rows)
-        if not any(logged):
+        if not any_logged((rows for t in tasks for by_seed in data[t].values() for rows in by_seed.values()), key):
             continue
-        ncols = min(3, len(tasks))
-        nrows = math.ceil(len(tasks) / ncols)
-        fig, axes = plt.subplots(nrows, ncols, figsize=(4.2 * ncols, 3.2 * nrows), squeeze=False)
-        for ax in axes.flat[len(tasks) :]:
-            ax.set_visible(False)
+        fig, axes = task_grid(len(tasks), (4.2, 3.2))
         for ax, task in zip(axes.flat, tasks):
             for method in methods:
                 runs = data[task].get(method)
                 if not runs:
                     continue
-                frames, mean, low, high = _band(list(runs.values()), key)
+                frames, mean, low, high = seed_band(list(runs.values()), key, "bootstrap")
                 if not len(frames):
                     continue
                 ax.plot(frames / 1e3, mean, color=colors[method], label=f"{method} ({len(runs)})")
@@ -378,7 +351,7 @@ def plot_curves(data: dict, out: Path, dpi: int = 110) -> list[Path]:
         axes[0][0].legend(fontsize=8)
         fig.tight_layout()
         written.append(atomic_write(out / name, lambda f, fig=fig: fig.savefig(f, format="png", dpi=dpi)))
-        plt.close(fig)
+        fig.clear()
     return written
 
 
