@@ -1,15 +1,72 @@
-"""Stable-Baselines3 integration: relabelling replay buffer, schedule-applying callback, method registry, DrQ.
+"""Stable-Baselines3 integration of ADS: the relabelling replay buffers, the scheduling callback, the learners.
 
-Each module lists its public names in ``__all__``; exporting a module here is one line.
+The public API is the table below (name -> module); each name is imported on first access. Everything
+else lives in its module (``sb3_integration.discount``, ``.evaluation``, ``.learner_steps``, ``.zoo``, ...).
+
+==========================  ====================================================================
+``ADSCallback``             hosts the progress recognizer, applies the schedule's gamma live
+``ADSReplayBuffer``         n-step replay buffer whose rewards are written when an episode ends
+``ADSFrameReplayBuffer``    the same for frame stacks, each frame stored once
+``DrQTD3``, ``DrQSAC``      DrQ(-v2) learners and policies on augmented pixels
+``GAIfOReward``, ``BCO``    the paper's ILfO baselines
+``DivergenceGuard``         stops a run on non-finite losses or parameters
+``save_run``, ``load_run``  data-only checkpoints (no unpickling)
+``parse_method``            the method registry: ``"ot-ads"`` -> a :class:`Method`
+==========================  ====================================================================
 """
 
-from sb3_integration.bco import *  # noqa: F403
-from sb3_integration.buffers import *  # noqa: F403
-from sb3_integration.callback import *  # noqa: F403
-from sb3_integration.drq import *  # noqa: F403
-from sb3_integration.frame_buffer import *  # noqa: F403
-from sb3_integration.gaifo import *  # noqa: F403
-from sb3_integration.guards import *  # noqa: F403
-from sb3_integration.hyperparams import *  # noqa: F403
-from sb3_integration.methods import *  # noqa: F403
-from sb3_integration.persistence import *  # noqa: F403
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "ADSCallback": "callback",
+    "ADSReplayBuffer": "buffers",
+    "ADS_DEFAULT_N_STEPS": "buffers",
+    "NoReadyTransitionsError": "buffers",
+    "PayloadOnRunningEpisodeError": "buffers",
+    "ADSFrameReplayBuffer": "frame_buffer",
+    "NotAFrameStackError": "frame_buffer",
+    "DrQEncoder": "drq",
+    "DrQSAC": "drq",
+    "DrQSACPolicy": "drq",
+    "DrQTD3": "drq",
+    "DrQTD3Policy": "drq",
+    "Discriminator": "gaifo",
+    "GAIfOReward": "gaifo",
+    "BCO": "bco",
+    "BCOPolicy": "bco",
+    "InverseDynamicsModel": "bco",
+    "DivergedError": "guards",
+    "DivergenceGuard": "guards",
+    "DRQV2_DEFAULTS": "hyperparams",
+    "TABLE1": "hyperparams",
+    "cpu_state_preset": "hyperparams",
+    "drq_hyperparams": "hyperparams",
+    "Method": "methods",
+    "UnknownMethodError": "methods",
+    "methods_help": "methods",
+    "parse_method": "methods",
+    "register_learner": "methods",
+    "register_reward": "methods",
+    "register_schedule": "methods",
+    "CheckpointError": "persistence",
+    "UntrustedRunError": "persistence",
+    "load_run": "persistence",
+    "save_run": "persistence",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'sb3_integration' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"sb3_integration.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
