@@ -91,6 +91,7 @@ import shutil
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from stable_baselines3.common.callbacks import CallbackList
 
@@ -201,6 +202,12 @@ def build_parser(prog: str = "python -m examples.train") -> CliParser:
         epilog=methods_help(),
         formatter_class=_HelpFormatter,
     )
+    for add_group in (_run_args, _demo_args, _cost_args, _learner_args, _evaluation_args, _env_args):
+        add_group(parser)
+    return parser
+
+
+def _run_args(parser: CliParser) -> None:
     run = parser.add_argument_group("run")
     run.add_argument("--task", default=None, help="Meta-World v3 task, e.g. basketball-v3 (or --env)")
     run.add_argument(
@@ -245,12 +252,16 @@ def build_parser(prog: str = "python -m examples.train") -> CliParser:
     )
     run.add_argument("--no-progress", dest="progress", action="store_false", help="hide the progress bar")
 
+
+def _demo_args(parser: CliParser) -> None:
     demos = parser.add_argument_group("demonstrations")
     demos.add_argument("--demos", type=Path, default=None, help="demo .npz (default DEMO_DIR/TASK-OBS.npz)")
     demos.add_argument("--demo-dir", type=Path, default=Path("demos"), help="where default demos are kept")
     demos.add_argument("--num-demos", type=_positive_int, default=10, help="demos used (recorded when missing)")
     demos.add_argument("--demo-seed", type=seed_arg, default=0, help="seed of demos recorded on the fly")
 
+
+def _cost_args(parser: CliParser) -> None:
     cost = parser.add_argument_group("reward and schedule")
     cost.add_argument(
         "--cost-encoder",
@@ -270,6 +281,8 @@ def build_parser(prog: str = "python -m examples.train") -> CliParser:
     cost.add_argument("--ads-lambda", type=float, default=0.9, help="strictness lambda of the progress test")
     cost.add_argument("--ads-alpha", type=float, default=0.2, help="gamma = alpha ** (1 / k)")
 
+
+def _learner_args(parser: CliParser) -> None:
     learner = parser.add_argument_group("learner")
     learner.add_argument("--algo", choices=("td3", "sac"), default="td3", help="the off-policy learner")
     learner.add_argument(
@@ -312,6 +325,8 @@ def build_parser(prog: str = "python -m examples.train") -> CliParser:
         "pixels with n-envs > 1, else DummyVecEnv (in this process)",
     )
 
+
+def _evaluation_args(parser: CliParser) -> None:
     evaluation = parser.add_argument_group("evaluation and checkpoints")
     evaluation.add_argument("--eval-freq", type=frames_arg(1), default=10_000, help="frames between evaluations")
     evaluation.add_argument("--eval-episodes", type=_positive_int, default=10, help="deterministic episodes")
@@ -325,10 +340,11 @@ def build_parser(prog: str = "python -m examples.train") -> CliParser:
         "--no-save-buffer",
         dest="save_buffer",
         action="store_false",
-        help="do not save the replay buffer in checkpoints (smaller; a resumed run starts with an empty buffer)"
-        "",
+        help="do not save the replay buffer in checkpoints (smaller; a resumed run starts with an empty buffer)",
     )
 
+
+def _env_args(parser: CliParser) -> None:
     env = parser.add_argument_group("environment")
     env.add_argument(
         "--action-repeat",
@@ -354,7 +370,6 @@ def build_parser(prog: str = "python -m examples.train") -> CliParser:
         action="store_false",
         help="do not write RUN_DIR/last_eval.gif (the final evaluation's first episode beside its matched demo)",
     )
-    return parser
 
 
 # --------------------------------------------------------------------------------------------------
@@ -385,89 +400,116 @@ def train(args: argparse.Namespace) -> Path:
 
 
 def _train(args: argparse.Namespace, method: Method, device: str, directory: Path, saved_config: dict | None) -> Path:
-    # Demos and cost encoder
     encoder = make_encoder(args, device)  # before the demos: missing weights fail fast
     demos, demo_path = load_demos(args)
     digest = file_digest(demo_path)
     check_same_demos(saved_config, demo_path, digest, directory)
-
-    # Environment (reseeded by the frame count reached when resuming)
-    action_repeat = args.action_repeat
-    total_steps = math.ceil(args.frames / action_repeat)  # agent steps
-    clean_stale_checkpoints(directory)  # a killed save's .checkpoint.tmp/ is never resumed from
-    checkpoint = find_checkpoint(directory) if args.resume else None
-    try:
-        start_state = read_train_state(checkpoint)
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise TrainError(
-            f"--resume: {checkpoint}/train_state.json cannot be read ({err}): the checkpoint is damaged; "
-            "start the run again with --overwrite."
-        ) from None
+    checkpoint, start_state = _checkpoint(args, directory)
     start_steps = int(start_state.get("agent_steps", 0))
-    venv, eval_env = make_envs(args, demos, demo_path, encoder, device, start_steps)
-
-    # Learner: new, or loaded from the checkpoint
+    venv, eval_env = make_envs(args, demos, demo_path, encoder, device, start_steps)  # reseeded when resuming
     algo_class, policy = algo(args)
     params = method_params(method, hyperparams(args, venv))  # GAIfO: buffer reward scale fixed to 1
     extra_reward = learner_reward(method, demos, params)  # GAIfO's discriminator, else None
     model = algo_class(policy, venv, seed=args.seed, device=device, verbose=0, **params)
     if checkpoint is None:
-        if args.overwrite:
-            clear_run_dir(directory)
-        check_writable(directory)
-        ads_callback = ADSCallback(
-            eval_env=eval_env,
-            eval_freq=max(1, args.eval_freq // action_repeat),
-            n_eval_episodes=args.eval_episodes,
-            frames_per_step=action_repeat,
-            recognizer_kwargs={"lam": args.ads_lambda, "alpha": args.ads_alpha},
-            learner_reward=extra_reward,
-            **method.callback_kwargs(),
-        )
+        ads_callback = _new_run(args, method, directory, eval_env, extra_reward)
         config = run_config(args, method, device, demos, demo_path, digest, algo_class, params)
         write_json(directory / CONFIG_FILE, config)
         rows: list[dict] = []
-        resume_step = None
     else:  # the model above, built with the run's settings, takes the saved weights, counters and buffer
-        try:
-            model, ads_callback = load_run(
-                checkpoint, model, eval_env=eval_env, trust=args.trust_checkpoint,
-                callback_kwargs=None if extra_reward is None else {"learner_reward": extra_reward},
-            )  # fmt: skip
-        except CheckpointError as err:
-            raise TrainError(f"--resume: cannot load the checkpoint {checkpoint}: {err}") from None
-        model.set_random_seed(env_seed(args.seed, 1, start_steps))
-        resume_step = int(model.num_timesteps)
-        frames_done = resume_step * action_repeat
-        eval_path = directory / EVAL_FILE
-        rows = [r for r in _read_rows(eval_path) if r["frames"] <= frames_done]
-        write_eval_csv(eval_path, rows)
+        model, ads_callback, rows = _resumed_run(args, checkpoint, model, eval_env, extra_reward, start_steps)
     if isinstance(model, BCO):  # BCO(alpha) clones the demos' observations (not saved with the model)
         model.set_demos(demos.observations)
-
-    remaining = total_steps - int(model.num_timesteps)
-    if remaining <= 0:
+    total_steps = math.ceil(args.frames / args.action_repeat)  # agent steps
+    if total_steps <= model.num_timesteps:
         if args.progress:
-            done = model.num_timesteps * action_repeat
+            done = model.num_timesteps * args.action_repeat
             print(f"{directory}: already at {done} frames (>= --frames {args.frames}).", file=sys.stderr)
         return directory
-
-    # Loop: SB3's learn(), with ADS (gamma, k, evaluations) and the monitor (eval.csv, checkpoints)
-    model.set_logger(make_logger(directory, resume_step))
     video = FinalEvalVideo(eval_env, demos, directory / VIDEO_FILE) if args.video else None
-    monitor = RunMonitor(
-        ads_callback, directory, args, total_steps * action_repeat, rows, start_state.get("wall_time_s", 0.0), video
+    wall_s = start_state.get("wall_time_s", 0.0)
+    monitor = RunMonitor(ads_callback, directory, args, total_steps * args.action_repeat, rows, wall_s, video)
+    _learn(args, model, ads_callback, monitor, total_steps, resumed=checkpoint is not None)
+    venv.close()
+    eval_env.close()
+    if args.progress:
+        last = rows[-1] if rows else {}
+        print(
+            f"{directory}: {model.num_timesteps * args.action_repeat} frames; last evaluation: success "
+            f"{last.get('success_rate')}, gamma {last.get('gamma', float('nan')):.4f}, k {last.get('k')}",
+            file=sys.stderr,
+        )
+    return directory
+
+
+def _checkpoint(args: argparse.Namespace, directory: Path) -> tuple[Path | None, dict]:
+    """The checkpoint to resume from (``None`` for a new run) and its ``train_state.json``."""
+    clean_stale_checkpoints(directory)  # a killed save's .checkpoint.tmp/ is never resumed from
+    checkpoint = find_checkpoint(directory) if args.resume else None
+    try:
+        return checkpoint, read_train_state(checkpoint)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise TrainError(
+            f"--resume: {checkpoint}/train_state.json cannot be read ({err}): the checkpoint is damaged; "
+            "start the run again with --overwrite."
+        ) from None
+
+
+def _new_run(
+    args: argparse.Namespace, method: Method, directory: Path, eval_env: Any, extra_reward: Any
+) -> ADSCallback:
+    """A fresh run directory and the run's ADS callback."""
+    if args.overwrite:
+        clear_run_dir(directory)
+    check_writable(directory)
+    return ADSCallback(
+        eval_env=eval_env,
+        eval_freq=max(1, args.eval_freq // args.action_repeat),
+        n_eval_episodes=args.eval_episodes,
+        frames_per_step=args.action_repeat,
+        recognizer_kwargs={"lam": args.ads_lambda, "alpha": args.ads_alpha},
+        learner_reward=extra_reward,
+        **method.callback_kwargs(),
     )
+
+
+def _resumed_run(
+    args: argparse.Namespace, checkpoint: Path, model: Any, eval_env: Any, extra_reward: Any, start_steps: int
+) -> tuple[Any, ADSCallback, list[dict]]:
+    """The model and callback loaded from ``checkpoint``, and the evaluations logged up to it."""
+    try:
+        model, ads_callback = load_run(
+            checkpoint, model, eval_env=eval_env, trust=args.trust_checkpoint,
+            callback_kwargs=None if extra_reward is None else {"learner_reward": extra_reward},
+        )  # fmt: skip
+    except CheckpointError as err:
+        raise TrainError(f"--resume: cannot load the checkpoint {checkpoint}: {err}") from None
+    model.set_random_seed(env_seed(args.seed, 1, start_steps))
+    frames_done = int(model.num_timesteps) * args.action_repeat
+    eval_path = checkpoint.parent / EVAL_FILE
+    rows = [r for r in _read_rows(eval_path) if r["frames"] <= frames_done]
+    write_eval_csv(eval_path, rows)
+    return model, ads_callback, rows
+
+
+def _learn(
+    args: argparse.Namespace, model: Any, ads: ADSCallback, monitor: RunMonitor, total_steps: int, resumed: bool
+) -> None:
+    """SB3's ``learn()`` with ADS (gamma, k, evaluations) and the monitor (eval.csv, checkpoints); a diverged
+    run is marked failed (``failed.json``)."""
+    directory = monitor.directory
+    model.set_logger(make_logger(directory, int(model.num_timesteps) if resumed else None))
     try:
         model.learn(
-            remaining,
-            callback=CallbackList([DivergenceGuard(), ads_callback, monitor]),  # the guard first: before an eval
-            reset_num_timesteps=checkpoint is None,
+            total_steps - int(model.num_timesteps),
+            callback=CallbackList([DivergenceGuard(), ads, monitor]),  # the guard first: before an eval
+            reset_num_timesteps=not resumed,
             progress_bar=False,
         )
     except (DivergedError, NonFiniteActionError) as err:
         monitor.close_progress_bar()
-        write_json(directory / FAILED_FILE, {"reason": str(err), "frames": int(model.num_timesteps) * action_repeat})
+        frames = int(model.num_timesteps) * args.action_repeat
+        write_json(directory / FAILED_FILE, {"reason": str(err), "frames": frames})
         raise RunFailed(f"{directory}: {err}") from None
     except KeyboardInterrupt:
         monitor.close_progress_bar()
@@ -480,16 +522,6 @@ def _train(args: argparse.Namespace, method: Method, device: str, directory: Pat
         model.logger.close()
     if monitor.checkpoint_is_stale:  # the final evaluation comes after the last periodic checkpoint
         monitor.checkpoint()
-    venv.close()
-    eval_env.close()
-    if args.progress:
-        last = rows[-1] if rows else {}
-        print(
-            f"{directory}: {model.num_timesteps * action_repeat} frames; last evaluation: success "
-            f"{last.get('success_rate')}, gamma {last.get('gamma', float('nan')):.4f}, k {last.get('k')}",
-            file=sys.stderr,
-        )
-    return directory
 
 
 def clear_run_dir(directory: Path) -> None:
@@ -505,6 +537,8 @@ def clear_run_dir(directory: Path) -> None:
 
 class RunFailed(RuntimeError):
     """The run started but could not give a result (training diverged)."""
+
+
 def _read_rows(eval_path: Path) -> list[dict]:
     """The evaluations a resumed run has logged (none without ``eval.csv``).
 
