@@ -33,8 +33,7 @@ _EXPORTS = {
     "lis_length": "lis",
     "prefix_lis_table": "lis",
     "OTRewarder": "ot",
-    "cost_matrix": "ot",
-    "sinkhorn_log": "ot",
+    "sinkhorn_stabilized": "sinkhorn",
     "ProgressRecognizer": "progress",
     "gamma_from_progress": "progress",
     "RewardSource": "rewards",
@@ -89,7 +88,6 @@ __all__ = [
     "WeightsUnavailableError",
     "batched_lis_length",
     "check_payload",
-    "cost_matrix",
     "encode_frames",
     "gamma_from_progress",
     "lis_length",
@@ -99,7 +97,7 @@ __all__ = [
     "make_reward_source",
     "prefix_lis_table",
     "schedule_from_spec",
-    "sinkhorn_log",
+    "sinkhorn_stabilized",
 ]
 __version__ = "0.1.0"
 
@@ -114,7 +112,7 @@ if TYPE_CHECKING:
         make_encoder,
     )
     from ads_wrappers.lis import batched_lis_length, lis_length, prefix_lis_table
-    from ads_wrappers.ot import OTRewarder, cost_matrix, sinkhorn_log
+    from ads_wrappers.ot import OTRewarder
     from ads_wrappers.progress import ProgressRecognizer, gamma_from_progress
     from ads_wrappers.rewards import (
         GoalReward,
@@ -139,6 +137,7 @@ if TYPE_CHECKING:
         TrainingProgress,
         schedule_from_spec,
     )
+    from ads_wrappers.sinkhorn import sinkhorn_stabilized
     from ads_wrappers.wrapper import ADSRewardWrapper, NonFiniteActionError, UnclaimedRewardsError, encode_frames
 
 

@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from ads_wrappers.costs import Metric, check_metric, pairwise_costs
 from ads_wrappers.lis import prefix_lis_table
-from ads_wrappers.ot import Metric, check_metric, pairwise_costs
 
 
 def gamma_from_progress(k: int, alpha: float = 0.2) -> float:

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ads_wrappers.ot import sinkhorn_log
+from ads_wrappers.sinkhorn import sinkhorn_stabilized
 
 __all__ = [
     "REWARD_SOURCES",
@@ -122,7 +122,8 @@ class RewardSource(ABC):
 class OTReward(RewardSource):
     r"""Optimal-transport rewards: :math:`r_i = -\sum_j C_{ij} P_{ij}` with the entropic plan ``P``.
 
-    The same batched, stabilised Sinkhorn as :class:`~ads_wrappers.ot.OTRewarder` (uniform marginals
+    The same batched, stabilised Sinkhorn (:func:`~ads_wrappers.sinkhorn.sinkhorn_stabilized`) as
+    :class:`~ads_wrappers.ot.OTRewarder` (uniform marginals
     over the episode's frames and each demo's valid columns), run on ``device`` in ``dtype``: the
     numbers are identical to ``OTRewarder.compute`` on the same episode.
 
@@ -155,7 +156,7 @@ class OTReward(RewardSource):
             c = c.astype(np.float32)
         ct = torch.from_numpy(c).to(self.device)
         lengths = torch.from_numpy(np.asarray(demo_lengths, dtype=np.int64)).to(self.device)
-        plan = sinkhorn_log(ct, self.epsilon, self.n_iters, lengths).cpu().numpy()
+        plan = sinkhorn_stabilized(ct, self.epsilon, self.n_iters, lengths).cpu().numpy()
         return -np.einsum("bij,bij->bi", c, plan)
 
     def __repr__(self) -> str:

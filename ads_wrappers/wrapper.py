@@ -12,8 +12,9 @@ import numpy as np
 import torch
 
 from ads_wrappers.contract import INFO_KEY, ADSPayload, claim_key, make_payload, offer_claim
+from ads_wrappers.costs import METRICS, Metric
 from ads_wrappers.demos import DemoSet
-from ads_wrappers.ot import METRICS, Metric, OTRewarder
+from ads_wrappers.ot import OTRewarder
 from ads_wrappers.rewards import RewardSource, make_reward_source
 
 FeatureEncoder = Callable[[np.ndarray], Any]

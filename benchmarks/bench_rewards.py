@@ -30,7 +30,8 @@ import ot as pot
 import ot.batch as pot_batch
 import torch
 
-from ads_wrappers.ot import OTRewarder, pairwise_costs
+from ads_wrappers.costs import pairwise_costs
+from ads_wrappers.ot import OTRewarder
 from ads_wrappers.progress import ProgressRecognizer
 from benchmarks.common import best_time, machine_info, print_table, write_json_atomic
 from benchmarks.naive import naive_reference_table, naive_update, per_demo_pot_relabel

@@ -6,7 +6,7 @@ the others still run):
 
 * ``sinkhorn`` -- :class:`ads_wrappers.ot.OTRewarder` on ``--device`` against the CPU (NumPy backend) on
   the same seeded episode and demos, for the state cost (Euclidean, 39 dims) and the pixel cost (cosine on
-  2048-dim features): costs, transport plans (``sinkhorn_log``), per-frame rewards, demo scores and the
+  2048-dim features): costs, transport plans (``sinkhorn_stabilized``), per-frame rewards, demo scores and the
   matched demo. Both sides iterate in float64, so they differ only by the order of floating-point
   reductions (cuBLAS / torch vs BLAS / NumPy): costs agree to ~1e-15 of the largest cost (the check:
   ``1e-12``), and ``epsilon = 0.01`` scales a cost error by ``1 / epsilon`` (100) in the plan's exponent,
@@ -81,8 +81,9 @@ def _sync(device: str) -> None:
 # Parts
 # --------------------------------------------------------------------------------------------------
 def check_sinkhorn(device: str, quick: bool, budget: float) -> dict[str, Any]:
-    """OTRewarder and sinkhorn_log on ``device`` against the CPU (NumPy backend), float64."""
-    from ads_wrappers.ot import OTRewarder, sinkhorn_log
+    """OTRewarder and sinkhorn_stabilized on ``device`` against the CPU (NumPy backend), float64."""
+    from ads_wrappers.ot import OTRewarder
+    from ads_wrappers.sinkhorn import sinkhorn_stabilized
 
     rng = np.random.default_rng(0)
     n_demos, length = (3, 16) if quick else (10, 64)
@@ -96,8 +97,8 @@ def check_sinkhorn(device: str, quick: bool, budget: float) -> dict[str, Any]:
         a, b = cpu.compute(episode), dev.compute(episode)
         costs_cpu = cpu.costs(episode, pad_value=0.0)
         costs_dev = dev.costs(episode, pad_value=0.0)
-        plan_cpu = sinkhorn_log(costs_cpu, cpu.epsilon, cpu.n_iters, cpu.demo_lengths, backend="numpy")
-        plan_dev = sinkhorn_log(costs_dev, dev.epsilon, dev.n_iters, dev.demo_lengths, backend="torch")
+        plan_cpu = sinkhorn_stabilized(costs_cpu, cpu.epsilon, cpu.n_iters, cpu.demo_lengths, backend="numpy")
+        plan_dev = sinkhorn_stabilized(costs_dev, dev.epsilon, dev.n_iters, dev.demo_lengths, backend="torch")
         plan_cpu, plan_dev = plan_cpu.numpy(), plan_dev.cpu().numpy()
         plan_gap = float(np.abs(plan_cpu - plan_dev).max() / np.abs(plan_cpu).max())
         reps, timed = 0, time.perf_counter()
@@ -134,8 +135,8 @@ def check_sinkhorn(device: str, quick: bool, budget: float) -> dict[str, Any]:
 
 def check_encoder(device: str, quick: bool, budget: float) -> dict[str, Any]:
     """Random seeded ResNet-50 features and their cosine costs on ``device`` against the CPU."""
+    from ads_wrappers.costs import pairwise_costs
     from ads_wrappers.encoders import ResNet50Encoder
-    from ads_wrappers.ot import pairwise_costs
 
     size, batch = (64, 4) if quick else (224, 32)
     torch.manual_seed(0)

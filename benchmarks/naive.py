@@ -14,7 +14,7 @@ import numpy as np
 import ot as pot
 import torch
 
-from ads_wrappers.ot import cost_matrix
+from ads_wrappers.costs import pairwise_costs
 
 
 def quadratic_lis(seq: Sequence[int]) -> int:
@@ -58,10 +58,11 @@ def naive_update(k: int, horizon: int, ref: np.ndarray, costs: list[np.ndarray],
 
 
 def per_demo_pot_relabel(episode: torch.Tensor, demos: list[torch.Tensor], metric: str) -> tuple[int, np.ndarray]:
-    """One float64 cost matrix and one POT ``ot.sinkhorn`` call per demo; rewards of the best demo."""
+    """One float64 cost matrix (the library's :func:`~ads_wrappers.costs.pairwise_costs`) and one POT
+    ``ot.sinkhorn`` call per demo; rewards of the best demo."""
     best, best_rewards = -1, None
     for k, demo in enumerate(demos):
-        c = cost_matrix(episode.double(), demo.double(), metric).numpy()
+        c = pairwise_costs(episode, demo, metric)
         n, m = c.shape
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

@@ -9,7 +9,9 @@ import torch
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from ads_wrappers.ot import OTRewarder, check_metric, cost_matrix, pairwise_costs, sinkhorn_log
+from ads_wrappers.costs import check_metric, pairwise_costs, torch_pairwise_costs
+from ads_wrappers.ot import OTRewarder
+from ads_wrappers.sinkhorn import sinkhorn_stabilized
 from tests.near_ties import FAR, NEAR, ORIGIN, brute_costs, check_construction
 
 
@@ -43,23 +45,24 @@ def naive_rewards(episode: np.ndarray, demos: list[np.ndarray], metric: str, eps
 
 
 @pytest.mark.parametrize("metric", ["cosine", "euclidean"])
-def test_cost_matrix_matches_naive(metric):
+def test_pairwise_costs_match_naive(metric):
     rng = np.random.default_rng(0)
     x, y = rng.normal(size=(7, 5)), rng.normal(size=(4, 5))
-    got = cost_matrix(torch.tensor(x), torch.tensor(y), metric).numpy()
-    np.testing.assert_allclose(got, naive_cost(x, y, metric), atol=1e-10)
+    for got in (pairwise_costs(x, y, metric), torch_pairwise_costs(torch.tensor(x), torch.tensor(y), metric).numpy()):
+        assert got.dtype == np.float64 and got.shape == (7, 4)
+        np.testing.assert_allclose(got, naive_cost(x, y, metric), atol=1e-10)
 
 
-def test_cost_matrix_batched_and_bad_input():
+def test_pairwise_costs_are_float64_from_float32_and_reject_bad_input():
     rng = np.random.default_rng(1)
-    x, y = torch.tensor(rng.normal(size=(3, 6, 4))), torch.tensor(rng.normal(size=(3, 5, 4)))
-    batched = cost_matrix(x, y, "euclidean")
-    assert batched.shape == (3, 6, 5)
-    np.testing.assert_allclose(batched[2].numpy(), naive_cost(x[2].numpy(), y[2].numpy(), "euclidean"), atol=1e-10)
+    x, y = rng.normal(size=(6, 4)).astype(np.float32), rng.normal(size=(5, 4)).astype(np.float32)
+    got = pairwise_costs(x, y, "euclidean")
+    assert got.dtype == np.float64  # every cost is float64, whatever the feature dtype
+    np.testing.assert_allclose(got, naive_cost(x.astype(np.float64), y.astype(np.float64), "euclidean"), rtol=1e-13)
     with pytest.raises(ValueError, match="Feature dimensions differ"):
-        cost_matrix(x, y[..., :3])
+        pairwise_costs(x, y[:, :3], "euclidean")
     with pytest.raises(ValueError, match="Unknown cost metric"):
-        cost_matrix(x, y, "manhattan")
+        pairwise_costs(x, y, "manhattan")
 
 
 @settings(max_examples=40, deadline=None)
@@ -77,7 +80,7 @@ def test_sinkhorn_matches_pot(n, m, high, epsilon, n_iters, seed, backend):
     expected = pot_plan(cost, epsilon, n_iters)
     if not np.isfinite(expected).all() or expected.sum() == 0:  # POT's plain kernel underflowed
         return
-    got = sinkhorn_log(torch.tensor(cost), epsilon, n_iters, backend=backend).numpy()
+    got = sinkhorn_stabilized(torch.tensor(cost), epsilon, n_iters, backend=backend).numpy()
     np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-12 * expected.max())
 
 
@@ -86,7 +89,7 @@ def test_sinkhorn_stable_where_plain_kernel_underflows(backend):
     """Costs/epsilon up to 2000: exp(-C/eps) is 0 in float64, the log-domain plan is still exact."""
     rng = np.random.default_rng(3)
     cost = rng.uniform(0, 20, size=(2, 12, 9))
-    plan = sinkhorn_log(torch.tensor(cost), 0.01, 300, backend=backend).numpy()
+    plan = sinkhorn_stabilized(torch.tensor(cost), 0.01, 300, backend=backend).numpy()
     assert np.isfinite(plan).all()
     np.testing.assert_allclose(plan.sum(2), 1 / 12, rtol=1e-6)  # row marginal exact after a u-step
     log_ref = pot.sinkhorn(
@@ -102,7 +105,7 @@ def test_sinkhorn_padded_columns_equal_unpadded(backend):
     cost = np.full((3, 6, 9), np.inf)
     for b, length in enumerate(lengths):
         cost[b, :, :length] = rng.uniform(0, 1, size=(6, length))
-    plan = sinkhorn_log(torch.tensor(cost), 0.01, 100, torch.tensor(lengths), backend=backend).numpy()
+    plan = sinkhorn_stabilized(torch.tensor(cost), 0.01, 100, torch.tensor(lengths), backend=backend).numpy()
     for b, length in enumerate(lengths):
         np.testing.assert_allclose(plan[b, :, :length], pot_plan(cost[b, :, :length], 0.01, 100), rtol=1e-5)
         assert np.all(plan[b, :, length:] == 0)
@@ -110,19 +113,19 @@ def test_sinkhorn_padded_columns_equal_unpadded(backend):
 
 def test_sinkhorn_float32_close_to_float64():
     cost = torch.rand(4, 20, 18, generator=torch.Generator().manual_seed(0)) * 0.5
-    p32 = sinkhorn_log(cost, 0.01, 100)
-    p64 = sinkhorn_log(cost.double(), 0.01, 100)
+    p32 = sinkhorn_stabilized(cost, 0.01, 100)
+    p64 = sinkhorn_stabilized(cost.double(), 0.01, 100)
     assert p32.dtype == torch.float32
     np.testing.assert_allclose(p32.double().numpy(), p64.numpy(), rtol=1e-3, atol=1e-7)
 
 
 def test_sinkhorn_rejects_bad_parameters():
     with pytest.raises(ValueError, match="epsilon"):
-        sinkhorn_log(torch.ones(2, 2), epsilon=0.0)
+        sinkhorn_stabilized(torch.ones(2, 2), epsilon=0.0)
     with pytest.raises(ValueError, match="n_iters"):
-        sinkhorn_log(torch.ones(2, 2), n_iters=0)
+        sinkhorn_stabilized(torch.ones(2, 2), n_iters=0)
     with pytest.raises(ValueError, match="backend"):
-        sinkhorn_log(torch.ones(2, 2), backend="jax")
+        sinkhorn_stabilized(torch.ones(2, 2), backend="jax")
 
 
 @settings(max_examples=25)
@@ -217,9 +220,9 @@ def test_rewarder_errors():
 @pytest.mark.parametrize("block_elements", [1 << 23, 1500])  # one block; many blocks of 2 rows
 def test_wide_costs_blockwise_equal_float64_brute_force(metric, block_elements, monkeypatch):
     """Above 512 dims costs come from float64 products computed block by block (no whole float64 copy)."""
-    import ads_wrappers.ot as ot_module
+    import ads_wrappers.costs as costs_module
 
-    monkeypatch.setattr(ot_module, "_BLOCK_ELEMENTS", block_elements)
+    monkeypatch.setattr(costs_module, "_BLOCK_ELEMENTS", block_elements)
     rng = np.random.default_rng(3)
     x = rng.integers(0, 256, size=(7, 600)).astype(np.float32)  # raw pixels: large norms, cancellation
     y = rng.integers(0, 256, size=(11, 600)).astype(np.float32)
@@ -229,18 +232,16 @@ def test_wide_costs_blockwise_equal_float64_brute_force(metric, block_elements, 
     assert got.dtype == np.float64 and got.shape == (7, 11)
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
     assert got[2, 4] <= 1e-6
-    torch_got = ot_module.torch_pairwise_costs(torch.from_numpy(x), torch.from_numpy(y), metric)
+    torch_got = torch_pairwise_costs(torch.from_numpy(x), torch.from_numpy(y), metric)
     np.testing.assert_allclose(torch_got.numpy(), want, rtol=1e-12, atol=1e-9)
 
 
 @pytest.mark.parametrize("metric", ["cosine", "euclidean"])
 def test_torch_costs_equal_numpy_costs_for_small_dims(metric):
-    import ads_wrappers.ot as ot_module
-
     rng = np.random.default_rng(4)
     x, y = rng.normal(size=(5, 39)).astype(np.float32), rng.normal(size=(8, 39)).astype(np.float32)
     want = pairwise_costs(x, y, metric)
-    got = ot_module.torch_pairwise_costs(torch.from_numpy(x), torch.from_numpy(y), metric).numpy()
+    got = torch_pairwise_costs(torch.from_numpy(x), torch.from_numpy(y), metric).numpy()
     np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)
 
 
