@@ -23,7 +23,7 @@ _EXPORTS = {
     "RewardScale": "scale",
     "encode_frames": "wrapper",
     "DemoSet": "demos",
-    "DemoValidationError": "demos",
+    "DemoValidationError": "demo_checks",
     "IdentityEncoder": "encoders",
     "ResNet50Encoder": "encoders",
     "R3MEncoder": "encoders",
@@ -103,7 +103,8 @@ __version__ = "0.1.0"
 
 if TYPE_CHECKING:
     from ads_wrappers.contract import INFO_KEY, ADSPayload, PayloadError, check_payload, make_payload
-    from ads_wrappers.demos import DemoSet, DemoValidationError
+    from ads_wrappers.demo_checks import DemoValidationError
+    from ads_wrappers.demos import DemoSet
     from ads_wrappers.encoders import (
         IdentityEncoder,
         R3MEncoder,

@@ -16,22 +16,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
 from ads_wrappers.atomic import atomic_write
+from ads_wrappers.demo_checks import DemoValidationError, check_metadata, check_sequences, check_space, metadata_json
+from ads_wrappers.video_io import read_video
 
 FORMAT_VERSION = 1
 """Version of the ``.npz`` layout written by :meth:`DemoSet.save`."""
 
 _OBS_KEY = "obs_{}"
 _VIEW_KEY = "view_{}"
-
-
-class DemoValidationError(ValueError):
-    """Raised when demos are malformed or do not match the environment; the message names the fix."""
 
 
 class DemoCollectionError(RuntimeError):
@@ -117,12 +114,12 @@ class DemoSet:
                 "DemoSet is empty: pass at least one demo, e.g. DemoSet.from_arrays([demo]) with demo of "
                 "shape (T, *obs_shape)."
             )
-        _check_sequences(self.observations, "observations")
+        check_sequences(self.observations, "observations")
         if self.cost_views is not None:
             self._validate_cost_views()
-        _check_json(self.metadata)
+        check_metadata(self.metadata)
         if observation_space is not None:
-            _check_space(self.observations, observation_space)
+            check_space(self.observations, observation_space)
 
     def _validate_cost_views(self) -> None:
         assert self.cost_views is not None
@@ -131,7 +128,7 @@ class DemoSet:
                 f"{len(self.cost_views)} cost views for {len(self.observations)} demos: give exactly one "
                 "cost view per demo (or cost_views=None)."
             )
-        _check_sequences(self.cost_views, "cost_views")
+        check_sequences(self.cost_views, "cost_views")
         for i, (obs, view) in enumerate(zip(self.observations, self.cost_views)):
             if len(view) != len(obs):
                 raise DemoValidationError(
@@ -168,7 +165,7 @@ class DemoSet:
         payload = {_OBS_KEY.format(i): demo for i, demo in enumerate(self.observations)}
         for i, view in enumerate(self.cost_views or []):
             payload[_VIEW_KEY.format(i)] = view
-        payload["metadata"] = np.array(_dump_json(self.metadata))
+        payload["metadata"] = np.array(metadata_json(self.metadata))
         payload["format_version"] = np.array(FORMAT_VERSION, dtype=np.int64)
         payload["num_demos"] = np.array(len(self), dtype=np.int64)
         payload["has_cost_views"] = np.array(self.cost_views is not None)
@@ -253,7 +250,7 @@ class DemoSet:
             paths = [paths]
         videos, fps = [], []
         for path in paths:
-            frames, rate = _read_video(Path(path), size)
+            frames, rate = read_video(Path(path), size)
             videos.append(frames.transpose(0, 3, 1, 2) if channels_first else frames)
             fps.append(rate)
         info: dict[str, Any] = {
@@ -451,52 +448,6 @@ def _attempts_message(kept: int, wanted: int, attempts: int, successes: int) -> 
     )
 
 
-# ---------------------------------------------------------------------- videos
-def _read_video(path: Path, size: tuple[int, int] | None) -> tuple[np.ndarray, float]:
-    """Decode a whole video into RGB uint8 frames ``(T, H, W, 3)``.
-
-    :param path: video file.
-    :param size: optional ``(height, width)`` to resize to.
-    :return: frames and the container's frame rate (0.0 when unknown).
-    """
-    if not path.is_file():
-        raise FileNotFoundError(f"video not found: {path}")
-    cap = cv2.VideoCapture(str(path))
-    try:
-        if not cap.isOpened():
-            raise DemoValidationError(
-                f"OpenCV cannot open the video {path}: check the file is a video in a format your OpenCV "
-                "build decodes (e.g. MJPG .avi or mp4v .mp4), or convert it with ffmpeg."
-            )
-        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        frames = []
-        while True:
-            ok, frame = cap.read()
-            if not ok:
-                break
-            frames.append(_to_rgb(frame, size))
-    finally:
-        cap.release()
-    if not frames:
-        raise DemoValidationError(
-            f"no frame could be decoded from {path}: the video is empty or corrupted; re-encode it."
-        )
-    return np.stack(frames), fps
-
-
-def _to_rgb(frame: np.ndarray, size: tuple[int, int] | None) -> np.ndarray:
-    if frame.ndim == 2:
-        frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2RGB)
-    elif frame.shape[2] == 4:
-        frame = cv2.cvtColor(frame, cv2.COLOR_BGRA2RGB)
-    else:
-        frame = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
-    if size is not None:
-        height, width = size
-        frame = cv2.resize(frame, (width, height), interpolation=cv2.INTER_AREA)
-    return np.ascontiguousarray(frame, dtype=np.uint8)
-
-
 # ---------------------------------------------------------------------- npz helpers
 def _read_payload(
     data: np.lib.npyio.NpzFile, path: Path
@@ -525,106 +476,3 @@ def _read_payload(
             f"{path} is corrupted or incomplete ({type(e).__name__}: {e}); regenerate it with DemoSet.save()."
         ) from e
     return observations, views, metadata
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, os.PathLike):
-        return os.fspath(value)
-    raise TypeError(f"object of type {type(value).__name__} is not JSON serialisable")
-
-
-def _dump_json(metadata: Mapping[str, Any]) -> str:
-    return json.dumps(metadata, default=_json_default, sort_keys=True)
-
-
-# ---------------------------------------------------------------------- checks
-def _check_json(metadata: Mapping[str, Any]) -> None:
-    try:
-        _dump_json(metadata)
-    except (TypeError, ValueError) as e:
-        raise DemoValidationError(
-            f"metadata is not JSON-serialisable ({e}): keep only str/int/float/bool/None, lists and dicts "
-            "(numpy scalars/arrays and paths are converted automatically)."
-        ) from e
-
-
-def _check_sequences(arrays: list[np.ndarray], name: str) -> None:
-    """Check frame arrays: at least 2-D, >= 2 frames, numeric, finite, one shape and dtype."""
-    for i, arr in enumerate(arrays):
-        _check_one(arr, f"{name}[{i}]")
-    first = arrays[0]
-    for i, arr in enumerate(arrays[1:], start=1):
-        if arr.shape[1:] != first.shape[1:]:
-            raise DemoValidationError(
-                f"{name}[{i}] has frames of shape {arr.shape[1:]} but {name}[0] has {first.shape[1:]}: "
-                "every demo must be recorded with the same observation pipeline (resolution, channels, "
-                "frame stack)."
-            )
-        if arr.dtype != first.dtype:
-            raise DemoValidationError(
-                f"{name}[{i}] has dtype {arr.dtype} but {name}[0] has {first.dtype}: convert all demos "
-                f"to one dtype, e.g. [d.astype(np.{first.dtype}) for d in demos]."
-            )
-
-
-def _check_one(arr: np.ndarray, name: str) -> None:
-    if arr.ndim < 2:
-        raise DemoValidationError(
-            f"{name} has shape {arr.shape}; each demo must be an array (T, *obs_shape) with the time "
-            "axis first. If you passed a single demo, wrap it in a list: [demo]."
-        )
-    if arr.shape[0] < 2:
-        raise DemoValidationError(
-            f"{name} has {arr.shape[0]} frame(s); a demo needs at least 2 frames (reset observation and one "
-            "step): drop it or record a longer episode."
-        )
-    if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_):
-        raise DemoValidationError(
-            f"{name} has non-numeric dtype {arr.dtype}: stack the frames into a numeric array "
-            "(np.stack(frames)); dict observations must be flattened or reduced to one key first."
-        )
-    if np.issubdtype(arr.dtype, np.inexact) and not np.isfinite(arr).all():
-        bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
-        raise DemoValidationError(
-            f"{name} contains {bad} NaN/inf value(s): re-record the demo or clean it (e.g. np.nan_to_num)."
-        )
-
-
-def _check_space(observations: list[np.ndarray], space: gym.spaces.Space) -> None:
-    if not isinstance(space, gym.spaces.Box):
-        raise TypeError(
-            f"validate() needs a gymnasium.spaces.Box observation space, got {type(space).__name__}: "
-            "pass the Box sub-space the demos correspond to (e.g. env.observation_space['pixels'])."
-        )
-    shape = observations[0].shape[1:]
-    if shape != space.shape:
-        hint = ""
-        if sorted(shape) == sorted(space.shape):
-            hint = " The axes look permuted: transpose the demos (np.moveaxis) to the env's channel order."
-        raise DemoValidationError(
-            f"demo observations have shape {shape} but the env's observation space has shape {space.shape}: "
-            "record the demos through the same wrappers as the training env (resolution, channel order, "
-            f"frame stack).{hint}"
-        )
-    src, dst = observations[0].dtype, np.dtype(space.dtype)
-    if not _castable(observations, src, dst):
-        raise DemoValidationError(
-            f"demo dtype {src} cannot be cast safely to the observation space dtype {dst}: record the "
-            f"demos in {dst} (for uint8 images in [0, 1]: np.clip(frames * 255, 0, 255).astype(np.uint8))."
-        )
-
-
-def _castable(observations: list[np.ndarray], src: np.dtype, dst: np.dtype) -> bool:
-    """Safe cast, float -> float of any precision, or int -> int when all values fit."""
-    if np.can_cast(src, dst, casting="safe"):
-        return True
-    if np.issubdtype(src, np.floating) and np.issubdtype(dst, np.floating):
-        return True
-    if np.issubdtype(src, np.integer) and np.issubdtype(dst, np.integer):
-        info = np.iinfo(dst)
-        return all(int(a.min()) >= info.min and int(a.max()) <= info.max for a in observations)
-    return False

@@ -19,6 +19,8 @@ from typing import TYPE_CHECKING, Any
 import gymnasium as gym
 import numpy as np
 
+from ads_wrappers.demo_checks import DemoValidationError, metadata_json
+
 if TYPE_CHECKING:
     from ads_wrappers.demos import DemoSet
 
@@ -106,7 +108,7 @@ def load_minari_demos(
     :raises TypeError: for observations that are neither Box nor Dict (or a Dict without ``obs_key``)
     :raises DemoValidationError: when the dataset has no episode, or the episodes are invalid demos
     """
-    from ads_wrappers.demos import DemoSet, DemoValidationError
+    from ads_wrappers.demos import DemoSet
 
     minari = _import_minari()
     ds = dataset if isinstance(dataset, minari.MinariDataset) else minari.MinariDataset(_data_path(dataset))
@@ -216,7 +218,5 @@ def save_minari_demos(
         data_format=data_format,
         jpeg_encoding=False,
     )
-    from ads_wrappers.demos import _dump_json
-
-    dataset.storage.update_metadata({DEMO_METADATA_KEY: _dump_json(demos.metadata), "observation_only": True})
+    dataset.storage.update_metadata({DEMO_METADATA_KEY: metadata_json(demos.metadata), "observation_only": True})
     return dataset

@@ -35,7 +35,8 @@ from tqdm.auto import tqdm
 
 from ads_wrappers.atomic import atomic_write, check_writable_file
 from ads_wrappers.byol import BYOL, VIEW1, VIEW2, augment, target_decay
-from ads_wrappers.demos import DemoSet, DemoValidationError
+from ads_wrappers.demo_checks import DemoValidationError
+from ads_wrappers.demos import DemoSet
 from ads_wrappers.encoders import ResNet50Trunk, WeightsUnavailableError, resnet50_state_dict
 
 from .common import CliParser, seed_arg

@@ -30,7 +30,8 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from ads_wrappers import ADSRewardWrapper
-from ads_wrappers.demos import AttemptsExhaustedError, DemoSet, DemoValidationError
+from ads_wrappers.demo_checks import DemoValidationError
+from ads_wrappers.demos import AttemptsExhaustedError, DemoSet
 from ads_wrappers.encoders import IdentityEncoder, R3MEncoder, ResNet50Encoder, WeightsUnavailableError
 from ads_wrappers.envs.metaworld import MetaWorldSettings, make_metaworld_env, metaworld_cost_view, task_spec
 from sb3_integration.bco import BCO, BCOPolicy

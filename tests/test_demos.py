@@ -14,7 +14,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ads_wrappers.demos import FORMAT_VERSION, DemoCollectionError, DemoSet, DemoValidationError
+from ads_wrappers.demo_checks import DemoValidationError
+from ads_wrappers.demos import FORMAT_VERSION, DemoCollectionError, DemoSet
 
 
 def _demos(lengths=(3, 5), shape=(4,), dtype=np.float32, seed=0) -> list[np.ndarray]:

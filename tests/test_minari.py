@@ -8,7 +8,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from ads_wrappers.demos import DemoSet, DemoValidationError
+from ads_wrappers.demo_checks import DemoValidationError
+from ads_wrappers.demos import DemoSet
 from ads_wrappers.envs.pointmass import PointMass, expert_action
 
 minari = pytest.importorskip("minari")

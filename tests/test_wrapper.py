@@ -179,7 +179,7 @@ def test_image_observations(demos):
 
 
 def test_bad_demos_and_observations(demos):
-    from ads_wrappers.demos import DemoValidationError
+    from ads_wrappers.demo_checks import DemoValidationError
 
     with pytest.raises(DemoValidationError):
         ADSRewardWrapper(PointReach(), [d[:, :3] for d in demos])  # wrong shape for the env
