@@ -65,7 +65,8 @@ def make_env_and_demos(name: str, seed: int, n_demos: int) -> tuple[Callable[[],
 
         return PointMass, expert_demos(min(n_demos, 4))
     from ads_wrappers.demos import DemoSet
-    from ads_wrappers.envs.metaworld import expert_policy, make_metaworld_env
+    from ads_wrappers.envs.metaworld import make_metaworld_env
+    from ads_wrappers.envs.metaworld_tasks import expert_policy
 
     def env_fn() -> gym.Env:
         return make_metaworld_env(name, "state", seed=seed, render_cost_view=False)

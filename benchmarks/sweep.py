@@ -224,7 +224,7 @@ def check_study(args: argparse.Namespace) -> None:
     """
     import gymnasium as gym
 
-    from ads_wrappers.envs.metaworld import task_spec
+    from ads_wrappers.envs.metaworld_tasks import task_spec
     from sb3_integration.methods import UnknownMethodError, parse_method
 
     problems = [] if args.tasks or args.envs else ["give --tasks (Meta-World) and/or --envs (Gymnasium env ids)"]

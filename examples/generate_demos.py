@@ -24,15 +24,8 @@ from typing import Any
 
 from ads_wrappers.atomic import check_writable_file
 from ads_wrappers.demos import AttemptsExhaustedError, DemoCollectionError, DemoSet
-from ads_wrappers.envs.metaworld import (
-    OBS_TYPES,
-    MetaWorldSettings,
-    expert_policy,
-    list_tasks,
-    make_metaworld_env,
-    metaworld_cost_view,
-    task_spec,
-)
+from ads_wrappers.envs.metaworld import OBS_TYPES, MetaWorldSettings, make_metaworld_env, metaworld_cost_view
+from ads_wrappers.envs.metaworld_tasks import expert_policy, list_tasks, task_spec
 
 from .common import CliParser, int_arg, seed_arg
 

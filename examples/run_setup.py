@@ -33,7 +33,8 @@ from ads_wrappers import ADSRewardWrapper
 from ads_wrappers.demo_checks import DemoValidationError
 from ads_wrappers.demos import AttemptsExhaustedError, DemoSet
 from ads_wrappers.encoders import IdentityEncoder, R3MEncoder, ResNet50Encoder, WeightsUnavailableError
-from ads_wrappers.envs.metaworld import MetaWorldSettings, make_metaworld_env, metaworld_cost_view, task_spec
+from ads_wrappers.envs.metaworld import MetaWorldSettings, make_metaworld_env, metaworld_cost_view
+from ads_wrappers.envs.metaworld_tasks import task_spec
 from sb3_integration.bco import BCO, BCOPolicy
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.drq import DrQSAC, DrQSACPolicy, DrQTD3, DrQTD3Policy

@@ -76,7 +76,8 @@ class EpisodeRecorder(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env, size: int = 128) -> None:
-        from ads_wrappers.envs.metaworld import CameraRenderer, find_metaworld_wrapper
+        from ads_wrappers.envs.metaworld import find_metaworld_wrapper
+        from ads_wrappers.envs.mujoco_render import CameraRenderer
 
         super().__init__(env)
         self._world = find_metaworld_wrapper(env)
@@ -138,12 +139,9 @@ def demo_frames(demos: DemoSet, index: int, size: int = 128) -> tuple[np.ndarray
     if meta.get("source") != "policy" or meta.get("seed") is None or "task" not in meta:
         return None, "the demo file has no cost views and no record of the expert's reset seeds"
     try:
-        from ads_wrappers.envs.metaworld import (
-            CameraRenderer,
-            MetaWorldSettings,
-            expert_policy,
-            make_metaworld_env,
-        )
+        from ads_wrappers.envs.metaworld import MetaWorldSettings, make_metaworld_env
+        from ads_wrappers.envs.metaworld_tasks import expert_policy
+        from ads_wrappers.envs.mujoco_render import CameraRenderer
 
         fields = {f.name for f in dataclasses.fields(MetaWorldSettings)}
         settings = MetaWorldSettings(**{k: v for k, v in meta.items() if k in fields})

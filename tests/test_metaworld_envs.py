@@ -16,7 +16,10 @@ pytest.importorskip("metaworld")
 mujoco = pytest.importorskip("mujoco")
 
 from ads_wrappers.envs import (  # noqa: E402
+    DEFAULT_CAMERA,
+    DEFAULT_EPISODE_LENGTH,
     PAPER_TASKS,
+    UPSIDE_DOWN_CAMERAS,
     expert_policy,
     list_tasks,
     make_metaworld_env,
@@ -25,6 +28,7 @@ from ads_wrappers.envs import (  # noqa: E402
     task_spec,
 )
 from ads_wrappers.envs import metaworld as mw  # noqa: E402
+from ads_wrappers.envs.mujoco_render import CameraRenderer  # noqa: E402
 
 # Reference implementation: episode length (env steps) and camera of the paper tasks.
 REFERENCE_SPECS = {
@@ -74,9 +78,9 @@ def test_paper_task_specs_match_reference(task):
 def test_other_tasks_have_defaults():
     for task in set(list_tasks()) - set(PAPER_TASKS):
         spec = task_spec(task)
-        assert spec.camera == mw.DEFAULT_CAMERA
-        assert spec.episode_length >= mw.DEFAULT_EPISODE_LENGTH
-    assert task_spec("reach-v3").episode_length == mw.DEFAULT_EPISODE_LENGTH
+        assert spec.camera == DEFAULT_CAMERA
+        assert spec.episode_length >= DEFAULT_EPISODE_LENGTH
+    assert task_spec("reach-v3").episode_length == DEFAULT_EPISODE_LENGTH
 
 
 def test_upside_down_cameras_match_camera_geometry():
@@ -86,7 +90,7 @@ def test_upside_down_cameras_match_camera_geometry():
     mujoco.mj_forward(model, data)
     for cam in ("topview", "corner", "corner2", "corner3", "corner4"):
         up = data.cam_xmat[model.camera(cam).id].reshape(3, 3)[:, 1]
-        assert (up[2] < 0) == (cam in mw.UPSIDE_DOWN_CAMERAS), cam
+        assert (up[2] < 0) == (cam in UPSIDE_DOWN_CAMERAS), cam
     env.close()
 
 
@@ -339,13 +343,13 @@ def test_cost_view_shape_caching_and_wrapper_lookup(monkeypatch):
         env.cost_view()
     env.reset()
     calls = []
-    original = mw.CameraRenderer.render
+    original = CameraRenderer.render
 
     def counting(self, data):
         calls.append(self.size)
         return original(self, data)
 
-    monkeypatch.setattr(mw.CameraRenderer, "render", counting)
+    monkeypatch.setattr(CameraRenderer, "render", counting)
     wrapped = gym.wrappers.RecordEpisodeStatistics(env)  # any outer wrapper
     view = metaworld_cost_view(wrapped)
     assert view.shape == (224, 224, 3) and view.dtype == np.uint8

@@ -8,35 +8,37 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-_METAWORLD_NAMES = (
-    "DEFAULT_CAMERA",
-    "DEFAULT_EPISODE_LENGTH",
-    "OBS_TYPES",
-    "PAPER_TASKS",
-    "UPSIDE_DOWN_CAMERAS",
-    "ExpertPolicy",
-    "MetaWorldSettings",
-    "MetaWorldWrapper",
-    "TaskSpec",
-    "expert_policy",
-    "find_metaworld_wrapper",
-    "list_tasks",
-    "make_metaworld_env",
-    "metaworld_cost_view",
-    "metaworld_env_fn",
-    "task_spec",
-)
+#: The public names, each with the module (under ``ads_wrappers.envs``) that defines it: the one listing,
+#: from which this package's and those modules' ``__all__``, ``__getattr__`` and ``__dir__`` are derived.
+_EXPORTS: dict[str, str] = {
+    "DEFAULT_CAMERA": "metaworld_tasks",
+    "DEFAULT_EPISODE_LENGTH": "metaworld_tasks",
+    "PAPER_TASKS": "metaworld_tasks",
+    "ExpertPolicy": "metaworld_tasks",
+    "TaskSpec": "metaworld_tasks",
+    "expert_policy": "metaworld_tasks",
+    "list_tasks": "metaworld_tasks",
+    "task_spec": "metaworld_tasks",
+    "UPSIDE_DOWN_CAMERAS": "mujoco_render",
+    "OBS_TYPES": "metaworld",
+    "MetaWorldSettings": "metaworld",
+    "MetaWorldWrapper": "metaworld",
+    "find_metaworld_wrapper": "metaworld",
+    "make_metaworld_env": "metaworld",
+    "metaworld_cost_view": "metaworld",
+    "metaworld_env_fn": "metaworld",
+}
 
-__all__ = list(_METAWORLD_NAMES)
+__all__ = sorted(_EXPORTS)
 
 
 def __getattr__(name: str) -> Any:
     """Import Meta-World names on first use."""
-    if name in _METAWORLD_NAMES:
-        module = importlib.import_module(".metaworld", __name__)
+    if name in _EXPORTS:
+        module = importlib.import_module(f".{_EXPORTS[name]}", __name__)
         return getattr(module, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:
-    return sorted(list(globals()) + list(_METAWORLD_NAMES))
+    return sorted(list(globals()) + list(_EXPORTS))

@@ -14,22 +14,19 @@ The factory :func:`make_metaworld_env` returns a Gymnasium environment with
 * a *cost view* (:meth:`MetaWorldWrapper.cost_view`, or the picklable
   :func:`metaworld_cost_view`): a 224 x 224 RGB render of the same camera, for the cost encoder.
 
-``MUJOCO_GL`` is set to ``"egl"`` when unset, before MuJoCo is imported (headless rendering). When
-something imported ``mujoco`` earlier with ``MUJOCO_GL`` unset (so MuJoCo picked GLFW) and there is no
-display, the first render switches MuJoCo to EGL contexts instead of failing.
+The task table and scripted experts are in :mod:`ads_wrappers.envs.metaworld_tasks`, the camera
+renderer in :mod:`ads_wrappers.envs.mujoco_render`. ``MUJOCO_GL`` is set to ``"egl"`` when unset, before
+MuJoCo is imported (headless rendering). When something imported ``mujoco`` earlier with ``MUJOCO_GL``
+unset (so MuJoCo picked GLFW) and there is no display, the first render switches MuJoCo to EGL contexts
+instead of failing.
 """
 
 from __future__ import annotations
 
-import atexit
 import dataclasses
-import difflib
 import functools
 import math
 import os
-import sys
-import warnings
-import weakref
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -38,99 +35,20 @@ from typing import Any, Literal
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import gymnasium as gym  # noqa: E402
-import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from metaworld.env_dict import ALL_V3_ENVIRONMENTS  # noqa: E402
-from metaworld.policies import ENV_POLICY_MAP  # noqa: E402
-from mujoco import gl_context  # noqa: E402
 
-from ads_wrappers.envs import _METAWORLD_NAMES  # noqa: E402
+from ads_wrappers.envs import _EXPORTS  # noqa: E402
+from ads_wrappers.envs.metaworld_tasks import DEFAULT_CAMERA, DEFAULT_EPISODE_LENGTH, check_task, task_spec  # noqa: E402
+from ads_wrappers.envs.mujoco_render import CameraRenderer, apply_fast_render, check_camera  # noqa: E402
 
-__all__ = list(_METAWORLD_NAMES)  # the one list of public names, shared with the lazy package
+__all__ = [name for name, module in _EXPORTS.items() if module == "metaworld"]  # from the one list
 
 ObsType = Literal["state", "pixels"]
 OBS_TYPES: tuple[str, ...] = ("state", "pixels")
 
 STATE_DIM = 39
 """Size of Meta-World's (goal-observable) state vector."""
-
-
-@dataclass(frozen=True)
-class TaskSpec:
-    """Per-task settings of the reference implementation.
-
-    :param episode_length: episode length in environment steps (before action repeat)
-    :param camera: name of the MuJoCo camera used for pixel observations and cost views
-    """
-
-    episode_length: int
-    camera: str
-
-
-DEFAULT_EPISODE_LENGTH = 125
-"""Episode length (environment steps) of tasks the reference code does not list.
-
-Meta-World v3 gives every task ``max_path_length = 500``, far longer than its scripted experts need;
-125 is the length of most paper tasks in the reference code. Tasks whose scripted expert needs longer
-are listed in ``_EXTRA_TASK_SPECS``."""
-
-DEFAULT_CAMERA = "corner"
-
-PAPER_TASKS: tuple[str, ...] = (
-    "assembly-v3",
-    "hammer-v3",
-    "basketball-v3",
-    "door-unlock-v3",
-    "lever-pull-v3",
-    "stick-push-v3",
-    "door-lock-v3",
-    "pick-place-wall-v3",
-    "door-open-v3",
-    "button-press-v3",
-)
-"""The nine tasks of the paper's main figure, plus button-press (appendix)."""
-
-_PAPER_TASK_SPECS: dict[str, TaskSpec] = {
-    "assembly-v3": TaskSpec(175, "corner"),
-    "basketball-v3": TaskSpec(175, "corner"),
-    "pick-place-wall-v3": TaskSpec(175, "corner3"),
-    "hammer-v3": TaskSpec(125, "corner3"),
-    "door-open-v3": TaskSpec(125, "corner3"),
-    "lever-pull-v3": TaskSpec(125, "corner4"),
-    "door-unlock-v3": TaskSpec(125, "corner"),
-    "stick-push-v3": TaskSpec(125, "corner"),
-    "door-lock-v3": TaskSpec(125, "corner"),
-    "button-press-v3": TaskSpec(125, "corner"),
-}
-
-_EXTRA_LENGTHS: dict[str, int] = {
-    "box-close-v3": 175,
-    "dial-turn-v3": 175,
-    "handle-pull-side-v3": 175,
-    "handle-pull-v3": 175,
-    "soccer-v3": 175,
-    "sweep-v3": 175,
-    "disassemble-v3": 250,
-    "peg-insert-side-v3": 250,
-    "bin-picking-v3": 300,
-    "peg-unplug-side-v3": 300,
-    "pick-out-of-hole-v3": 300,
-    "push-back-v3": 300,
-    "shelf-place-v3": 300,
-    "stick-pull-v3": 300,
-}
-_EXTRA_TASK_SPECS: dict[str, TaskSpec] = {
-    name: TaskSpec(length, DEFAULT_CAMERA) for name, length in _EXTRA_LENGTHS.items()
-}
-"""Non-paper tasks whose scripted expert needs longer than ``DEFAULT_EPISODE_LENGTH``.
-
-Measured with action repeat 2 over 10 scripted episodes per task: the length is the smallest of
-125 / 175 / 250 / 300 environment steps whose agent horizon ``ceil(length / 2)`` is at least 1.25 times
-the latest first-success step seen."""
-
-UPSIDE_DOWN_CAMERAS: frozenset[str] = frozenset({"corner", "corner2", "corner3", "corner4"})
-"""Meta-World cameras whose image "up" axis points downwards in the world (their renders come out
-rolled by 180 degrees); their images are rotated by 180 degrees (not mirrored)."""
 
 
 @dataclass(frozen=True)
@@ -188,192 +106,11 @@ class MetaWorldSettings:
         return dataclasses.asdict(self)
 
 
-# --------------------------------------------------------------------------------------------
-# Task table and validation
-# --------------------------------------------------------------------------------------------
-
-
-def list_tasks() -> list[str]:
-    """All Meta-World v3 tasks that have a scripted expert policy, sorted by name.
-
-    :return: task names such as ``"basketball-v3"``
-    """
-    return sorted(name for name in ALL_V3_ENVIRONMENTS if name in ENV_POLICY_MAP)
-
-
-def _check_task(task: str) -> str:
-    """Return ``task`` if it is known, raise a ``ValueError`` naming close matches otherwise."""
-    tasks = list_tasks()
-    if task in tasks:
-        return task
-    close = difflib.get_close_matches(str(task), tasks, n=5, cutoff=0.5)
-    hint = f" Did you mean one of {close}?" if close else f" Known tasks: {tasks}."
-    raise ValueError(f"Unknown Meta-World task {task!r}.{hint}")
-
-
 def _check_obs_type(obs_type: str) -> ObsType:
     """Return ``obs_type`` if it is ``"state"`` or ``"pixels"``, raise a ``ValueError`` otherwise."""
     if obs_type not in OBS_TYPES:
         raise ValueError(f"Unknown obs_type {obs_type!r}; expected one of {list(OBS_TYPES)}.")
     return obs_type  # type: ignore[return-value]
-
-
-def task_spec(task: str) -> TaskSpec:
-    """Episode length and camera of ``task`` (reference values for the paper tasks).
-
-    :param task: Meta-World v3 task name, e.g. ``"basketball-v3"``
-    :return: the task's :class:`TaskSpec`
-    :raises ValueError: for an unknown task
-    """
-    task = _check_task(task)
-    if task in _PAPER_TASK_SPECS:
-        return _PAPER_TASK_SPECS[task]
-    return _EXTRA_TASK_SPECS.get(task, TaskSpec(DEFAULT_EPISODE_LENGTH, DEFAULT_CAMERA))
-
-
-# --------------------------------------------------------------------------------------------
-# Scripted experts
-# --------------------------------------------------------------------------------------------
-
-
-class ExpertPolicy:
-    """Picklable wrapper of a Meta-World scripted policy: ``state -> action``.
-
-    :param task: Meta-World v3 task name
-    """
-
-    def __init__(self, task: str) -> None:
-        self.task = _check_task(task)
-        self._policy = ENV_POLICY_MAP[self.task]()
-
-    def __call__(self, state: np.ndarray) -> np.ndarray:
-        """Action of the scripted expert, clipped to the action space ``[-1, 1]^4``.
-
-        :param state: the 39-dim state vector (e.g. ``info["state"]``)
-        :return: float32 action of shape ``(4,)``
-        """
-        with warnings.catch_warnings():
-            # "Constant(s) may be too high": harmless, the action is clipped below.
-            warnings.simplefilter("ignore", UserWarning)
-            action = self._policy.get_action(np.asarray(state, dtype=np.float64))
-        return np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)
-
-    def __repr__(self) -> str:
-        return f"ExpertPolicy({self.task!r})"
-
-
-def expert_policy(task: str) -> ExpertPolicy:
-    """Scripted expert of ``task`` from ``metaworld.policies.ENV_POLICY_MAP``.
-
-    :param task: Meta-World v3 task name
-    :return: a picklable callable mapping a state vector to a clipped action
-    :raises ValueError: for an unknown task
-    """
-    return ExpertPolicy(task)
-
-
-# --------------------------------------------------------------------------------------------
-# Rendering
-# --------------------------------------------------------------------------------------------
-
-
-def _ensure_headless_gl() -> None:
-    """Use EGL when MuJoCo fell back to GLFW only because it was imported before ``MUJOCO_GL`` was set.
-
-    MuJoCo reads ``MUJOCO_GL`` once, at import. If it was unset then (e.g. ``metaworld`` imported before
-    this module) on Linux without ``DISPLAY``, GLFW cannot open a context; EGL can.
-    """
-    unset_at_import = getattr(gl_context, "_MUJOCO_GL", None) == ""
-    has_display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-    if not unset_at_import or has_display or sys.platform != "linux":
-        return
-    if getattr(gl_context.GLContext, "__module__", "") == "mujoco.egl":
-        return
-    try:  # here, not at the top: it binds PyOpenGL to EGL, wanted only in this case
-        from mujoco.egl import GLContext as EGLContext
-    except ImportError:  # e.g. PyOpenGL already bound to another platform
-        return
-    gl_context.GLContext = EGLContext
-
-
-def _apply_fast_render(model: mujoco.MjModel) -> None:
-    """Turn off multisample anti-aliasing in ``model`` (read when a render context is created)."""
-    model.vis.quality.offsamples = 0
-
-
-_LIVE_RENDERERS: weakref.WeakSet[CameraRenderer] = weakref.WeakSet()
-_CLEANUP_REGISTERED = False
-
-
-def _close_live_renderers() -> None:
-    """Free the open render contexts (EGL raises if they are freed after its display is gone)."""
-    for renderer in list(_LIVE_RENDERERS):
-        renderer.close()
-
-
-def _track_renderer(renderer: CameraRenderer) -> None:
-    """Remember an open renderer, to be closed at exit.
-
-    The exit handler is registered after the first render context exists, hence after MuJoCo's
-    own EGL handler, so that it runs before it (``atexit`` runs handlers last-in first-out).
-    """
-    global _CLEANUP_REGISTERED
-    _LIVE_RENDERERS.add(renderer)
-    if not _CLEANUP_REGISTERED:
-        atexit.register(_close_live_renderers)
-        _CLEANUP_REGISTERED = True
-
-
-class CameraRenderer:
-    """Offscreen renderer of one camera at one square size, returning upright uint8 RGB images.
-
-    The OpenGL context is created on the first :meth:`render` call, so an environment that never
-    renders needs none.
-
-    :param model: the MuJoCo model
-    :param camera: camera name
-    :param size: image height and width in pixels
-    :param fast: turn off shadows and reflections (multisampling is a model setting, see
-        :func:`make_metaworld_env`)
-    """
-
-    def __init__(self, model: mujoco.MjModel, camera: str, size: int, fast: bool = False) -> None:
-        self.model = model
-        self.camera = camera
-        self.size = int(size)
-        self.fast = fast
-        self.upside_down = camera in UPSIDE_DOWN_CAMERAS
-        self._renderer: mujoco.Renderer | None = None
-
-    def _make_renderer(self) -> mujoco.Renderer:
-        _ensure_headless_gl()
-        renderer = mujoco.Renderer(self.model, self.size, self.size)
-        if self.fast:
-            renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-            renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
-        return renderer
-
-    def render(self, data: mujoco.MjData) -> np.ndarray:
-        """Render the current state of ``data``.
-
-        :param data: the MuJoCo data to render
-        :return: ``(size, size, 3)`` uint8 image, right way up
-        """
-        if self._renderer is None:
-            self._renderer = self._make_renderer()
-            _track_renderer(self)
-        self._renderer.update_scene(data, camera=self.camera)
-        image = self._renderer.render()
-        if self.upside_down:
-            image = image[::-1, ::-1]
-        return np.ascontiguousarray(image)
-
-    def close(self) -> None:
-        """Free the OpenGL context (if one was created)."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-        _LIVE_RENDERERS.discard(self)
 
 
 # --------------------------------------------------------------------------------------------
@@ -434,7 +171,7 @@ class MetaWorldWrapper(gym.Wrapper):
         base = self.env.unwrapped
         base.max_path_length = max(int(base.max_path_length), self.episode_length)
         if self.fast_render:
-            _apply_fast_render(base.model)
+            apply_fast_render(base.model)
         self._agent_renderer = CameraRenderer(base.model, self.camera, self.img_size, self.fast_render)
         self._cost_renderer = CameraRenderer(base.model, self.camera, self.cost_view_size, self.fast_render)
         self._frames: deque[np.ndarray] = deque(maxlen=self.frame_stack)
@@ -621,11 +358,11 @@ def make_metaworld_env(
     :return: the wrapped environment
     :raises ValueError: for an unknown task, obs_type or camera, or a size below 1
     """
-    task = _check_task(task)
+    task = check_task(task)
     obs_type = _check_obs_type(obs_type)
     settings = dataclasses.replace(settings or MetaWorldSettings(), **overrides).for_task(task)
     base = _make_base_env(task, seed)
-    _check_camera(base.model, settings.camera)
+    check_camera(base.model, settings.camera)
     return MetaWorldWrapper(base, obs_type, settings, render_cost_view=render_cost_view)
 
 
@@ -637,16 +374,9 @@ def metaworld_env_fn(task: str, obs_type: ObsType = "state", **kwargs: Any) -> C
     :param kwargs: other keyword arguments of :func:`make_metaworld_env`
     :return: ``functools.partial(make_metaworld_env, task, obs_type, **kwargs)``
     """
-    _check_task(task)
+    check_task(task)
     _check_obs_type(obs_type)
     return functools.partial(make_metaworld_env, task, obs_type, **kwargs)
-
-
-def _check_camera(model: mujoco.MjModel, camera: str) -> None:
-    """Raise a ``ValueError`` when ``camera`` is not a camera of ``model``."""
-    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
-    if camera not in names:
-        raise ValueError(f"Unknown camera {camera!r}; this model has {names}.")
 
 
 def metaworld_cost_view(env: gym.Env) -> np.ndarray:
