@@ -121,6 +121,62 @@ def _check_finite(array: np.ndarray, what: str) -> None:
         )
 
 
+def _check_on_unclaimed(on_unclaimed: str) -> None:
+    """Raise a ``ValueError`` unless ``on_unclaimed`` is ``"warn"``, ``"raise"`` or ``"ignore"``."""
+    if on_unclaimed not in _ON_UNCLAIMED:
+        raise ValueError(f"on_unclaimed must be one of {_ON_UNCLAIMED}, got {on_unclaimed!r}.")
+
+
+def _check_box_space(space: gym.spaces.Space) -> None:
+    """Raise a ``TypeError`` unless the env's observation space is a ``Box`` (the frames OT compares)."""
+    if not isinstance(space, gym.spaces.Box):
+        raise TypeError(
+            f"ADSRewardWrapper needs a Box observation space, got {space}: flatten "
+            "dict observations first (gymnasium.wrappers.FlattenObservation)."
+        )
+
+
+def _demo_cost_frames(
+    demos: DemoSet | Sequence[np.ndarray], space: gym.spaces.Box, cost_view: CostView | None
+) -> tuple[DemoSet, list[np.ndarray]]:
+    """The demos as a :class:`DemoSet` and the frames of theirs that the cost compares.
+
+    Without ``cost_view`` those are the observations, validated against ``space`` (a warning names the
+    dims where they pass its bounds, see :func:`demos_outside_bounds`); with it, the demos' cost views,
+    which must exist.
+    """
+    if not isinstance(demos, DemoSet):
+        demos = DemoSet.from_arrays(list(demos))
+    if cost_view is not None:
+        if demos.cost_views is None:
+            raise ValueError(
+                "cost_view is set but the demos have no cost_views: record the demos with the same "
+                "cost_view (DemoSet.from_policy(..., cost_view=...)) or drop cost_view."
+            )
+        return demos, demos.cost_views
+    demos.validate(space)
+    outside = demos_outside_bounds(demos.observations, space)
+    if outside is not None:
+        warnings.warn(
+            f"ADSRewardWrapper: the demo observations lie outside the env's observation space in {outside}. "
+            "Were the demos recorded in this env, with the same observation wrappers (scaling, "
+            "normalisation)? Rewards from such demos measure distances the agent cannot close.",
+            UserWarning,
+            stacklevel=3,  # the caller of ADSRewardWrapper(...)
+        )
+    return demos, demos.observations
+
+
+def _check_shared_rewarder(rewarder: OTRewarder, num_demos: int, metric: Metric) -> None:
+    """Raise a ``ValueError`` unless a shared rewarder holds as many demos as the wrapper, with its metric."""
+    if rewarder.num_demos != num_demos or rewarder.metric != metric:
+        raise ValueError(
+            f"The shared rewarder has {rewarder.num_demos} demos and the {rewarder.metric!r} metric, this "
+            f"wrapper {num_demos} demos and {metric!r}: share it only between wrappers of the same "
+            "demos, encoder and cost input."
+        )
+
+
 class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Replaces the env's reward with proxy rewards against expert demos, computed per episode.
 
@@ -217,8 +273,7 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         reward: str | RewardSource = "ot",
         rewarder: OTRewarder | None = None,
     ) -> None:
-        if on_unclaimed not in _ON_UNCLAIMED:
-            raise ValueError(f"on_unclaimed must be one of {_ON_UNCLAIMED}, got {on_unclaimed!r}.")
+        _check_on_unclaimed(on_unclaimed)
         gym.utils.RecordConstructorArgs.__init__(
             self,
             demos=demos,
@@ -236,32 +291,8 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             _disable_deepcopy=True,  # a deep copy would duplicate the demos (and a shared rewarder)
         )
         gym.Wrapper.__init__(self, env)
-        if not isinstance(env.observation_space, gym.spaces.Box):
-            raise TypeError(
-                f"ADSRewardWrapper needs a Box observation space, got {env.observation_space}: flatten "
-                "dict observations first (gymnasium.wrappers.FlattenObservation)."
-            )
-        if not isinstance(demos, DemoSet):
-            demos = DemoSet.from_arrays(list(demos))
-        if cost_view is None:
-            demos.validate(env.observation_space)
-            demo_frames = demos.observations
-            outside = demos_outside_bounds(demo_frames, env.observation_space)
-            if outside is not None:
-                warnings.warn(
-                    f"ADSRewardWrapper: the demo observations lie outside the env's observation space in {outside}. "
-                    "Were the demos recorded in this env, with the same observation wrappers (scaling, "
-                    "normalisation)? Rewards from such demos measure distances the agent cannot close.",
-                    UserWarning,
-                    stacklevel=2,
-                )
-        else:
-            if demos.cost_views is None:
-                raise ValueError(
-                    "cost_view is set but the demos have no cost_views: record the demos with the same "
-                    "cost_view (DemoSet.from_policy(..., cost_view=...)) or drop cost_view."
-                )
-            demo_frames = demos.cost_views
+        _check_box_space(env.observation_space)
+        demos, demo_frames = _demo_cost_frames(demos, env.observation_space, cost_view)
         metric = resolve_metric(metric, demo_frames[0].ndim - 1, encoder)
         self.encoder = encoder
         self.cost_view = cost_view
@@ -278,12 +309,8 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             features = [self._encode(frames, f"Features of demo {i}") for i, frames in enumerate(demo_frames)]
             rewarder = OTRewarder(features, metric=metric, epsilon=epsilon, n_iters=n_iters, device=device)
             del features  # the rewarder holds the one copy (below: views of it)
-        elif rewarder.num_demos != self.num_demos or rewarder.metric != metric:
-            raise ValueError(
-                f"The shared rewarder has {rewarder.num_demos} demos and the {rewarder.metric!r} metric, this "
-                f"wrapper {self.num_demos} demos and {metric!r}: share it only between wrappers of the same "
-                "demos, encoder and cost input."
-            )
+        else:
+            _check_shared_rewarder(rewarder, self.num_demos, metric)
         self.rewarder = rewarder
         epsilon, n_iters, device = rewarder.epsilon, rewarder.n_iters, rewarder.device
         self.demo_features = [f.cpu().numpy() for f in rewarder.demo_feature_list()]  # views on the CPU
