@@ -101,3 +101,22 @@ def test_core_imports_without_pot():
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO_ROOT, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
+
+
+def test_public_names_are_listed_once_and_imported_lazily():
+    """``ads_wrappers._EXPORTS`` is the one listing of the public names; none is imported before it is used."""
+    code = (
+        "import sys, importlib, ads_wrappers, ads_wrappers.atomic\n"
+        "assert 'torch' not in sys.modules, 'import ads_wrappers.atomic imported torch'\n"
+        "exports = ads_wrappers._EXPORTS\n"
+        "assert ads_wrappers.__all__ == sorted(exports)\n"
+        "assert set(exports) <= set(dir(ads_wrappers))\n"
+        "for name, module in exports.items():\n"
+        "    value = getattr(ads_wrappers, name)\n"
+        "    assert value is getattr(importlib.import_module('ads_wrappers.' + module), name), name\n"
+        "    assert getattr(value, '__module__', 'ads_wrappers.' + module) == 'ads_wrappers.' + module, name\n"
+        "print('ok')"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO_ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
