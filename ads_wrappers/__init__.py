@@ -1,9 +1,11 @@
 """Framework-agnostic core of ADS: reward sources, schedules, progress recognizer, reward wrapper, demos.
 
-``ads_wrappers`` depends on numpy, torch, Gymnasium and OpenCV only (never on an RL library; POT is
-only the reference the tests compare the Sinkhorn solver with): any learner can consume
-:class:`ADSRewardWrapper` through its ``info["ads"]`` contract. Names are imported lazily on first
-access, so ``import ads_wrappers.atomic`` (or plotting code) does not pay for torch.
+``ads_wrappers`` imports numpy, torch, Gymnasium, OpenCV, threadpoolctl and tqdm; torchvision (to
+download the ImageNet ResNet-50 weights), Minari (``DemoSet.from_minari`` / ``to_minari``) and Meta-World
+with MuJoCo (``ads_wrappers.envs``) only where they are used, as optional extras. It never imports an
+RL library, and POT is only the reference the tests compare the Sinkhorn solver with: any learner can
+consume :class:`ADSRewardWrapper` through its ``info["ads"]`` contract. Names are imported lazily on
+first access, so ``import ads_wrappers.atomic`` (or plotting code) does not pay for torch.
 """
 
 from __future__ import annotations

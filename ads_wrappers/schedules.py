@@ -216,9 +216,11 @@ class ADSGamma(Schedule):
     """Automatic Discount Scheduling: ``gamma = alpha ** (1/k)``, the progress recognizer's discount.
 
     ``k`` and ``alpha`` are the recognizer's (``ProgressRecognizer(alpha=...)``); the value is its
-    ``gamma`` unchanged. ``rule`` picks the recognizer's rule, and with it when it is updated:
-    ``"paper"`` (Algorithm 1: after every training episode) or ``"reference"`` (the authors' code:
-    from the evaluation rollouts); ``None`` leaves the recognizer as configured.
+    ``gamma`` unchanged. ``rule`` picks the recognizer's rule: ``"paper"`` (Algorithm 1, designed to be
+    updated after every training episode) or ``"reference"`` (the authors' code, designed to be updated
+    from evaluation rollouts); ``None`` leaves the recognizer as configured. The schedule does not
+    decide when the recognizer is updated: the learner does (``ADSCallback``'s ``update_mode``, which
+    by default follows the rule and, given explicitly, may differ from it, with a warning).
 
     :param rule: ``"paper"``, ``"reference"`` or ``None``
     """
