@@ -18,16 +18,8 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from torch.nn import functional as F
 
-from sb3_integration.drq import (
-    DrQCritic,
-    DrQEncoder,
-    DrQSAC,
-    DrQSACPolicy,
-    DrQTD3,
-    DrQTD3Policy,
-    RandomShift,
-    random_shift,
-)
+from sb3_integration.drq import DrQCritic, DrQEncoder, DrQSAC, DrQSACPolicy, DrQTD3, DrQTD3Policy
+from sb3_integration.drq.augment import RandomShift, random_shift
 from sb3_integration.hyperparams import TABLE1, cpu_state_preset, drq_hyperparams
 
 SMALL_POLICY = dict(net_arch=[32, 32], feature_dim=16, features_extractor_kwargs=dict(n_filters=8))

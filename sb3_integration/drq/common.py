@@ -1,0 +1,88 @@
+"""What the DrQ TD3 and SAC algorithms share: augmentation of each batch, TD target, twin-Q loss."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import torch as th
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from torch.nn import functional as F
+
+from sb3_integration.drq.augment import RandomShift
+from sb3_integration.drq.networks import DrQCritic
+from sb3_integration.drq.policies import DrQSACPolicy, DrQTD3Policy
+
+
+def _discounts(replay_data: ReplayBufferSamples, gamma: float) -> th.Tensor | float:
+    # n-step buffers return per-sample discounts (gamma ** steps, computed at sampling time from
+    # the buffer's current gamma); otherwise the algorithm's current gamma. Never cached.
+    return replay_data.discounts if replay_data.discounts is not None else gamma
+
+
+def _min_q(q_values: tuple[th.Tensor, ...]) -> th.Tensor:
+    """Element-wise minimum over the Q heads, shape ``(N, 1)``."""
+    return th.min(th.cat(q_values, dim=1), dim=1, keepdim=True)[0]
+
+
+def _optimizer_step(optimizer: th.optim.Optimizer, loss: th.Tensor) -> float:
+    """One gradient step on ``loss``; returns its value for logging."""
+    value = loss.item()
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+    return value
+
+
+class _DrQAlgorithmMixin:
+    """What :class:`DrQTD3` and :class:`DrQSAC` share (put before SB3's algorithm class).
+
+    The ``image_pad`` option and the :class:`RandomShift` module (not saved), the policy type
+    check, and the pieces of the train step that do not depend on the algorithm: augmenting a
+    batch, the TD target with the current discount, the twin-Q regression loss.
+    """
+
+    _drq_name: ClassVar[str]
+    _drq_policy_class: ClassVar[type[DrQTD3Policy] | type[DrQSACPolicy]]
+    critic: DrQCritic
+
+    def __init__(
+        self,
+        policy: str | type[DrQTD3Policy] | type[DrQSACPolicy],
+        env: Any,
+        *args: Any,
+        image_pad: int = 4,
+        _init_setup_model: bool = True,
+        **kwargs: Any,
+    ):
+        super().__init__(policy, env, *args, _init_setup_model=False, **kwargs)  # type: ignore[call-arg]
+        self.image_pad = int(image_pad)
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        super()._setup_model()  # type: ignore[misc]
+        policy = self.policy  # type: ignore[attr-defined]
+        if not isinstance(policy, self._drq_policy_class):
+            raise TypeError(f"{self._drq_name} needs a {self._drq_policy_class.__name__}, got {type(policy).__name__}")
+        self.augmentation = RandomShift(getattr(self, "image_pad", 4))
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "augmentation"]  # type: ignore[misc]
+
+    def _augment(self, obs: th.Tensor) -> th.Tensor:
+        return self.augmentation(obs)
+
+    def _augment_batch(self, replay_data: ReplayBufferSamples) -> tuple[th.Tensor, th.Tensor]:
+        """Independent random shifts for obs and next_obs (DrQ-v2); uint8 -> float here."""
+        return self._augment(replay_data.observations), self._augment(replay_data.next_observations)
+
+    def _td_target(self, replay_data: ReplayBufferSamples, next_q_values: th.Tensor) -> th.Tensor:
+        """``r + (1 - done) * discount * next_q``; reads the discount (``self.gamma``) now."""
+        discounts = _discounts(replay_data, self.gamma)  # type: ignore[attr-defined]
+        return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
+
+    def _critic_loss(self, features: th.Tensor, actions: th.Tensor, target_q_values: th.Tensor) -> th.Tensor:
+        current_q_values = self.critic.forward_features(features, actions)
+        loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
+        assert isinstance(loss, th.Tensor)
+        return loss

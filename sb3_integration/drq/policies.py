@@ -1,0 +1,228 @@
+"""DrQ-v2 policies for SB3's TD3 and SAC: critic with the encoder, actors on its detached features."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.sac.policies import SACPolicy
+from stable_baselines3.td3.policies import TD3Policy
+from torch import nn
+
+from sb3_integration.drq.encoder import DEFAULT_FEATURE_DIM, DrQEncoder
+from sb3_integration.drq.networks import DrQCritic, DrQSACActor, DrQTD3Actor
+
+DEFAULT_NET_ARCH = [1024, 1024]  # DrQ-v2 hidden_dim 1024, two hidden layers; paper Table 1
+
+
+def _check_normalize_images(normalize_images: bool) -> None:
+    if normalize_images:
+        raise ValueError(
+            "DrQ policies scale pixels inside DrQEncoder (obs / 255 - 0.5); pass normalize_images=False "
+            "(the default) so that SB3 does not divide by 255 a second time."
+        )
+
+
+class _DrQPolicyMixin:
+    """What :class:`DrQTD3Policy` and :class:`DrQSACPolicy` share (put before SB3's policy class).
+
+    Constructor defaults (``net_arch``, no SB3 image scaling, separate feature extractors), the
+    critic, the actor on the critic's encoder, the critic target and the two optimisers.
+    ``_actor_class`` is the actor built by :meth:`make_actor`; ``_extra_actor_kwargs`` adds the
+    algorithm-specific actor arguments.
+    """
+
+    _actor_class: ClassVar[type[DrQTD3Actor] | type[DrQSACActor]]
+    feature_dim: int
+
+    def __init__(
+        self,
+        *args: Any,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        normalize_images: bool = False,
+        feature_dim: int = DEFAULT_FEATURE_DIM,
+        **kwargs: Any,
+    ):
+        _check_normalize_images(normalize_images)
+        # Read by _build(), which the SB3 policy's __init__ calls.
+        self.feature_dim = int(feature_dim)
+        super().__init__(  # type: ignore[call-arg]
+            *args,
+            net_arch=list(DEFAULT_NET_ARCH) if net_arch is None else net_arch,
+            normalize_images=False,
+            share_features_extractor=False,
+            **kwargs,
+        )
+
+    def _make_optimizer(self, module: nn.Module, lr_schedule: Schedule) -> th.optim.Optimizer:
+        return self.optimizer_class(  # type: ignore[attr-defined]
+            module.parameters(),
+            lr=lr_schedule(1),  # type: ignore[call-arg]
+            **self.optimizer_kwargs,  # type: ignore[attr-defined]
+        )
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        self.critic = self.make_critic()
+        self.critic_target = self.make_critic()
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.actor = self.make_actor(encoder=self.critic.features_extractor)
+
+        # The actor's parameters exclude the encoder, which only the critic optimiser updates.
+        self.actor.optimizer = self._make_optimizer(self.actor, lr_schedule)
+        self.critic.optimizer = self._make_optimizer(self.critic, lr_schedule)
+        self.critic_target.set_training_mode(False)
+
+    def _extra_actor_kwargs(self) -> dict[str, Any]:
+        return {}
+
+    def make_actor(
+        self, features_extractor: BaseFeaturesExtractor | None = None, encoder: nn.Module | None = None
+    ) -> DrQTD3Actor | DrQSACActor:
+        encoder = encoder if encoder is not None else features_extractor
+        if encoder is None:
+            raise ValueError("a DrQ actor needs the critic's encoder")
+        return self._actor_class(
+            observation_space=self.observation_space,  # type: ignore[attr-defined]
+            action_space=self.action_space,  # type: ignore[attr-defined]
+            net_arch=self.actor_kwargs["net_arch"],  # type: ignore[attr-defined]
+            features_dim=int(encoder.features_dim),  # type: ignore[arg-type]
+            activation_fn=self.activation_fn,  # type: ignore[attr-defined]
+            normalize_images=False,
+            feature_dim=self.feature_dim,
+            encoder=encoder,
+            **self._extra_actor_kwargs(),
+        ).to(self.device)  # type: ignore[attr-defined]
+
+    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> DrQCritic:
+        if features_extractor is None:
+            features_extractor = self.make_features_extractor()  # type: ignore[attr-defined]
+        return DrQCritic(
+            observation_space=self.observation_space,  # type: ignore[attr-defined]
+            action_space=self.action_space,  # type: ignore[attr-defined]
+            net_arch=self.critic_kwargs["net_arch"],  # type: ignore[attr-defined]
+            features_extractor=features_extractor,
+            features_dim=features_extractor.features_dim,
+            activation_fn=self.activation_fn,  # type: ignore[attr-defined]
+            normalize_images=False,
+            n_critics=self.critic_kwargs["n_critics"],  # type: ignore[attr-defined]
+            feature_dim=self.feature_dim,
+        ).to(self.device)  # type: ignore[attr-defined]
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()  # type: ignore[misc]
+        data.pop("share_features_extractor", None)
+        data["feature_dim"] = self.feature_dim
+        return data
+
+
+class DrQTD3Policy(_DrQPolicyMixin, TD3Policy):
+    """TD3 policy with the DrQ-v2 architecture (see module docstring).
+
+    :param net_arch: hidden sizes of the actor and critic MLPs after the trunk (list, or dict with
+        ``pi`` / ``qf``); default ``[1024, 1024]``.
+    :param features_extractor_class: encoder class; default :class:`DrQEncoder`. A
+        ``FlattenExtractor`` gives the same actor/critic design on state vectors.
+    :param feature_dim: trunk output size (50 in DrQ-v2).
+    :param normalize_images: must stay ``False``: the encoder scales pixels itself.
+    Other parameters as :class:`stable_baselines3.td3.policies.TD3Policy`.
+    """
+
+    _actor_class = DrQTD3Actor
+    actor: DrQTD3Actor  # type: ignore[assignment]
+    actor_target: DrQTD3Actor  # type: ignore[assignment]
+    critic: DrQCritic  # type: ignore[assignment]
+    critic_target: DrQCritic  # type: ignore[assignment]
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = DrQEncoder,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = False,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        feature_dim: int = DEFAULT_FEATURE_DIM,
+    ):
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=net_arch,
+            activation_fn=activation_fn,
+            features_extractor_class=features_extractor_class,
+            features_extractor_kwargs=features_extractor_kwargs,
+            normalize_images=normalize_images,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            n_critics=n_critics,
+            feature_dim=feature_dim,
+        )
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        # The actor target reads the critic target's encoder.
+        self.actor_target = self.make_actor(encoder=self.critic_target.features_extractor)
+        self.actor_target.load_state_dict(self.actor.state_dict())
+        self.actor_target.set_training_mode(False)
+
+
+class DrQSACPolicy(_DrQPolicyMixin, SACPolicy):
+    """SAC policy with the DrQ-v2 architecture (see module docstring).
+
+    Same extra parameters as :class:`DrQTD3Policy`; the others as
+    :class:`stable_baselines3.sac.policies.SACPolicy`.
+    """
+
+    _actor_class = DrQSACActor
+    actor: DrQSACActor  # type: ignore[assignment]
+    critic: DrQCritic  # type: ignore[assignment]
+    critic_target: DrQCritic  # type: ignore[assignment]
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        use_sde: bool = False,
+        log_std_init: float = -3,
+        use_expln: bool = False,
+        clip_mean: float = 2.0,
+        features_extractor_class: type[BaseFeaturesExtractor] = DrQEncoder,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = False,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        feature_dim: int = DEFAULT_FEATURE_DIM,
+    ):
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=net_arch,
+            activation_fn=activation_fn,
+            use_sde=use_sde,
+            log_std_init=log_std_init,
+            use_expln=use_expln,
+            clip_mean=clip_mean,
+            features_extractor_class=features_extractor_class,
+            features_extractor_kwargs=features_extractor_kwargs,
+            normalize_images=normalize_images,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            n_critics=n_critics,
+            feature_dim=feature_dim,
+        )
+
+    def _extra_actor_kwargs(self) -> dict[str, Any]:
+        return {key: self.actor_kwargs[key] for key in ("use_sde", "log_std_init", "use_expln", "clip_mean")}
