@@ -40,8 +40,12 @@ class _DrQPolicyMixin:
 
     def __init__(
         self,
-        *args: Any,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        *,
         net_arch: list[int] | dict[str, list[int]] | None = None,
+        features_extractor_class: type[BaseFeaturesExtractor] = DrQEncoder,
         normalize_images: bool = False,
         feature_dim: int = DEFAULT_FEATURE_DIM,
         **kwargs: Any,
@@ -50,8 +54,11 @@ class _DrQPolicyMixin:
         # Read by _build(), which the SB3 policy's __init__ calls.
         self.feature_dim = int(feature_dim)
         super().__init__(  # type: ignore[call-arg]
-            *args,
+            observation_space,
+            action_space,
+            lr_schedule,
             net_arch=list(DEFAULT_NET_ARCH) if net_arch is None else net_arch,
+            features_extractor_class=features_extractor_class,
             normalize_images=False,
             share_features_extractor=False,
             **kwargs,
@@ -136,36 +143,6 @@ class DrQTD3Policy(_DrQPolicyMixin, TD3Policy):
     critic: DrQCritic  # type: ignore[assignment]
     critic_target: DrQCritic  # type: ignore[assignment]
 
-    def __init__(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Box,
-        lr_schedule: Schedule,
-        net_arch: list[int] | dict[str, list[int]] | None = None,
-        activation_fn: type[nn.Module] = nn.ReLU,
-        features_extractor_class: type[BaseFeaturesExtractor] = DrQEncoder,
-        features_extractor_kwargs: dict[str, Any] | None = None,
-        normalize_images: bool = False,
-        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
-        optimizer_kwargs: dict[str, Any] | None = None,
-        n_critics: int = 2,
-        feature_dim: int = DEFAULT_FEATURE_DIM,
-    ):
-        super().__init__(
-            observation_space,
-            action_space,
-            lr_schedule,
-            net_arch=net_arch,
-            activation_fn=activation_fn,
-            features_extractor_class=features_extractor_class,
-            features_extractor_kwargs=features_extractor_kwargs,
-            normalize_images=normalize_images,
-            optimizer_class=optimizer_class,
-            optimizer_kwargs=optimizer_kwargs,
-            n_critics=n_critics,
-            feature_dim=feature_dim,
-        )
-
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
         # The actor target reads the critic target's encoder.
@@ -185,44 +162,6 @@ class DrQSACPolicy(_DrQPolicyMixin, SACPolicy):
     actor: DrQSACActor  # type: ignore[assignment]
     critic: DrQCritic  # type: ignore[assignment]
     critic_target: DrQCritic  # type: ignore[assignment]
-
-    def __init__(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Box,
-        lr_schedule: Schedule,
-        net_arch: list[int] | dict[str, list[int]] | None = None,
-        activation_fn: type[nn.Module] = nn.ReLU,
-        use_sde: bool = False,
-        log_std_init: float = -3,
-        use_expln: bool = False,
-        clip_mean: float = 2.0,
-        features_extractor_class: type[BaseFeaturesExtractor] = DrQEncoder,
-        features_extractor_kwargs: dict[str, Any] | None = None,
-        normalize_images: bool = False,
-        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
-        optimizer_kwargs: dict[str, Any] | None = None,
-        n_critics: int = 2,
-        feature_dim: int = DEFAULT_FEATURE_DIM,
-    ):
-        super().__init__(
-            observation_space,
-            action_space,
-            lr_schedule,
-            net_arch=net_arch,
-            activation_fn=activation_fn,
-            use_sde=use_sde,
-            log_std_init=log_std_init,
-            use_expln=use_expln,
-            clip_mean=clip_mean,
-            features_extractor_class=features_extractor_class,
-            features_extractor_kwargs=features_extractor_kwargs,
-            normalize_images=normalize_images,
-            optimizer_class=optimizer_class,
-            optimizer_kwargs=optimizer_kwargs,
-            n_critics=n_critics,
-            feature_dim=feature_dim,
-        )
 
     def _extra_actor_kwargs(self) -> dict[str, Any]:
         return {key: self.actor_kwargs[key] for key in ("use_sde", "log_std_init", "use_expln", "clip_mean")}

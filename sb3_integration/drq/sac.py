@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 import torch as th
@@ -38,17 +38,6 @@ class DrQSAC(_DrQAlgorithmMixin, SAC):
     actor: DrQSACActor  # type: ignore[assignment]
     critic: DrQCritic  # type: ignore[assignment]
     critic_target: DrQCritic  # type: ignore[assignment]
-
-    def __init__(
-        self,
-        policy: str | type[DrQSACPolicy],
-        env: Any,
-        *args: Any,
-        image_pad: int = 4,
-        _init_setup_model: bool = True,
-        **kwargs: Any,
-    ):
-        super().__init__(policy, env, *args, image_pad=image_pad, _init_setup_model=_init_setup_model, **kwargs)
 
     def _policy_sample(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Reparameterised action and log-prob from detached features."""
