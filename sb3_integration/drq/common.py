@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import torch as th
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from torch.nn import functional as F
 
@@ -33,7 +34,7 @@ def _optimizer_step(optimizer: th.optim.Optimizer, loss: th.Tensor) -> float:
     return value
 
 
-class _DrQAlgorithmMixin:
+class _DrQAlgorithmMixin(OffPolicyAlgorithm):
     """What :class:`DrQTD3` and :class:`DrQSAC` share (put before SB3's algorithm class).
 
     The ``image_pad`` option and the :class:`RandomShift` module (not saved), the policy type
@@ -44,6 +45,7 @@ class _DrQAlgorithmMixin:
     _drq_name: ClassVar[str]
     _drq_policy_class: ClassVar[type[DrQTD3Policy] | type[DrQSACPolicy]]
     critic: DrQCritic
+    critic_target: DrQCritic
 
     def __init__(
         self,
@@ -54,20 +56,25 @@ class _DrQAlgorithmMixin:
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
+        # TD3 / SAC take _init_setup_model, OffPolicyAlgorithm does not.
         super().__init__(policy, env, *args, _init_setup_model=False, **kwargs)  # type: ignore[call-arg]
         self.image_pad = int(image_pad)
         if _init_setup_model:
             self._setup_model()
 
     def _setup_model(self) -> None:
-        super()._setup_model()  # type: ignore[misc]
-        policy = self.policy  # type: ignore[attr-defined]
+        super()._setup_model()
+        policy = self.policy
         if not isinstance(policy, self._drq_policy_class):
             raise TypeError(f"{self._drq_name} needs a {self._drq_policy_class.__name__}, got {type(policy).__name__}")
         self.augmentation = RandomShift(getattr(self, "image_pad", 4))
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "augmentation"]  # type: ignore[misc]
+        return [*super()._excluded_save_params(), "augmentation"]
+
+    def _sample_batch(self, batch_size: int) -> ReplayBufferSamples:
+        assert self.replay_buffer is not None
+        return self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
 
     def _augment(self, obs: th.Tensor) -> th.Tensor:
         return self.augmentation(obs)
@@ -78,7 +85,7 @@ class _DrQAlgorithmMixin:
 
     def _td_target(self, replay_data: ReplayBufferSamples, next_q_values: th.Tensor) -> th.Tensor:
         """``r + (1 - done) * discount * next_q``; reads the discount (``self.gamma``) now."""
-        discounts = _discounts(replay_data, self.gamma)  # type: ignore[attr-defined]
+        discounts = _discounts(replay_data, self.gamma)
         return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
 
     def _critic_loss(self, features: th.Tensor, actions: th.Tensor, target_q_values: th.Tensor) -> th.Tensor:

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.policies import BaseModel
+from stable_baselines3.common.policies import BaseModel, BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, create_mlp
+from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN
 from stable_baselines3.sac.policies import Actor as SB3SACActor
 from stable_baselines3.td3.policies import Actor as SB3TD3Actor
@@ -22,7 +23,7 @@ class _EncoderRef:
 
     __slots__ = ("module",)
 
-    def __init__(self, module: nn.Module | None):
+    def __init__(self, module: BaseFeaturesExtractor | None):
         self.module = module
 
 
@@ -39,7 +40,7 @@ class DrQCritic(BaseModel):
     def __init__(
         self,
         observation_space: spaces.Space,
-        action_space: spaces.Box,
+        action_space: spaces.Space,
         net_arch: list[int],
         features_extractor: BaseFeaturesExtractor,
         features_dim: int,
@@ -90,12 +91,14 @@ class DrQCritic(BaseModel):
         return self.q1_forward_features(features, actions)
 
 
-class _DetachedEncoderMixin:
+class _DetachedEncoderMixin(BasePolicy):
     """Gives an actor read access to an encoder it neither owns nor trains, and its own trunk."""
 
     _encoder_ref: _EncoderRef
 
-    def _attach_encoder_and_trunk(self, encoder: nn.Module | None, features_dim: int, feature_dim: int) -> None:
+    def _attach_encoder_and_trunk(
+        self, encoder: BaseFeaturesExtractor | None, features_dim: int, feature_dim: int
+    ) -> None:
         """End of an actor's ``__init__``: keep an unregistered reference to ``encoder``, add the
         trunk (``features_dim`` encoder features -> ``feature_dim``) and DrQ-v2-initialise the actor.
 
@@ -105,21 +108,21 @@ class _DetachedEncoderMixin:
         self.encoder_features_dim = features_dim
         self.feature_dim = feature_dim
         self.trunk = make_trunk(features_dim, feature_dim)
-        self.apply(drq_weight_init)  # type: ignore[attr-defined]
+        self.apply(drq_weight_init)
 
     @property
-    def encoder(self) -> nn.Module:
+    def encoder(self) -> BaseFeaturesExtractor:
         module = self._encoder_ref.module
         if module is None:
             raise RuntimeError("this actor has no encoder attached; build it through a DrQ policy")
         return module
 
-    def encode_detached(self, obs: th.Tensor) -> th.Tensor:
+    def encode_detached(self, obs: PyTorchObs) -> th.Tensor:
         with th.no_grad():
-            return self.extract_features(obs, self.encoder)  # type: ignore[attr-defined]
+            return self.extract_features(obs, self.encoder)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()  # type: ignore[misc]
+        data = super()._get_constructor_parameters()
         data.pop("features_extractor", None)
         data.update(features_dim=self.encoder_features_dim, feature_dim=self.feature_dim)
         return data
@@ -137,7 +140,7 @@ class DrQTD3Actor(_DetachedEncoderMixin, SB3TD3Actor):
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_images: bool = False,
         feature_dim: int = DEFAULT_FEATURE_DIM,
-        encoder: nn.Module | None = None,
+        encoder: BaseFeaturesExtractor | None = None,
     ):
         # SB3's actor builds ``mu`` on ``features_dim`` inputs: here that is the trunk output.
         super().__init__(
@@ -176,7 +179,7 @@ class DrQSACActor(_DetachedEncoderMixin, SB3SACActor):
         clip_mean: float = 2.0,
         normalize_images: bool = False,
         feature_dim: int = DEFAULT_FEATURE_DIM,
-        encoder: nn.Module | None = None,
+        encoder: BaseFeaturesExtractor | None = None,
     ):
         super().__init__(
             observation_space,
@@ -199,10 +202,11 @@ class DrQSACActor(_DetachedEncoderMixin, SB3SACActor):
         mean_actions = self.mu(latent_pi)
         if self.use_sde:
             return mean_actions, self.log_std, dict(latent_sde=latent_pi)
-        log_std = th.clamp(self.log_std(latent_pi), LOG_STD_MIN, LOG_STD_MAX)  # type: ignore[operator]
+        log_std_net = cast(nn.Linear, self.log_std)  # a Linear without gSDE (SB3 types it as gSDE's Parameter)
+        log_std = th.clamp(log_std_net(latent_pi), LOG_STD_MIN, LOG_STD_MAX)
         return mean_actions, log_std, {}
 
-    def get_action_dist_params(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
+    def get_action_dist_params(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
         return self.get_action_dist_params_features(self.encode_detached(obs))
 
     def action_log_prob_features(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:

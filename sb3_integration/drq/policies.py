@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.sac.policies import SACPolicy
@@ -26,17 +27,21 @@ def _check_normalize_images(normalize_images: bool) -> None:
         )
 
 
-class _DrQPolicyMixin:
+class _DrQPolicyMixin(BasePolicy):
     """What :class:`DrQTD3Policy` and :class:`DrQSACPolicy` share (put before SB3's policy class).
 
     Constructor defaults (``net_arch``, no SB3 image scaling, separate feature extractors), the
     critic, the actor on the critic's encoder, the critic target and the two optimisers.
-    ``_actor_class`` is the actor built by :meth:`make_actor`; ``_extra_actor_kwargs`` adds the
-    algorithm-specific actor arguments.
     """
 
-    _actor_class: ClassVar[type[DrQTD3Actor] | type[DrQSACActor]]
     feature_dim: int
+    # Set by SB3's TD3Policy / SACPolicy constructor.
+    actor_kwargs: dict[str, Any]
+    critic_kwargs: dict[str, Any]
+    activation_fn: type[nn.Module]
+    actor: DrQTD3Actor | DrQSACActor
+    critic: DrQCritic
+    critic_target: DrQCritic
 
     def __init__(
         self,
@@ -53,7 +58,7 @@ class _DrQPolicyMixin:
         _check_normalize_images(normalize_images)
         # Read by _build(), which the SB3 policy's __init__ calls.
         self.feature_dim = int(feature_dim)
-        super().__init__(  # type: ignore[call-arg]
+        super().__init__(
             observation_space,
             action_space,
             lr_schedule,
@@ -65,10 +70,10 @@ class _DrQPolicyMixin:
         )
 
     def _make_optimizer(self, module: nn.Module, lr_schedule: Schedule) -> th.optim.Optimizer:
-        return self.optimizer_class(  # type: ignore[attr-defined]
+        return self.optimizer_class(
             module.parameters(),
             lr=lr_schedule(1),  # type: ignore[call-arg]
-            **self.optimizer_kwargs,  # type: ignore[attr-defined]
+            **self.optimizer_kwargs,
         )
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -82,50 +87,42 @@ class _DrQPolicyMixin:
         self.critic.optimizer = self._make_optimizer(self.critic, lr_schedule)
         self.critic_target.set_training_mode(False)
 
-    def _extra_actor_kwargs(self) -> dict[str, Any]:
-        return {}
-
-    def make_actor(
-        self, features_extractor: BaseFeaturesExtractor | None = None, encoder: nn.Module | None = None
-    ) -> DrQTD3Actor | DrQSACActor:
+    def _actor_kwargs(
+        self, features_extractor: BaseFeaturesExtractor | None, encoder: BaseFeaturesExtractor | None
+    ) -> dict[str, Any]:
         encoder = encoder if encoder is not None else features_extractor
         if encoder is None:
             raise ValueError("a DrQ actor needs the critic's encoder")
-        return self._actor_class(
-            observation_space=self.observation_space,  # type: ignore[attr-defined]
-            action_space=self.action_space,  # type: ignore[attr-defined]
-            net_arch=self.actor_kwargs["net_arch"],  # type: ignore[attr-defined]
-            features_dim=int(encoder.features_dim),  # type: ignore[arg-type]
-            activation_fn=self.activation_fn,  # type: ignore[attr-defined]
-            normalize_images=False,
-            feature_dim=self.feature_dim,
-            encoder=encoder,
-            **self._extra_actor_kwargs(),
-        ).to(self.device)  # type: ignore[attr-defined]
+        return dict(self.actor_kwargs, features_dim=encoder.features_dim, feature_dim=self.feature_dim, encoder=encoder)
+
+    def make_actor(
+        self, features_extractor: BaseFeaturesExtractor | None = None, encoder: BaseFeaturesExtractor | None = None
+    ) -> DrQTD3Actor | DrQSACActor:
+        raise NotImplementedError
 
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> DrQCritic:
         if features_extractor is None:
-            features_extractor = self.make_features_extractor()  # type: ignore[attr-defined]
+            features_extractor = self.make_features_extractor()
         return DrQCritic(
-            observation_space=self.observation_space,  # type: ignore[attr-defined]
-            action_space=self.action_space,  # type: ignore[attr-defined]
-            net_arch=self.critic_kwargs["net_arch"],  # type: ignore[attr-defined]
+            observation_space=self.observation_space,
+            action_space=self.action_space,
+            net_arch=self.critic_kwargs["net_arch"],
             features_extractor=features_extractor,
             features_dim=features_extractor.features_dim,
-            activation_fn=self.activation_fn,  # type: ignore[attr-defined]
+            activation_fn=self.activation_fn,
             normalize_images=False,
-            n_critics=self.critic_kwargs["n_critics"],  # type: ignore[attr-defined]
+            n_critics=self.critic_kwargs["n_critics"],
             feature_dim=self.feature_dim,
-        ).to(self.device)  # type: ignore[attr-defined]
+        ).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()  # type: ignore[misc]
+        data = super()._get_constructor_parameters()
         data.pop("share_features_extractor", None)
         data["feature_dim"] = self.feature_dim
         return data
 
 
-class DrQTD3Policy(_DrQPolicyMixin, TD3Policy):
+class DrQTD3Policy(_DrQPolicyMixin, TD3Policy):  # type: ignore[misc]  # DrQCritic is no ContinuousCritic
     """TD3 policy with the DrQ-v2 architecture (see module docstring).
 
     :param net_arch: hidden sizes of the actor and critic MLPs after the trunk (list, or dict with
@@ -137,11 +134,13 @@ class DrQTD3Policy(_DrQPolicyMixin, TD3Policy):
     Other parameters as :class:`stable_baselines3.td3.policies.TD3Policy`.
     """
 
-    _actor_class = DrQTD3Actor
-    actor: DrQTD3Actor  # type: ignore[assignment]
-    actor_target: DrQTD3Actor  # type: ignore[assignment]
-    critic: DrQCritic  # type: ignore[assignment]
-    critic_target: DrQCritic  # type: ignore[assignment]
+    actor: DrQTD3Actor
+    actor_target: DrQTD3Actor
+
+    def make_actor(
+        self, features_extractor: BaseFeaturesExtractor | None = None, encoder: BaseFeaturesExtractor | None = None
+    ) -> DrQTD3Actor:
+        return DrQTD3Actor(**self._actor_kwargs(features_extractor, encoder)).to(self.device)
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
@@ -151,17 +150,16 @@ class DrQTD3Policy(_DrQPolicyMixin, TD3Policy):
         self.actor_target.set_training_mode(False)
 
 
-class DrQSACPolicy(_DrQPolicyMixin, SACPolicy):
+class DrQSACPolicy(_DrQPolicyMixin, SACPolicy):  # type: ignore[misc]  # DrQCritic is no ContinuousCritic
     """SAC policy with the DrQ-v2 architecture (see module docstring).
 
     Same extra parameters as :class:`DrQTD3Policy`; the others as
     :class:`stable_baselines3.sac.policies.SACPolicy`.
     """
 
-    _actor_class = DrQSACActor
-    actor: DrQSACActor  # type: ignore[assignment]
-    critic: DrQCritic  # type: ignore[assignment]
-    critic_target: DrQCritic  # type: ignore[assignment]
+    actor: DrQSACActor
 
-    def _extra_actor_kwargs(self) -> dict[str, Any]:
-        return {key: self.actor_kwargs[key] for key in ("use_sde", "log_std_init", "use_expln", "clip_mean")}
+    def make_actor(
+        self, features_extractor: BaseFeaturesExtractor | None = None, encoder: BaseFeaturesExtractor | None = None
+    ) -> DrQSACActor:
+        return DrQSACActor(**self._actor_kwargs(features_extractor, encoder)).to(self.device)

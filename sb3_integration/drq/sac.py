@@ -6,17 +6,17 @@ from typing import ClassVar
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.sac import SAC
-from stable_baselines3.sac.policies import SACPolicy
 
 from sb3_integration.drq.common import _DrQAlgorithmMixin, _min_q, _optimizer_step
-from sb3_integration.drq.networks import DrQCritic, DrQSACActor
+from sb3_integration.drq.networks import DrQSACActor
 from sb3_integration.drq.policies import DrQSACPolicy
 
 
-class DrQSAC(_DrQAlgorithmMixin, SAC):
+class DrQSAC(_DrQAlgorithmMixin, SAC):  # type: ignore[misc]  # DrQCritic is no ContinuousCritic
     """SAC with DrQ augmentation and encoder handling; everything else is SB3's ``SAC``.
 
     The next action and its log-probability come from the online actor on the online encoder's
@@ -30,14 +30,12 @@ class DrQSAC(_DrQAlgorithmMixin, SAC):
 
     _drq_name = "DrQSAC"
     _drq_policy_class = DrQSACPolicy
-    policy_aliases: ClassVar[dict[str, type[SACPolicy]]] = {  # type: ignore[assignment]
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "DrQPolicy": DrQSACPolicy,
         "CnnPolicy": DrQSACPolicy,
     }
     policy: DrQSACPolicy
-    actor: DrQSACActor  # type: ignore[assignment]
-    critic: DrQCritic  # type: ignore[assignment]
-    critic_target: DrQCritic  # type: ignore[assignment]
+    actor: DrQSACActor
 
     def _policy_sample(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Reparameterised action and log-prob from detached features."""
@@ -72,7 +70,7 @@ class DrQSAC(_DrQAlgorithmMixin, SAC):
         actor_losses, critic_losses = [], []
 
         for gradient_step in range(gradient_steps):
-            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            replay_data = self._sample_batch(batch_size)
             if self.use_sde:
                 self.actor.reset_noise()
 

@@ -6,17 +6,17 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.td3 import TD3
-from stable_baselines3.td3.policies import TD3Policy
 
 from sb3_integration.drq.common import _DrQAlgorithmMixin, _min_q, _optimizer_step
-from sb3_integration.drq.networks import DrQCritic, DrQTD3Actor
+from sb3_integration.drq.networks import DrQTD3Actor
 from sb3_integration.drq.policies import DrQTD3Policy
 
 
-class DrQTD3(_DrQAlgorithmMixin, TD3):
+class DrQTD3(_DrQAlgorithmMixin, TD3):  # type: ignore[misc]  # DrQCritic is no ContinuousCritic
     """TD3 with DrQ-v2 augmentation and encoder handling; everything else is SB3's ``TD3``.
 
     :param policy: ``DrQTD3Policy`` (alias ``"DrQPolicy"``) or a subclass.
@@ -33,15 +33,13 @@ class DrQTD3(_DrQAlgorithmMixin, TD3):
 
     _drq_name = "DrQTD3"
     _drq_policy_class = DrQTD3Policy
-    policy_aliases: ClassVar[dict[str, type[TD3Policy]]] = {  # type: ignore[assignment]
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "DrQPolicy": DrQTD3Policy,
         "CnnPolicy": DrQTD3Policy,
     }
     policy: DrQTD3Policy
-    actor: DrQTD3Actor  # type: ignore[assignment]
-    actor_target: DrQTD3Actor  # type: ignore[assignment]
-    critic: DrQCritic  # type: ignore[assignment]
-    critic_target: DrQCritic  # type: ignore[assignment]
+    actor: DrQTD3Actor
+    actor_target: DrQTD3Actor
 
     def __init__(
         self,
@@ -91,7 +89,7 @@ class DrQTD3(_DrQAlgorithmMixin, TD3):
         actor_losses, critic_losses = [], []
         for _ in range(gradient_steps):
             self._n_updates += 1
-            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            replay_data = self._sample_batch(batch_size)
             obs, next_obs = self._augment_batch(replay_data)
 
             target_q_values = self._target_q(replay_data, next_obs)
