@@ -1,22 +1,25 @@
 """DrQ-v2-style pixel learners for Stable-Baselines3: encoder, random-shift augmentation, TD3/SAC.
 
-What DrQ-v2 (Yarats et al., 2021) does, and where each piece lives here:
+What DrQ-v2 (Yarats et al., 2021) does, and which module holds each piece:
 
-* :class:`DrQEncoder` -- 4 conv layers (32 channels, 3x3, strides 2,1,1,1, ReLU after each) on
-  ``obs / 255 - 0.5``; 84x84 input gives ``32 * 35 * 35 = 39200`` features. Orthogonal init
-  (ReLU gain for convolutions) as in DrQ-v2.
-* :func:`random_shift` / :class:`RandomShift` -- pad 4 (replicate), then an independent random
-  integer shift per sample, resampled bilinearly with ``grid_sample(align_corners=False)``;
+* ``encoder`` -- :class:`DrQEncoder`: 4 conv layers (32 channels, 3x3, strides 2,1,1,1, ReLU
+  after each) on ``obs / 255 - 0.5``; 84x84 input gives ``32 * 35 * 35 = 39200`` features.
+  Orthogonal init (ReLU gain for convolutions) as in DrQ-v2.
+* ``augment`` -- ``random_shift`` / :class:`RandomShift`: pad 4 (replicate), then an independent
+  random integer shift per sample, resampled bilinearly with ``grid_sample(align_corners=False)``;
   identical to a random crop of the padded image.
-* Actor and critic each have their own trunk ``Linear -> LayerNorm -> Tanh`` (``feature_dim`` 50)
+* ``networks`` -- :class:`DrQCritic`, :class:`DrQTD3Actor`, :class:`DrQSACActor`. Actor and critic
+  each have their own trunk ``Linear -> LayerNorm -> Tanh`` (``feature_dim`` 50; ``encoder``)
   and MLP heads (``net_arch``, ``[1024, 1024]`` by default); twin Q heads.
 * The convolutional encoder belongs to the critic (``policy.critic.features_extractor``) and is
   trained by the critic loss only. The actor holds an *unregistered* reference to the same
   encoder and always sees ``features.detach()``: the actor loss never reaches the encoder, and
   ``actor.parameters()`` (hence the actor optimiser and the actor Polyak update) never contains
   encoder weights.
-* The critic target is a full copy (encoder + trunk + Q heads), Polyak-averaged with ``tau`` as
-  SB3 does; for TD3 the actor target (trunk + MLP) reads the critic target's encoder.
+* ``policies`` -- :class:`DrQTD3Policy`, :class:`DrQSACPolicy`. The critic target is a full copy
+  (encoder + trunk + Q heads), Polyak-averaged with ``tau`` as SB3 does; for TD3 the actor target
+  (trunk + MLP) reads the critic target's encoder.
+* ``td3``, ``sac`` -- :class:`DrQTD3`, :class:`DrQSAC`, on what ``common`` holds for both.
 
 Why algorithm subclasses are needed (:class:`DrQTD3`, :class:`DrQSAC`): SB3's ``TD3.train`` /
 ``SAC.train`` pass the raw replay observations to ``actor``, ``actor_target``, ``critic`` and
@@ -36,6 +39,10 @@ Observations are expected channels-first, pixel values in ``[0, 255]`` (normally
 e.g. ``(9, 84, 84)`` for 3 stacked RGB frames). The replay buffer keeps ``uint8``; batches are
 converted to float on the fly. SB3's own ``/255`` (``normalize_images``) is switched off so that
 the scaling happens exactly once, inside the encoder.
+
+``__all__`` holds what a user needs: the encoder, the policies and the algorithms. The critic,
+the actors and :class:`RandomShift` are importable from here too; helpers such as
+``random_shift`` and ``drq_weight_init`` from their modules.
 """
 
 from __future__ import annotations

@@ -71,6 +71,7 @@ class RandomShift(nn.Module):
         self.pad = int(pad)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
+        """A fresh random shift of every image of ``x``; ``x`` as float if not 4-D or ``pad == 0``."""
         if x.dim() != 4 or self.pad == 0:
             return x if th.is_floating_point(x) else x.float()
         return random_shift(x, self.pad)

@@ -15,8 +15,11 @@ from sb3_integration.drq.policies import DrQSACPolicy, DrQTD3Policy
 
 
 def _discounts(replay_data: ReplayBufferSamples, gamma: float) -> th.Tensor | float:
-    # n-step buffers return per-sample discounts (gamma ** steps, computed at sampling time from
-    # the buffer's current gamma); otherwise the algorithm's current gamma. Never cached.
+    """The batch's per-sample discounts if it has them, else ``gamma``; never cached.
+
+    n-step buffers return ``gamma ** steps`` per sample, computed at sampling time from the
+    buffer's current gamma.
+    """
     return replay_data.discounts if replay_data.discounts is not None else gamma
 
 
@@ -63,6 +66,7 @@ class _DrQAlgorithmMixin(OffPolicyAlgorithm):
             self._setup_model()
 
     def _setup_model(self) -> None:
+        """SB3's setup, a check that the policy is this algorithm's DrQ policy, the augmentation."""
         super()._setup_model()
         policy = self.policy
         if not isinstance(policy, self._drq_policy_class):
@@ -70,13 +74,16 @@ class _DrQAlgorithmMixin(OffPolicyAlgorithm):
         self.augmentation = RandomShift(getattr(self, "image_pad", 4))
 
     def _excluded_save_params(self) -> list[str]:
+        """The augmentation is rebuilt from ``image_pad`` on load, not saved."""
         return [*super()._excluded_save_params(), "augmentation"]
 
     def _sample_batch(self, batch_size: int) -> ReplayBufferSamples:
+        """A replay batch, as SB3's train loops sample it."""
         assert self.replay_buffer is not None
         return self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
 
     def _augment(self, obs: th.Tensor) -> th.Tensor:
+        """A fresh random shift of a batch of observations (float); non-images pass through."""
         return self.augmentation(obs)
 
     def _augment_batch(self, replay_data: ReplayBufferSamples) -> tuple[th.Tensor, th.Tensor]:
@@ -89,6 +96,7 @@ class _DrQAlgorithmMixin(OffPolicyAlgorithm):
         return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
 
     def _critic_loss(self, features: th.Tensor, actions: th.Tensor, target_q_values: th.Tensor) -> th.Tensor:
+        """``sum_i MSE(Q_i(features, actions), y)``: the gradient reaches the encoder through ``features``."""
         current_q_values = self.critic.forward_features(features, actions)
         loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
         assert isinstance(loss, th.Tensor)

@@ -1,4 +1,4 @@
-"""The DrQ-v2 convolutional encoder, its initialisation and the trunk that follows it."""
+"""The DrQ-v2 convolutional encoder, its weight initialisation, and the trunk that follows it."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-DEFAULT_FEATURE_DIM = 50  # DrQ-v2 feature_dim
+DEFAULT_FEATURE_DIM = 50  # DrQ-v2 feature_dim: the trunk's output size
 
 
 def drq_weight_init(module: nn.Module) -> None:
@@ -23,6 +23,7 @@ def drq_weight_init(module: nn.Module) -> None:
 
 
 def _conv_out(size: int, kernel: int, stride: int) -> int:
+    """Output length of an unpadded convolution: ``(size - kernel) // stride + 1``."""
     return (size - kernel) // stride + 1
 
 
@@ -34,6 +35,10 @@ class DrQEncoder(BaseFeaturesExtractor):
     :param n_filters: channels of every conv layer (32 in DrQ-v2).
     :param n_layers: number of conv layers (4 in DrQ-v2); the first has stride 2, the rest 1.
     :param kernel_size: square kernel size (3 in DrQ-v2).
+    :raises ValueError: if the space is not 3-D or the image is too small for the layers.
+
+    ``features_dim`` is ``n_filters * H' * W'`` with ``H'``, ``W'`` the last layer's output size
+    (``output_hw``); all weights are DrQ-v2-initialised (:func:`drq_weight_init`).
     """
 
     def __init__(
@@ -68,6 +73,7 @@ class DrQEncoder(BaseFeaturesExtractor):
         self.apply(drq_weight_init)
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
+        """Flattened features ``(N, features_dim)`` of pixel observations in ``[0, 255]``."""
         # The only place where pixels are scaled: [0, 255] -> [-0.5, 0.5].
         x = observations.float() / 255.0 - 0.5
         return self.convnet(x).flatten(start_dim=1)

@@ -1,4 +1,9 @@
-"""The networks a DrQ policy builds: the twin-Q critic (owner of the encoder) and the TD3 / SAC actors."""
+"""The networks a DrQ policy builds: the twin-Q critic, which owns the encoder, and the TD3 / SAC actors.
+
+The actors read the critic's encoder through an unregistered reference and always detach its
+output, so neither the actor loss nor ``actor.parameters()`` (the actor optimiser, the actor
+Polyak update, the actor's ``state_dict``) ever touches the encoder.
+"""
 
 from __future__ import annotations
 
@@ -19,7 +24,7 @@ from sb3_integration.drq.encoder import DEFAULT_FEATURE_DIM, drq_weight_init, ma
 
 
 class _EncoderRef:
-    """Holds a module without registering it as a submodule of its owner."""
+    """Holds a module without registering it as a submodule of its owner (a plain slot, not a Module)."""
 
     __slots__ = ("module",)
 
@@ -76,16 +81,20 @@ class DrQCritic(BaseModel):
         return self.extract_features(obs, self.features_extractor)
 
     def forward_features(self, features: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        """``Q_i(trunk(features), actions)`` for every head ``i``, each ``(N, 1)``."""
         qvalue_input = th.cat([self.trunk(features), actions], dim=1)
         return tuple(q_net(qvalue_input) for q_net in self.q_networks)
 
     def q1_forward_features(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """The first head only, ``Q_1(trunk(features), actions)``."""
         return self.q_networks[0](th.cat([self.trunk(features), actions], dim=1))
 
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        """All heads on raw observations (SB3's ``ContinuousCritic.forward``)."""
         return self.forward_features(self.encode(obs), actions)
 
     def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """The first head on raw observations, encoder under ``no_grad`` (as SB3's ``q1_forward``)."""
         with th.no_grad():
             features = self.encode(obs)
         return self.q1_forward_features(features, actions)
@@ -112,16 +121,19 @@ class _DetachedEncoderMixin(BasePolicy):
 
     @property
     def encoder(self) -> BaseFeaturesExtractor:
+        """The critic's encoder this actor reads; ``RuntimeError`` if none was attached."""
         module = self._encoder_ref.module
         if module is None:
             raise RuntimeError("this actor has no encoder attached; build it through a DrQ policy")
         return module
 
     def encode_detached(self, obs: PyTorchObs) -> th.Tensor:
+        """Encoder features of raw observations, computed under ``no_grad``."""
         with th.no_grad():
             return self.extract_features(obs, self.encoder)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
+        """SB3's, without the (unowned) encoder, with the encoder and trunk sizes."""
         data = super()._get_constructor_parameters()
         data.pop("features_extractor", None)
         data.update(features_dim=self.encoder_features_dim, feature_dim=self.feature_dim)
@@ -147,7 +159,7 @@ class DrQTD3Actor(_DetachedEncoderMixin, SB3TD3Actor):
             observation_space,
             action_space,
             net_arch=net_arch,
-            features_extractor=None,  # type: ignore[arg-type]
+            features_extractor=None,  # type: ignore[arg-type]  # SB3 types it nn.Module, accepts None
             features_dim=feature_dim,
             activation_fn=activation_fn,
             normalize_images=normalize_images,
@@ -159,6 +171,7 @@ class DrQTD3Actor(_DetachedEncoderMixin, SB3TD3Actor):
         return self.mu(self.trunk(features.detach()))
 
     def forward(self, obs: th.Tensor) -> th.Tensor:
+        """``mu(trunk(encoder(obs)))`` with the encoder output detached."""
         return self.forward_features(self.encode_detached(obs))
 
 
@@ -185,7 +198,7 @@ class DrQSACActor(_DetachedEncoderMixin, SB3SACActor):
             observation_space,
             action_space,
             net_arch=net_arch,
-            features_extractor=None,  # type: ignore[arg-type]
+            features_extractor=None,  # type: ignore[arg-type]  # SB3 types it nn.Module, accepts None
             features_dim=feature_dim,
             activation_fn=activation_fn,
             use_sde=use_sde,
@@ -198,6 +211,9 @@ class DrQSACActor(_DetachedEncoderMixin, SB3SACActor):
         self._attach_encoder_and_trunk(encoder, features_dim, feature_dim)
 
     def get_action_dist_params_features(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
+        """Mean, log-std and gSDE keywords from encoder features (detached first), as SB3's
+        ``get_action_dist_params``: without gSDE the log-std is clamped to ``[LOG_STD_MIN, LOG_STD_MAX]``.
+        """
         latent_pi = self.latent_pi(self.trunk(features.detach()))
         mean_actions = self.mu(latent_pi)
         if self.use_sde:
@@ -207,8 +223,10 @@ class DrQSACActor(_DetachedEncoderMixin, SB3SACActor):
         return mean_actions, log_std, {}
 
     def get_action_dist_params(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
+        """:meth:`get_action_dist_params_features` on raw observations (the acting path)."""
         return self.get_action_dist_params_features(self.encode_detached(obs))
 
     def action_log_prob_features(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """A reparameterised squashed action and its log-probability ``(N,)`` from encoder features."""
         mean_actions, log_std, kwargs = self.get_action_dist_params_features(features)
         return self.action_dist.log_prob_from_params(mean_actions, log_std, **kwargs)

@@ -38,11 +38,16 @@ class DrQSAC(_DrQAlgorithmMixin, SAC):  # type: ignore[misc]  # DrQCritic is no 
     actor: DrQSACActor
 
     def _policy_sample(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """Reparameterised action and log-prob from detached features."""
+        """Reparameterised action and log-prob ``(N, 1)`` from detached features."""
         actions_pi, log_prob = self.actor.action_log_prob_features(features.detach())
         return actions_pi, log_prob.reshape(-1, 1)
 
     def _target_q(self, replay_data: ReplayBufferSamples, next_obs: th.Tensor, ent_coef: th.Tensor) -> th.Tensor:
+        """Soft TD target from (already augmented) next observations; reads the discount now.
+
+        ``y = r + (1 - d) * discount * (min_i Q'_i(s', a') - alpha * log pi(a' | s'))`` with
+        ``a' ~ pi(. | encoder(s'))`` (online encoder and actor) and ``Q'`` the full critic target.
+        """
         with th.no_grad():
             next_actions, next_log_prob = self.actor.action_log_prob_features(self.critic.encode(next_obs))
             next_q_values = _min_q(self.critic_target(next_obs, next_actions))
@@ -50,16 +55,26 @@ class DrQSAC(_DrQAlgorithmMixin, SAC):  # type: ignore[misc]  # DrQCritic is no 
             return self._td_target(replay_data, next_q_values)
 
     def _critic_loss(self, features: th.Tensor, actions: th.Tensor, target_q_values: th.Tensor) -> th.Tensor:
+        """``0.5 * sum_i MSE(Q_i(f, a), y)``, as SB3's SAC."""
         return 0.5 * super()._critic_loss(features, actions, target_q_values)
 
     def _actor_loss(
         self, features: th.Tensor, actions_pi: th.Tensor, log_prob: th.Tensor, ent_coef: th.Tensor
     ) -> th.Tensor:
-        """Actor loss on detached features: no gradient ever reaches the encoder."""
+        """``mean(alpha * log pi - min_i Q_i(sg(f), a~))`` on detached features: no gradient reaches the encoder."""
         min_qf_pi = _min_q(self.critic.forward_features(features.detach(), actions_pi))
         return (ent_coef * log_prob - min_qf_pi).mean()
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        """``gradient_steps`` SAC updates on augmented batches, step by step as SB3's ``SAC.train``.
+
+        Per step: sample, shift ``s`` and ``s'`` independently, encode ``f = encoder(aug(s))``
+        once, draw ``a~, log pi`` on ``sg(f)``; if ``alpha`` is learnt, one step on
+        ``-mean(log alpha * (log pi + target_entropy))``; then one critic step
+        (:meth:`_critic_loss` against :meth:`_target_q`), one actor step (:meth:`_actor_loss`, on
+        the updated critic) and, every ``target_update_interval`` steps, the Polyak update of the
+        critic target (encoder included).
+        """
         self.policy.set_training_mode(True)
         optimizers = [self.actor.optimizer, self.critic.optimizer]
         if self.ent_coef_optimizer is not None:

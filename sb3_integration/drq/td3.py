@@ -57,11 +57,17 @@ class DrQTD3(_DrQAlgorithmMixin, TD3):  # type: ignore[misc]  # DrQCritic is no 
             self._setup_model()
 
     def _target_noise(self, actions: th.Tensor) -> th.Tensor:
+        """Target policy smoothing noise ``clip(N(0, target_policy_noise^2), -c, c)``, ``c = target_noise_clip``."""
         noise = th.randn_like(actions) * self.target_policy_noise
         return noise.clamp(-self.target_noise_clip, self.target_noise_clip)
 
     def _target_q(self, replay_data: ReplayBufferSamples, next_obs: th.Tensor) -> th.Tensor:
-        """TD target from (already augmented) next observations; reads the discount now."""
+        """TD target from (already augmented) next observations; reads the discount now.
+
+        ``y = r + (1 - d) * discount * min_i Q'_i(f', clip(mu(f') + eps, -1, 1))`` where ``Q'`` is
+        the critic target's trunk and heads; ``f'`` and ``mu`` are the critic target's encoder and
+        the actor target (SB3), or the online encoder and actor (``drqv2_update``).
+        """
         with th.no_grad():
             if self.drqv2_update:
                 next_features = self.critic.encode(next_obs)
@@ -74,7 +80,11 @@ class DrQTD3(_DrQAlgorithmMixin, TD3):  # type: ignore[misc]  # DrQCritic is no 
             return self._td_target(replay_data, next_q_values)
 
     def _actor_loss(self, features: th.Tensor) -> th.Tensor:
-        """Actor loss on detached features: no gradient ever reaches the encoder."""
+        """Actor loss on detached features ``sg(f)``: no gradient ever reaches the encoder.
+
+        SB3: ``-mean Q_1(sg(f), mu(sg(f)))``; ``drqv2_update``:
+        ``-mean min_i Q_i(sg(f), clip(mu(sg(f)) + eps, -1, 1))``.
+        """
         features = features.detach()
         actions_pi = self.actor.forward_features(features)
         if self.drqv2_update:
@@ -83,6 +93,13 @@ class DrQTD3(_DrQAlgorithmMixin, TD3):  # type: ignore[misc]  # DrQCritic is no 
         return -self.critic.q1_forward_features(features, actions_pi).mean()
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        """``gradient_steps`` TD3 updates on augmented batches, step by step as SB3's ``TD3.train``.
+
+        Per step: sample, shift ``s`` and ``s'`` independently, TD target ``y`` (:meth:`_target_q`),
+        encode ``f = encoder(aug(s))`` once, one critic step on ``sum_i MSE(Q_i(f, a), y)``; every
+        ``policy_delay`` updates one actor step (:meth:`_actor_loss`) and the Polyak updates
+        ``target <- tau * online + (1 - tau) * target`` of critic (encoder included) and actor.
+        """
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
 
