@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -120,9 +121,34 @@ def _error(parser: argparse.ArgumentParser, message: str) -> None:
 
 def main(argv: list[str] | None = None, prog: str = "python -m examples.finetune_encoder") -> Path:
     """Run the command line; return the path of the weights written."""
-    # ------------------------------------------------------------------ arguments
     parser = build_parser(prog)
     args = parser.parse_args(argv)
+    out, ckpt, device = _check_args(parser, args)
+    config = {key: str(getattr(args, key)) if key == "demos" else getattr(args, key) for key in RESUME_KEYS}
+    frames = _frames(parser, args).to(device)
+    model, optimizer, generator = _build(parser, args, device)
+    start, losses = _resume(parser, args, ckpt, config, model, optimizer, generator, device)
+    t0 = time.perf_counter()
+    _loop(args, frames, model, optimizer, generator, start, losses, lambda done: save_checkpoint(ckpt, {
+        "format": CHECKPOINT_FORMAT, "config": config, "step": done, "losses": losses,
+        "model": model.state_dict(), "optimizer": optimizer.state_dict(), "generator": generator.get_state(),
+    }))  # fmt: skip
+    weights = {k: v.detach().cpu() for k, v in model.encoder.state_dict().items()}  # torchvision keys, no fc
+    atomic_write(out, lambda f: torch.save(weights, f))
+    if not args.keep_checkpoint:
+        ckpt.unlink(missing_ok=True)
+    first, last = (np.mean(losses[:10]), np.mean(losses[-10:])) if losses else (float("nan"), float("nan"))
+    print(
+        f"wrote {out} ({args.steps} BYOL steps, {len(frames)} frames at {frames.shape[-1]} px, loss "
+        f"{first:.4f} (first 10) -> {last:.4f} (last 10), {time.perf_counter() - t0:.0f} s). Use it with: "
+        f"--cost-encoder resnet50 --resnet-weights {out}",
+        file=sys.stderr,
+    )
+    return out
+
+
+def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[Path, Path, torch.device]:
+    """The weights file, the checkpoint and the device, after checking every flag (exit 2 on bad input)."""
     for name in ("steps", "batch_size", "hidden_dim", "projection_dim", "checkpoint_every"):
         if getattr(args, name) < 1:
             _error(parser, f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
@@ -154,9 +180,11 @@ def main(argv: list[str] | None = None, prog: str = "python -m examples.finetune
         device = torch.device(auto if args.device == "auto" else args.device)
     except (RuntimeError, ValueError) as err:
         _error(parser, f"--device {args.device!r}: {err}. Use --device auto, cpu, cuda or cuda:N.")
-    config = {key: str(getattr(args, key)) if key == "demos" else getattr(args, key) for key in RESUME_KEYS}
+    return out, ckpt, device
 
-    # ------------------------------------------------------------------ data
+
+def _frames(parser: argparse.ArgumentParser, args: argparse.Namespace) -> torch.Tensor:
+    """The demos' cost-view frames, at least a batch of them."""
     try:
         frames = load_frames(args.demos, args.img_size)
     except (FileNotFoundError, DemoValidationError) as err:
@@ -167,9 +195,13 @@ def main(argv: list[str] | None = None, prog: str = "python -m examples.finetune
             f"--demos: only {len(frames)} frames for --batch-size {args.batch_size}: lower --batch-size or "
             "record more demos.",
         )
-    frames = frames.to(device)
+    return frames
 
-    # ------------------------------------------------------------------ model
+
+def _build(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, device: torch.device
+) -> tuple[BYOL, torch.optim.Optimizer, torch.Generator]:
+    """BYOL around a ResNet-50 trunk (``--init``), its optimizer and the generator of batches and views."""
     torch.manual_seed(args.seed)
     trunk = ResNet50Trunk()  # torchvision's initialisation: the "random" start
     if args.init != "random":
@@ -182,30 +214,41 @@ def main(argv: list[str] | None = None, prog: str = "python -m examples.finetune
     model = BYOL(trunk, hidden_dim=args.hidden_dim, projection_dim=args.projection_dim).to(device)
     model.train()
     optimizer = torch.optim.AdamW(model.online_parameters(), lr=args.lr, weight_decay=args.weight_decay)
-    generator = torch.Generator(device=device).manual_seed(args.seed)
-    start, losses = 0, []
-    if args.resume and ckpt.exists():
-        state = torch.load(ckpt, map_location=device, weights_only=True)
-        saved = state.get("config", {})
-        changed = [
-            f"--{k.replace('_', '-')} ({saved.get(k)!r} -> {v!r})" for k, v in config.items() if saved.get(k) != v
-        ]
-        if state.get("format") != CHECKPOINT_FORMAT or changed:
-            _error(parser, f"cannot resume {ckpt}: options differ from the checkpoint's: {', '.join(changed)}")
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        generator.set_state(state["generator"].cpu())
-        start, losses = int(state["step"]), list(state["losses"])
-        print(f"resuming {ckpt} at step {start}/{args.steps}", file=sys.stderr)
-    elif args.resume:
-        print(f"--resume: no checkpoint at {ckpt}, starting at step 0", file=sys.stderr)
+    return model, optimizer, torch.Generator(device=device).manual_seed(args.seed)
 
-    # ------------------------------------------------------------------ loop
+
+def _resume(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, ckpt: Path, config: dict[str, Any], model: BYOL,
+    optimizer: torch.optim.Optimizer, generator: torch.Generator, device: torch.device,
+) -> tuple[int, list[float]]:  # fmt: skip
+    """With ``--resume`` and a checkpoint of the same options: its step and losses, the state restored."""
+    if not args.resume:
+        return 0, []
+    if not ckpt.exists():
+        print(f"--resume: no checkpoint at {ckpt}, starting at step 0", file=sys.stderr)
+        return 0, []
+    state = torch.load(ckpt, map_location=device, weights_only=True)
+    saved = state.get("config", {})
+    changed = [f"--{k.replace('_', '-')} ({saved.get(k)!r} -> {v!r})" for k, v in config.items() if saved.get(k) != v]
+    if state.get("format") != CHECKPOINT_FORMAT or changed:
+        _error(parser, f"cannot resume {ckpt}: options differ from the checkpoint's: {', '.join(changed)}")
+    model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    generator.set_state(state["generator"].cpu())
+    start = int(state["step"])
+    print(f"resuming {ckpt} at step {start}/{args.steps}", file=sys.stderr)
+    return start, list(state["losses"])
+
+
+def _loop(
+    args: argparse.Namespace, frames: torch.Tensor, model: BYOL, optimizer: torch.optim.Optimizer,
+    generator: torch.Generator, start: int, losses: list[float], checkpoint: Callable[[int], Any],
+) -> None:  # fmt: skip
+    """BYOL steps ``start`` .. ``--steps`` (losses appended), a checkpoint every ``--checkpoint-every``."""
     crop_scale = (args.crop_min_scale, 1.0)
-    t0 = time.perf_counter()
     bar = tqdm(range(start, args.steps), initial=start, total=args.steps, desc="BYOL", disable=args.no_progress)
     for step in bar:
-        index = torch.randperm(len(frames), generator=generator, device=device)[: args.batch_size]
+        index = torch.randperm(len(frames), generator=generator, device=frames.device)[: args.batch_size]
         x = frames[index].float() / 255.0
         views = [
             augment(x, generator, **view, crop_scale=crop_scale, flip_prob=args.flip_prob) for view in (VIEW1, VIEW2)
@@ -219,28 +262,8 @@ def main(argv: list[str] | None = None, prog: str = "python -m examples.finetune
         bar.set_postfix(loss=f"{losses[-1]:.4f}")
         done = step + 1
         if done % args.checkpoint_every == 0 or done == args.steps:
-            save_checkpoint(
-                ckpt,
-                {
-                    "format": CHECKPOINT_FORMAT, "config": config, "step": done, "losses": losses,
-                    "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                    "generator": generator.get_state(),
-                },
-            )  # fmt: skip
+            checkpoint(done)
     bar.close()
-
-    weights = {k: v.detach().cpu() for k, v in model.encoder.state_dict().items()}  # torchvision keys, no fc
-    atomic_write(out, lambda f: torch.save(weights, f))
-    if not args.keep_checkpoint:
-        ckpt.unlink(missing_ok=True)
-    first, last = (np.mean(losses[:10]), np.mean(losses[-10:])) if losses else (float("nan"), float("nan"))
-    print(
-        f"wrote {out} ({args.steps} BYOL steps, {len(frames)} frames at {frames.shape[-1]} px, loss "
-        f"{first:.4f} (first 10) -> {last:.4f} (last 10), {time.perf_counter() - t0:.0f} s). Use it with: "
-        f"--cost-encoder resnet50 --resnet-weights {out}",
-        file=sys.stderr,
-    )
-    return out
 
 
 def cli() -> None:

@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import os
@@ -32,6 +31,7 @@ from sb3_integration.callback import ADSCallback
 from sb3_integration.persistence import save_run
 
 from .common import EVAL_FIELDS, atomic_write_text, write_eval_csv, write_json
+from .run_spec import RunSpec
 from .video import FinalEvalVideo
 
 __all__ = [
@@ -152,7 +152,7 @@ class RunMonitor(BaseCallback):
 
     :param ads_callback: the run's ADSCallback (evaluations are read from it)
     :param directory: the run directory
-    :param args: the resolved command-line arguments
+    :param spec: the run (:class:`~examples.run_spec.RunSpec`)
     :param total_frames: the frame budget (progress bar)
     :param rows: ``eval.csv`` rows so far (appended to)
     :param wall_offset: wall time of the run before this process (resume)
@@ -163,7 +163,7 @@ class RunMonitor(BaseCallback):
         self,
         ads_callback: ADSCallback,
         directory: Path,
-        args: argparse.Namespace,
+        spec: RunSpec,
         total_frames: int,
         rows: list[dict[str, Any]],
         wall_offset: float,
@@ -173,8 +173,8 @@ class RunMonitor(BaseCallback):
         self.video = video
         self.ads = ads_callback
         self.directory = directory
-        self.args = args
-        self.action_repeat = int(args.action_repeat)
+        self.spec = spec
+        self.action_repeat = int(spec.action_repeat)
         self.total_frames = int(total_frames)
         self.rows = rows
         self.wall_offset = float(wall_offset)
@@ -196,7 +196,7 @@ class RunMonitor(BaseCallback):
 
     def _on_training_start(self) -> None:
         self.seen_evals = self.ads.n_evals
-        freq = self.args.checkpoint_freq
+        freq = self.spec.checkpoint_freq
         self.next_checkpoint = (self.frames // freq + 1) * freq if freq else None
         self.pbar = tqdm(
             total=self.total_frames,
@@ -204,8 +204,8 @@ class RunMonitor(BaseCallback):
             unit="frame",
             unit_scale=True,
             dynamic_ncols=True,
-            disable=not self.args.progress,
-            desc=f"{self.args.task} {self.args.method} seed{self.args.seed}",
+            disable=not self.spec.progress,
+            desc=f"{self.spec.task} {self.spec.method} seed{self.spec.seed}",
             smoothing=0.05,
             file=sys.stderr,
         )
@@ -272,7 +272,7 @@ class RunMonitor(BaseCallback):
         if self.next_checkpoint is not None and self.frames >= self.next_checkpoint:
             self.checkpoint()
             while self.next_checkpoint <= self.frames:
-                self.next_checkpoint += self.args.checkpoint_freq
+                self.next_checkpoint += self.spec.checkpoint_freq
 
     def checkpoint(self) -> Path:
         """Save a checkpoint now (model, buffer, ADS state, ``train_state.json``); return its path."""
@@ -283,7 +283,7 @@ class RunMonitor(BaseCallback):
             "eval_rows": len(self.rows),
             "time": time.strftime("%Y-%m-%d %H:%M:%S"),
         }
-        path = save_checkpoint(self.directory, self.model, self.ads, self.args.save_buffer, state)
+        path = save_checkpoint(self.directory, self.model, self.ads, self.spec.save_buffer, state)
         self.last_checkpoint_frames = self.frames
         self.last_checkpoint_evals = self.ads.n_evals
         return path
@@ -307,4 +307,4 @@ class RunMonitor(BaseCallback):
         if self.rows:
             from .plot import plot_run  # matplotlib: imported only here
 
-            plot_run(self.rows, self.directory / GAMMA_K_FILE, title=f"{self.args.task} {self.args.method}")
+            plot_run(self.rows, self.directory / GAMMA_K_FILE, title=f"{self.spec.task} {self.spec.method}")

@@ -85,7 +85,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import shutil
 import sys
@@ -99,7 +98,7 @@ from ads_wrappers.wrapper import NonFiniteActionError
 from sb3_integration.bco import BCO
 from sb3_integration.callback import ADSCallback
 from sb3_integration.guards import DivergedError, DivergenceGuard
-from sb3_integration.methods import methods_help
+from sb3_integration.methods import Method, methods_help
 from sb3_integration.persistence import CheckpointError, load_run
 
 from .common import (
@@ -128,28 +127,21 @@ from .monitor import (
     make_logger,
     read_train_state,
 )
+from .run_demos import check_same_demos, load_demos
+from .run_dir import CONFIG_FILE, check_writable, file_digest, prepare_run_dir
 from .run_setup import (
-    CONFIG_FILE,
-    Method,
-    TrainError,
     algo,
-    check_same_demos,
-    check_writable,
     env_seed,
-    file_digest,
     hyperparams,
     learner_reward,
-    load_demos,
     make_encoder,
     make_envs,
     method_params,
-    parse_method,
-    prepare_run_dir,
-    resolve_args,
     resolve_device,
     run_config,
     torch_threads,
 )
+from .run_spec import RunSpec, TrainError, parse_method, resolve_args
 from .video import VIDEO_FILE, FinalEvalVideo
 
 __all__ = ["Method", "TrainError", "build_parser", "cli", "main", "parse_method", "train"]
@@ -376,76 +368,76 @@ def _env_args(parser: CliParser) -> None:
 # Training
 # --------------------------------------------------------------------------------------------------
 def train(args: argparse.Namespace) -> Path:
-    """Run (or resume) one training run described by parsed ``args``; return its directory.
+    """Run (or resume) the training run that parsed ``args`` describe; return its directory.
 
     :raises TrainError: for bad input, before anything is trained
     """
-    args = resolve_args(args)
-    method = parse_method(args.method)
-    device = resolve_device(args.device)
-    directory = run_dir(args.logdir, args.task, args.method, args.seed)
-    check_writable(args.logdir)
+    spec = resolve_args(args)  # resolved once: everything below reads the frozen spec
+    device = resolve_device(spec.device)
+    directory = run_dir(spec.logdir, spec.task, spec.method, spec.seed)
+    check_writable(spec.logdir)
     try:
         with lock_run_dir(directory):  # one writer per run directory
-            saved_config = prepare_run_dir(args, directory)
-            if args.resume and (directory / FAILED_FILE).is_file():
+            saved_config = prepare_run_dir(spec, directory)
+            if spec.resume and (directory / FAILED_FILE).is_file():
                 raise TrainError(
                     f"--resume: {directory} stopped because training diverged ({FAILED_FILE}); a resume would "
                     "diverge again: start it again with --overwrite (e.g. with a lower --lr)."
                 )
-            with torch_threads(args):
-                return _train(args, method, device, directory, saved_config)
+            with torch_threads(spec):
+                return _train(spec, device, directory, saved_config)
     except RunDirLocked as err:
         raise TrainError(str(err)) from None
 
 
-def _train(args: argparse.Namespace, method: Method, device: str, directory: Path, saved_config: dict | None) -> Path:
-    encoder = make_encoder(args, device)  # before the demos: missing weights fail fast
-    demos, demo_path = load_demos(args)
+def _train(spec: RunSpec, device: str, directory: Path, saved_config: dict | None) -> Path:
+    method = spec.method_spec
+    encoder = make_encoder(spec, device)  # before the demos: missing weights fail fast
+    demos, demo_path = load_demos(spec)
     digest = file_digest(demo_path)
     check_same_demos(saved_config, demo_path, digest, directory)
-    checkpoint, start_state = _checkpoint(args, directory)
+    checkpoint, start_state = _checkpoint(spec, directory)
     start_steps = int(start_state.get("agent_steps", 0))
-    venv, eval_env = make_envs(args, demos, demo_path, encoder, device, start_steps)  # reseeded when resuming
-    algo_class, policy = algo(args)
-    params = method_params(method, hyperparams(args, venv))  # GAIfO: buffer reward scale fixed to 1
+    venv, eval_env = make_envs(spec, demos, demo_path, encoder, device, start_steps)  # reseeded when resuming
+    algo_class, policy = algo(spec)
+    params = method_params(method, hyperparams(spec, venv))  # GAIfO: buffer reward scale fixed to 1
     extra_reward = learner_reward(method, demos, params)  # GAIfO's discriminator, else None
-    model = algo_class(policy, venv, seed=args.seed, device=device, verbose=0, **params)
+    model = algo_class(policy, venv, seed=spec.seed, device=device, verbose=0, **params)
     if checkpoint is None:
-        ads_callback = _new_run(args, method, directory, eval_env, extra_reward)
-        config = run_config(args, method, device, demos, demo_path, digest, algo_class, params)
+        ads_callback = _new_run(spec, method, directory, eval_env, extra_reward)
+        config = run_config(spec, method, device, demos, demo_path, digest, algo_class, params)
         write_json(directory / CONFIG_FILE, config)
         rows: list[dict] = []
     else:  # the model above, built with the run's settings, takes the saved weights, counters and buffer
-        model, ads_callback, rows = _resumed_run(args, checkpoint, model, eval_env, extra_reward, start_steps)
+        model, ads_callback, rows = _resumed_run(spec, checkpoint, model, eval_env, extra_reward, start_steps)
     if isinstance(model, BCO):  # BCO(alpha) clones the demos' observations (not saved with the model)
         model.set_demos(demos.observations)
-    total_steps = math.ceil(args.frames / args.action_repeat)  # agent steps
+    total_steps = spec.total_steps
     if total_steps <= model.num_timesteps:
-        if args.progress:
-            done = model.num_timesteps * args.action_repeat
-            print(f"{directory}: already at {done} frames (>= --frames {args.frames}).", file=sys.stderr)
+        if spec.progress:
+            done = model.num_timesteps * spec.action_repeat
+            print(f"{directory}: already at {done} frames (>= --frames {spec.frames}).", file=sys.stderr)
         return directory
-    video = FinalEvalVideo(eval_env, demos, directory / VIDEO_FILE) if args.video else None
+    video = FinalEvalVideo(eval_env, demos, directory / VIDEO_FILE) if spec.video else None
     wall_s = start_state.get("wall_time_s", 0.0)
-    monitor = RunMonitor(ads_callback, directory, args, total_steps * args.action_repeat, rows, wall_s, video)
-    _learn(args, model, ads_callback, monitor, total_steps, resumed=checkpoint is not None)
+    monitor = RunMonitor(ads_callback, directory, spec, total_steps * spec.action_repeat, rows, wall_s, video)
+    _learn(spec, model, ads_callback, monitor, total_steps, resumed=checkpoint is not None)
     venv.close()
     eval_env.close()
-    if args.progress:
+    if spec.progress:
         last = rows[-1] if rows else {}
         print(
-            f"{directory}: {model.num_timesteps * args.action_repeat} frames; last evaluation: success "
+            f"{directory}: {model.num_timesteps * spec.action_repeat} frames; last evaluation: success "
             f"{last.get('success_rate')}, gamma {last.get('gamma', float('nan')):.4f}, k {last.get('k')}",
             file=sys.stderr,
         )
     return directory
 
 
-def _checkpoint(args: argparse.Namespace, directory: Path) -> tuple[Path | None, dict]:
+def _checkpoint(spec: RunSpec, directory: Path) -> tuple[Path | None, dict]:
     """The checkpoint to resume from (``None`` for a new run) and its ``train_state.json``."""
     clean_stale_checkpoints(directory)  # a killed save's .checkpoint.tmp/ is never resumed from
-    checkpoint = find_checkpoint(directory) if args.resume else None
+    checkpoint = find_checkpoint(directory) if spec.resume else None
     try:
         return checkpoint, read_train_state(checkpoint)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
@@ -456,36 +448,36 @@ def _checkpoint(args: argparse.Namespace, directory: Path) -> tuple[Path | None,
 
 
 def _new_run(
-    args: argparse.Namespace, method: Method, directory: Path, eval_env: Any, extra_reward: Any
+    spec: RunSpec, method: Method, directory: Path, eval_env: Any, extra_reward: Any
 ) -> ADSCallback:
     """A fresh run directory and the run's ADS callback."""
-    if args.overwrite:
+    if spec.overwrite:
         clear_run_dir(directory)
     check_writable(directory)
     return ADSCallback(
         eval_env=eval_env,
-        eval_freq=max(1, args.eval_freq // args.action_repeat),
-        n_eval_episodes=args.eval_episodes,
-        frames_per_step=args.action_repeat,
-        recognizer_kwargs={"lam": args.ads_lambda, "alpha": args.ads_alpha},
+        eval_freq=spec.eval_freq_steps,
+        n_eval_episodes=spec.eval_episodes,
+        frames_per_step=spec.action_repeat,
+        recognizer_kwargs={"lam": spec.ads_lambda, "alpha": spec.ads_alpha},
         learner_reward=extra_reward,
         **method.callback_kwargs(),
     )
 
 
 def _resumed_run(
-    args: argparse.Namespace, checkpoint: Path, model: Any, eval_env: Any, extra_reward: Any, start_steps: int
+    spec: RunSpec, checkpoint: Path, model: Any, eval_env: Any, extra_reward: Any, start_steps: int
 ) -> tuple[Any, ADSCallback, list[dict]]:
     """The model and callback loaded from ``checkpoint``, and the evaluations logged up to it."""
     try:
         model, ads_callback = load_run(
-            checkpoint, model, eval_env=eval_env, trust=args.trust_checkpoint,
+            checkpoint, model, eval_env=eval_env, trust=spec.trust_checkpoint,
             callback_kwargs=None if extra_reward is None else {"learner_reward": extra_reward},
         )  # fmt: skip
     except CheckpointError as err:
         raise TrainError(f"--resume: cannot load the checkpoint {checkpoint}: {err}") from None
-    model.set_random_seed(env_seed(args.seed, 1, start_steps))
-    frames_done = int(model.num_timesteps) * args.action_repeat
+    model.set_random_seed(env_seed(spec.seed, 1, start_steps))
+    frames_done = int(model.num_timesteps) * spec.action_repeat
     eval_path = checkpoint.parent / EVAL_FILE
     rows = [r for r in _read_rows(eval_path) if r["frames"] <= frames_done]
     write_eval_csv(eval_path, rows)
@@ -493,7 +485,7 @@ def _resumed_run(
 
 
 def _learn(
-    args: argparse.Namespace, model: Any, ads: ADSCallback, monitor: RunMonitor, total_steps: int, resumed: bool
+    spec: RunSpec, model: Any, ads: ADSCallback, monitor: RunMonitor, total_steps: int, resumed: bool
 ) -> None:
     """SB3's ``learn()`` with ADS (gamma, k, evaluations) and the monitor (eval.csv, checkpoints); a diverged
     run is marked failed (``failed.json``)."""
@@ -508,7 +500,7 @@ def _learn(
         )
     except (DivergedError, NonFiniteActionError) as err:
         monitor.close_progress_bar()
-        frames = int(model.num_timesteps) * args.action_repeat
+        frames = int(model.num_timesteps) * spec.action_repeat
         write_json(directory / FAILED_FILE, {"reason": str(err), "frames": frames})
         raise RunFailed(f"{directory}: {err}") from None
     except KeyboardInterrupt:

@@ -363,7 +363,7 @@ def _load_policy(algo_class: type, path: Path) -> Any:
         ) from None
 
 
-def _checkpoint_policy(checkpoint: Path, args: Any, algo_class: type, policy_class: Any, env: Any) -> Any:
+def _checkpoint_policy(checkpoint: Path, spec: Any, algo_class: type, policy_class: Any, env: Any) -> Any:
     """The run's learner, built with its settings, with the checkpoint's weights (nothing unpickled)."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -372,7 +372,7 @@ def _checkpoint_policy(checkpoint: Path, args: Any, algo_class: type, policy_cla
     from .run_setup import hyperparams
 
     venv = DummyVecEnv([lambda: env])
-    params = hyperparams(args, venv)
+    params = hyperparams(spec, venv)
     learner = algo_class(policy_class, venv, device="cpu", **params)
     try:
         load_weights(checkpoint, learner)
@@ -399,26 +399,18 @@ def render_final_policy(
     :raises VideoError: for an ``out`` that cannot be written, a damaged config or checkpoint, demos that do
         not fit the run, or an untrusted or unreadable model zip
     """
-    import argparse
-
-    from ads_wrappers import ADSRewardWrapper
-    from ads_wrappers.envs.metaworld import MetaWorldSettings, make_metaworld_env, metaworld_cost_view
-
-    from .run_setup import (
-        CONFIG_FILE,
-        TrainError,
-        algo,
-        cost_metric,
-        env_seed,
-        load_demos,
-        make_encoder,
-        uses_cost_view,
-    )
+    from .run_demos import load_demos
+    from .run_dir import CONFIG_FILE
+    from .run_setup import EVAL_ENV_INDEX, algo, env_seed, make_encoder, make_env
+    from .run_spec import RunSpec, TrainError
 
     run = Path(run)
     out = check_gif_path(Path(out) if out is not None else run / FINAL_POLICY_FILE)
     config = _read_config(run / CONFIG_FILE)
-    args = argparse.Namespace(**config["args"])
+    try:
+        spec = RunSpec.from_config(config["args"], demos=Path(config["demos"]["path"]))
+    except (KeyError, TypeError, TrainError) as err:
+        raise VideoError(f"{run / CONFIG_FILE} does not describe an examples.train run ({err}).") from None
     if model is not None and not Path(model).is_file():
         raise FileNotFoundError(f"{model} not found: pass an SB3 model zip, or leave --model out for the checkpoint.")
     if model is None and not (run / "checkpoint").is_dir():
@@ -428,27 +420,19 @@ def render_final_policy(
             f"{model} is an SB3 zip, which is unpickled to load it and so can run any code its author put in "
             "it: pass --trust-checkpoint if you trust who wrote it (the run's own checkpoint needs no trust)."
         )
-    demo_path = Path(config["demos"]["path"])
-    if not demo_path.is_file():
-        raise FileNotFoundError(f"the run's demos {demo_path} are missing (they are needed for the matched demo).")
-    args.demos = demo_path
+    if not spec.demos.is_file():
+        raise FileNotFoundError(f"the run's demos {spec.demos} are missing (they are needed for the matched demo).")
     try:
-        demos, _ = load_demos(args)  # the run's first num_demos demos, checked against its settings
+        demos, _ = load_demos(spec)  # the run's first num_demos demos, checked against its settings
     except TrainError as err:
         raise VideoError(f"the run's demos: {err}") from None
-    algo_class, policy_class = algo(args)
-    settings = MetaWorldSettings(**config["env"])
-    view = uses_cost_view(args)
-    env = make_metaworld_env(args.task, args.obs, seed=env_seed(args.seed, 10_000, 0), settings=settings,
-                             render_cost_view=view)  # fmt: skip
-    wrapped = ADSRewardWrapper(
-        env, demos, encoder=make_encoder(args, "cpu"), cost_view=metaworld_cost_view if view else None,
-        metric=cost_metric(args), on_unclaimed="ignore",
-    )  # fmt: skip
+    algo_class, policy_class = algo(spec)
+    seed = env_seed(spec.seed, EVAL_ENV_INDEX, 0)  # the run's evaluation env, as examples.train builds it
+    wrapped = make_env(spec, demos, make_encoder(spec, "cpu"), seed, on_unclaimed="ignore")
     if model is not None:
         policy = _load_policy(algo_class, Path(model))
     else:
-        policy = _checkpoint_policy(run / "checkpoint", args, algo_class, policy_class, wrapped)
+        policy = _checkpoint_policy(run / "checkpoint", spec, algo_class, policy_class, wrapped)
     recorder = EpisodeRecorder(wrapped, size)
     obs, _ = recorder.reset()
     while not recorder.done:

@@ -6,6 +6,7 @@ The CLIs run in-process (``main(argv)``); one case runs as a subprocess to check
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from collections.abc import Callable, Sequence
@@ -19,7 +20,7 @@ from benchmarks import report, sweep
 from examples import generate_demos, plot, video
 from examples import train as train_cli
 from examples.common import write_eval_csv
-from examples.run_setup import args_dict, env_settings, resolve_args
+from examples.run_spec import resolve_args
 
 pytest.importorskip("metaworld")
 
@@ -196,7 +197,7 @@ def saved_run(tmp_path) -> Path:
     (directory / "checkpoint").mkdir(parents=True)
     (directory / "checkpoint" / "model.zip").write_text("not a zip archive")
     (directory / "checkpoint" / "weights.pt").write_text("not a weights file")
-    config = {"args": args_dict(args), "demos": {"path": str(demos)}, "env": env_settings(args).as_dict()}
+    config = {"args": args.as_dict(), "demos": {"path": str(demos)}, "env": args.env_settings.as_dict()}
     from examples.common import write_json
 
     write_json(directory / "config.json", config)
@@ -330,3 +331,24 @@ def test_finetune_encoder_refuses_bad_input(tmp_path, garbage, capsys):
     fails(finetune_encoder.main, ["--demos", str(demos), "--out", out, "--seed", "-1"], capsys, "--seed")
     fails(finetune_encoder.main, ["--demos", str(demos), "--out", out, "--device", "gpu9"], capsys, "--device")
     assert not (tmp_path / "w.pth").exists()
+
+
+def test_the_run_spec_holds_every_flag_of_the_parser(tmp_path):
+    """Each flag of examples.train is a field of RunSpec (none dropped on the way), and config.json's form
+    reads back into the same spec."""
+    import dataclasses
+
+    from examples.run_spec import RunSpec
+
+    parser = train_cli.build_parser()
+    dests = {a.dest for a in parser._actions if a.dest != "help"}
+    assert dests == {f.name for f in dataclasses.fields(RunSpec)}
+    spec = resolve_args(parser.parse_args([*train_args(tmp_path), "--hidden", "32,16"]))
+    assert spec.hidden == (32, 16) and isinstance(spec.logdir, Path)
+    assert RunSpec.from_config(json.loads(json.dumps(spec.as_dict()))) == spec
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        spec.frames = 1  # type: ignore[misc]
+    old = {k: v for k, v in spec.as_dict().items() if k not in ("env", "env_kwargs", "trust_checkpoint")}
+    assert RunSpec.from_config(old) == spec  # a config.json written before those flags existed
+    with pytest.raises(train_cli.TrainError, match="miss"):
+        RunSpec.from_config({k: v for k, v in old.items() if k != "frames"})

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from ads_wrappers.encoders import R3MEncoder, ResNet50Encoder, ResNet50Trunk
-from examples.run_setup import make_encoder, resolve_args, uses_cost_view
+from examples.run_setup import make_encoder
+from examples.run_spec import resolve_args
 from examples.train import build_parser
 from examples.train import main as train_main
 
@@ -40,14 +41,14 @@ def _fake_r3m(path: Path) -> dict[str, torch.Tensor]:
 def test_r3m_from_the_cli(tmp_path):
     state = _fake_r3m(tmp_path / "model.pt")
     args = _args("--obs", "pixels", "--cost-encoder", "r3m", "--resnet-weights", str(tmp_path / "model.pt"))
-    assert uses_cost_view(args)
+    assert args.uses_cost_view
     encoder = make_encoder(args, "cpu")
     assert isinstance(encoder, R3MEncoder)
     assert all(torch.equal(encoder.state_dict()[k], v) for k, v in state.items())
     frames = np.random.default_rng(0).integers(0, 256, (2, 32, 32, 3), dtype=np.uint8)
     assert encoder.encode(frames).shape == (2, 2048)
     state_args = _args("--obs", "state", "--cost-encoder", "r3m", "--resnet-weights", str(tmp_path / "model.pt"))
-    assert uses_cost_view(state_args)  # R3M on state runs compares renders, as resnet50 does
+    assert state_args.uses_cost_view  # R3M on state runs compares renders, as resnet50 does
 
 
 def test_resnet50_with_a_local_file_from_the_cli(tmp_path):

@@ -356,7 +356,8 @@ def test_drq_td3_trains_with_the_frame_buffer():
     ],
 )
 def test_train_hyperparams_pick_the_buffer_and_cap_its_capacity(argv, capacity, buffer_class):
-    from examples.run_setup import hyperparams, resolve_args
+    from examples.run_setup import hyperparams
+    from examples.run_spec import resolve_args
     from examples.train import build_parser
 
     class Venv:

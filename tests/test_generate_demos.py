@@ -134,10 +134,10 @@ def test_cli_unusable_out_is_a_usage_error_before_recording(tmp_path, capsys, mo
 
 
 def test_train_refuses_an_unusable_demo_dir_before_recording(tmp_path, capsys, monkeypatch):
-    import examples.run_setup as run_setup
+    import examples.run_demos as run_demos
     from examples.train import main as train_main
 
-    monkeypatch.setattr(run_setup, "generate_demos", _no_recording)
+    monkeypatch.setattr(run_demos, "generate_demos", _no_recording)
     (tmp_path / "a_file").write_text("x")
     argv = ["--task", "reach-v3", "--frames", "64", "--no-progress", "--demo-dir", str(tmp_path / "a_file")]
     with pytest.raises(SystemExit) as exit_info:

@@ -195,7 +195,8 @@ def test_cuda_device_without_cuda_is_a_usage_error(tmp_path, capsys, monkeypatch
 def test_cuda_index_out_of_range_and_unknown_device_types(monkeypatch):
     import torch
 
-    from examples.run_setup import TrainError, resolve_device
+    from examples.run_setup import resolve_device
+    from examples.run_spec import TrainError
 
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     monkeypatch.setattr(torch.cuda, "device_count", lambda: 2)
@@ -309,7 +310,8 @@ def test_update_ratio_overrides_reach_the_learner(extra, n_envs, expected):
     import gymnasium as gym
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from examples.run_setup import hyperparams, resolve_args
+    from examples.run_setup import hyperparams
+    from examples.run_spec import resolve_args
     from examples.train import build_parser
 
     args = resolve_args(build_parser().parse_args(["--task", TASK, "--n-envs", str(n_envs), *extra]))

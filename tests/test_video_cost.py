@@ -168,7 +168,7 @@ def test_callback_timers_survive_a_state_dict_round_trip():
     from sb3_integration.callback import ADSCallback
 
     callback = ADSCallback(recognizer_kwargs={"rule": "paper"})
-    callback.recognizer_seconds = 1.5
+    callback.discount.recognizer_seconds = 1.5
     callback._relabel_offset = 2.5
     state = callback.state_dict()
     assert state["relabel_s"] == 2.5 and state["recognizer_s"] == 1.5

@@ -1,0 +1,269 @@
+"""One ``examples.train`` run, resolved from its command line once and frozen: :class:`RunSpec`.
+
+:func:`resolve_args` fills what the flags leave open (the cost encoder, the action repeat, the task's
+episode length and camera, ``--env``'s settings), refuses combinations that cannot run (bad input
+raises :class:`TrainError` before anything is written) and returns the :class:`RunSpec`. Everything
+after reads the spec, never the parser's namespace: its fields are the resolved flags, its properties
+what follows from them (the method's registry entry, the environment settings shared with the demos,
+the cost, the budget in agent steps). ``config.json`` holds :meth:`RunSpec.as_dict` under ``"args"``;
+:meth:`RunSpec.from_config` reads it back (resume, ``examples.video``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+from dataclasses import dataclass, fields
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+from ads_wrappers.envs.metaworld import MetaWorldSettings
+from ads_wrappers.envs.metaworld_tasks import task_spec
+from sb3_integration.methods import Method, UnknownMethodError
+from sb3_integration.methods import parse_method as _registry_parse_method
+
+from .generate_demos import check_demo_file, default_fast_render
+from .gym_envs import parse_env_kwargs
+
+__all__ = ["RunSpec", "TrainError", "demo_file", "parse_method", "resolve_args"]
+
+
+class TrainError(ValueError):
+    """Bad input detected before any training starts (reported by ``examples.train.main`` as a usage error)."""
+
+
+def parse_method(name: str) -> Method:
+    """The :class:`~sb3_integration.methods.Method` called ``name`` (``<reward>[-<schedule>]``, e.g. ``ot-ads``).
+
+    :raises TrainError: for an unknown name, naming close matches (see :mod:`sb3_integration.methods`)
+    """
+    try:
+        return _registry_parse_method(name)
+    except UnknownMethodError as err:
+        raise TrainError(str(err)) from None
+
+
+def resolve_args(parsed: argparse.Namespace) -> RunSpec:
+    """The run ``parsed`` describes, with the defaults that depend on other flags filled in (``parsed`` is
+    left as it is); combinations that cannot run raise :class:`TrainError`."""
+    args = argparse.Namespace(**vars(parsed))
+    if (args.task is None) == (getattr(args, "env", None) is None):
+        raise TrainError("give exactly one of --task (a Meta-World task) or --env (any Gymnasium env id)")
+    if args.env is not None:
+        _resolve_gym_args(args)
+    else:
+        _resolve_metaworld_args(args)
+    parse_method(args.method)
+    if args.preset is None:
+        args.preset = "paper" if args.obs == "pixels" else "cpu"
+    if not 0.0 < args.ads_alpha < 1.0:
+        raise TrainError(f"--ads-alpha must lie in (0, 1), got {args.ads_alpha}")
+    if not 0.0 <= args.ads_lambda <= 1.0:
+        raise TrainError(f"--ads-lambda must lie in [0, 1], got {args.ads_lambda}")
+    if args.lr is not None and not args.lr > 0:
+        raise TrainError(f"--lr must be positive, got {args.lr}")
+    if args.num_demos < 2:
+        raise TrainError("--num-demos must be >= 2: the progress recognizer compares demos with each other")
+    if args.resume and args.overwrite:
+        raise TrainError("--resume and --overwrite exclude each other")
+    demo_file(args)  # a --demos folder or a name numpy would change fails before the log directory is made
+    return RunSpec(**{f.name: getattr(args, f.name) for f in fields(RunSpec)})
+
+
+def _resolve_metaworld_args(args: argparse.Namespace) -> None:
+    try:
+        spec = task_spec(args.task)
+    except ValueError as err:
+        raise TrainError(str(err)) from None
+    if args.cost_encoder is None:
+        args.cost_encoder = "resnet50" if args.obs == "pixels" else "identity"
+    if args.cost_encoder == "r3m" and str(args.resnet_weights).lower() == "imagenet":
+        raise TrainError("--cost-encoder r3m needs --resnet-weights /path/to/model.pt (R3M's ResNet-50 checkpoint)")
+    if args.env_kwargs is not None:
+        raise TrainError("--env-kwargs goes with --env (Meta-World tasks take their settings as flags)")
+    if args.action_repeat is None:
+        args.action_repeat = 2
+    if args.episode_length is None:
+        args.episode_length = spec.episode_length
+    if args.camera is None:
+        args.camera = spec.camera
+    if getattr(args, "fast_render", False) is None:
+        args.fast_render = default_fast_render()
+
+
+def _resolve_gym_args(args: argparse.Namespace) -> None:
+    """``--env``: state observations of any registered Gymnasium env; the run is named after the env id."""
+    import gymnasium as gym
+
+    if args.obs != "pixels" and args.cost_encoder in (None, "identity"):
+        args.cost_encoder = "identity"
+    else:
+        raise TrainError(
+            "--env runs state observations with the identity cost (pixels through an env's own render are "
+            "not supported yet): drop --obs pixels / --cost-encoder, or use --task for Meta-World pixels"
+        )
+    try:
+        gym.spec(args.env)
+        parse_env_kwargs(args.env_kwargs)
+    except gym.error.Error as err:
+        raise TrainError(f"--env {args.env}: {err}") from None
+    except ValueError as err:
+        raise TrainError(str(err)) from None
+    args.task = args.env
+    if args.action_repeat is None:
+        args.action_repeat = 1
+    args.fast_render = False if args.fast_render is None else args.fast_render
+    args.video = False  # the final-evaluation GIF renders Meta-World's cameras
+
+
+def demo_file(args: argparse.Namespace | RunSpec) -> Path:
+    """The run's demo file: ``--demos`` (a ``.npz`` file, checked), else ``DEMO_DIR/TASK-OBS.npz``.
+
+    :raises TrainError: for a ``--demos`` folder or a name that does not end in ``.npz``
+    """
+    if args.demos is None:
+        return args.demo_dir / f"{args.task}-{args.obs}.npz"
+    try:
+        return check_demo_file(args.demos)
+    except ValueError as err:
+        raise TrainError(f"--demos: {err}") from None
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """The resolved flags of one run (names and meanings: ``examples.train --help``) and what follows from them."""
+
+    # run
+    task: str  #: the Meta-World task, or the ``--env`` id
+    env: str | None
+    env_kwargs: str | None
+    method: str  #: the method's name (its registry entry: :attr:`method_spec`)
+    obs: str
+    frames: int
+    seed: int
+    logdir: Path
+    resume: bool
+    overwrite: bool
+    trust_checkpoint: bool
+    device: str
+    torch_threads: int | None
+    progress: bool
+    # demonstrations
+    demos: Path | None
+    demo_dir: Path
+    num_demos: int
+    demo_seed: int
+    # reward and schedule
+    cost_encoder: str
+    resnet_weights: str
+    ads_lambda: float
+    ads_alpha: float
+    # learner
+    algo: str
+    preset: str
+    batch_size: int | None
+    buffer_size: int | None
+    hidden: tuple[int, ...] | None
+    lr: float | None
+    learning_starts: int | None
+    train_freq: int | None
+    gradient_steps: int | None
+    n_envs: int
+    vec_env: str
+    # evaluation and checkpoints
+    eval_freq: int
+    eval_episodes: int
+    checkpoint_freq: int
+    save_buffer: bool
+    # environment
+    action_repeat: int
+    episode_length: int | None
+    camera: str | None
+    img_size: int
+    frame_stack: int
+    cost_view_size: int
+    fast_render: bool
+    video: bool
+
+    def __post_init__(self) -> None:
+        for name in ("logdir", "demo_dir", "demos"):  # from config.json they are strings
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, Path):
+                object.__setattr__(self, name, Path(value))
+        if self.hidden is not None:
+            object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+
+    # ------------------------------------------------------------------ what follows from the flags
+    @cached_property
+    def method_spec(self) -> Method:
+        """The method's registry entry (reward source, schedule, learner)."""
+        return parse_method(self.method)
+
+    @property
+    def uses_cost_view(self) -> bool:
+        """Whether the cost needs the separately rendered cost view (``--cost-view-size``, 224 px).
+
+        Only an image encoder does; the identity cost compares the agent's own observations (states, or
+        the newest 84 px frame of a pixel stack), so nothing more is rendered for it.
+        """
+        return self.cost_encoder != "identity"
+
+    @property
+    def cost_metric(self) -> str:
+        """Cosine between image features or raw pixels, Euclidean between states (as the reference code)."""
+        return "cosine" if self.uses_cost_view or self.obs == "pixels" else "euclidean"
+
+    @cached_property
+    def env_settings(self) -> MetaWorldSettings:
+        """The environment settings shared by agent and demos."""
+        return MetaWorldSettings(
+            action_repeat=self.action_repeat,
+            episode_length=self.episode_length,
+            camera=self.camera,
+            img_size=self.img_size,
+            frame_stack=self.frame_stack,
+            cost_view_size=self.cost_view_size,
+            fast_render=self.fast_render,
+        )
+
+    @property
+    def total_steps(self) -> int:
+        """The budget in agent steps (``--frames`` are environment frames)."""
+        return math.ceil(self.frames / self.action_repeat)
+
+    @property
+    def eval_freq_steps(self) -> int:
+        """Agent steps between evaluations."""
+        return max(1, self.eval_freq // self.action_repeat)
+
+    # ------------------------------------------------------------------ config.json
+    def as_dict(self) -> dict[str, Any]:
+        """The flags as JSON values (paths as strings, ``hidden`` as a list): ``config.json``'s ``"args"``."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            out[f.name] = str(value) if isinstance(value, Path) else list(value) if isinstance(value, tuple) else value
+        return out
+
+    @classmethod
+    def from_config(cls, args: dict[str, Any], **changes: Any) -> RunSpec:
+        """The spec a run's ``config.json`` ``"args"`` describe (flags added since it was written get their
+        defaults: ``_ADDED_LATER``), with ``changes`` applied.
+
+        :raises TrainError: when a flag is missing or unknown
+        """
+        values = {**_ADDED_LATER, **args}
+        names = {f.name for f in fields(cls)}
+        missing, unknown = sorted(names - set(values)), sorted(set(values) - names)
+        if missing or unknown:
+            raise TrainError(
+                f"config.json: the run's settings miss {missing} and have unknown {unknown}: it was not written "
+                "by this version of examples.train."
+            )
+        return dataclasses.replace(cls(**values), **changes)
+
+
+#: flags newer than some saved runs, with the value that reproduces those runs
+_ADDED_LATER: dict[str, Any] = {"env": None, "env_kwargs": None, "trust_checkpoint": False}
