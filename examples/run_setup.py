@@ -27,11 +27,9 @@ from ads_wrappers import ADSRewardWrapper
 from ads_wrappers.demos import DemoSet
 from ads_wrappers.encoders import IdentityEncoder, R3MEncoder, ResNet50Encoder, WeightsUnavailableError
 from ads_wrappers.envs.metaworld import make_metaworld_env, metaworld_cost_view
-from sb3_integration.bco import BCO, BCOPolicy
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.drq import DrQSAC, DrQSACPolicy, DrQTD3, DrQTD3Policy
 from sb3_integration.frame_buffer import ADSFrameReplayBuffer
-from sb3_integration.gaifo import GAIfOReward
 from sb3_integration.hyperparams import cpu_state_preset, drq_hyperparams
 from sb3_integration.methods import Method
 
@@ -215,38 +213,23 @@ def make_envs(
 _PIXEL_CPU = {"buffer_size": 50_000, "batch_size": 128, "policy_kwargs": {"net_arch": [256, 256]}}
 
 
-def _bco_hyperparams(spec: RunSpec) -> dict[str, Any]:
-    """BCO(alpha)'s keyword arguments (defaults and sources: :mod:`sb3_integration.bco`), with the overrides.
-
-    ``--learning-starts`` is I_pre (frames of random actions before the first update; default 4000
-    frames as the RL learners); the buffer keeps all the agent's data of a state run (pixels: the
-    preset's capacity, oldest overwritten first); alpha is BCO's default 0.5.
-    """
-    total_steps = spec.total_steps
-    if spec.buffer_size is not None:
+def _learner_hyperparams(spec: RunSpec) -> dict[str, Any]:
+    """A learner of its own (e.g. BCO): its registry preset with the command-line overrides; a state run
+    keeps all the agent's data, a pixel run the pixel preset's capacity (oldest overwritten first)."""
+    if spec.buffer_size is not None or spec.obs == "state":
         buffer_size = spec.buffer_size
-    elif spec.obs == "state":
-        buffer_size = total_steps
     else:
         buffer_size = 150_000 if spec.preset == "paper" else _PIXEL_CPU["buffer_size"]
-    learning_starts = spec.learning_starts if spec.learning_starts is not None else 4000
-    hidden = list(spec.hidden or [256, 256])
-    return {
-        "pre_demo_steps": max(1, learning_starts // spec.action_repeat),
-        "alpha": 0.5,
-        "learning_rate": spec.lr if spec.lr is not None else 1e-4,
-        "batch_size": spec.batch_size if spec.batch_size is not None else 256,
-        "buffer_size": buffer_size,
-        "policy_kwargs": {"net_arch": hidden, "inverse_net_arch": hidden},
-        "replay_buffer_class": ADSReplayBuffer,
-        "replay_buffer_kwargs": {"n_steps": 1},
-    }
+    return spec.method_spec.learner_entry.preset(
+        spec.total_steps, spec.action_repeat, buffer_size=buffer_size, learning_starts=spec.learning_starts,
+        hidden=spec.hidden, lr=spec.lr, batch_size=spec.batch_size,
+    )  # fmt: skip
 
 
 def hyperparams(spec: RunSpec, venv: Any) -> dict[str, Any]:
     """Keyword arguments of the algorithm: the preset, then the command-line overrides."""
-    if spec.method_spec.learner == "bco":
-        return _bco_hyperparams(spec)
+    if spec.method_spec.learner_entry is not None:
+        return _learner_hyperparams(spec)
     if spec.preset == "paper":
         params = drq_hyperparams(spec.algo, spec.obs, env=venv, action_repeat=spec.action_repeat)
     elif spec.obs == "state":
@@ -285,9 +268,11 @@ def run_transitions(spec: RunSpec) -> int:
 
 
 def algo(spec: RunSpec) -> tuple[type, Any]:
-    """``(algorithm class, policy)`` for the observation type and ``--algo`` (BCO for ``--method bco``)."""
-    if spec.method_spec.learner == "bco":
-        return BCO, BCOPolicy
+    """``(algorithm class, policy)`` for the observation type and ``--algo`` (the registry's, for a learner of
+    its own such as ``--method bco``)."""
+    entry = spec.method_spec.learner_entry
+    if entry is not None:
+        return entry.algorithm, entry.policy
     if spec.obs == "pixels":
         return (DrQTD3, DrQTD3Policy) if spec.algo == "td3" else (DrQSAC, DrQSACPolicy)
     return (TD3, "MlpPolicy") if spec.algo == "td3" else (SAC, "MlpPolicy")
@@ -301,20 +286,12 @@ def method_params(method: Method, params: dict[str, Any]) -> dict[str, Any]:
     return {**params, "replay_buffer_kwargs": kwargs}
 
 
-def learner_reward(method: Method, demos: DemoSet, params: dict[str, Any]) -> GAIfOReward | None:
-    """The learner-side reward of ``method`` (``None`` for wrapper-side rewards such as OT).
-
-    GAIfO: a :class:`~sb3_integration.gaifo.GAIfOReward` whose expert frames are the demos' agent
-    observations, with the learner's MLP width (``policy_kwargs["net_arch"]``; Table 1's 1024 by default).
-    """
-    if not method.learner_side:
-        return None
-    if method.reward != "gaifo":
-        raise TrainError(f"No learner-side reward object is known for {method.reward!r}.")
+def learner_reward(method: Method, demos: DemoSet, params: dict[str, Any]) -> Any:
+    """The learner-side reward of ``method`` (e.g. GAIfO's discriminator, as wide as the learner's MLP:
+    ``policy_kwargs["net_arch"]``); ``None`` for wrapper-side rewards such as OT."""
     net_arch = params.get("policy_kwargs", {}).get("net_arch")
-    if isinstance(net_arch, (list, tuple)) and net_arch and all(isinstance(h, int) for h in net_arch):
-        return GAIfOReward(list(demos.observations), hidden=tuple(net_arch))
-    return GAIfOReward(list(demos.observations))
+    plain = isinstance(net_arch, (list, tuple)) and net_arch and all(isinstance(h, int) for h in net_arch)
+    return method.make_learner_reward(list(demos.observations), tuple(net_arch) if plain else None)
 
 
 # --------------------------------------------------------------------------------------------------

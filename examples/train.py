@@ -95,7 +95,6 @@ from typing import Any
 from stable_baselines3.common.callbacks import CallbackList
 
 from ads_wrappers.wrapper import NonFiniteActionError
-from sb3_integration.bco import BCO
 from sb3_integration.callback import ADSCallback
 from sb3_integration.guards import DivergedError, DivergenceGuard
 from sb3_integration.methods import Method, methods_help
@@ -410,7 +409,8 @@ def _train(spec: RunSpec, device: str, directory: Path, saved_config: dict | Non
         rows: list[dict] = []
     else:  # the model above, built with the run's settings, takes the saved weights, counters and buffer
         model, ads_callback, rows = _resumed_run(spec, checkpoint, model, eval_env, extra_reward, start_steps)
-    if isinstance(model, BCO):  # BCO(alpha) clones the demos' observations (not saved with the model)
+    learner = spec.method_spec.learner_entry
+    if learner is not None and learner.takes_demos:  # e.g. BCO clones the demos (not saved with the model)
         model.set_demos(demos.observations)
     total_steps = spec.total_steps
     if total_steps <= model.num_timesteps:

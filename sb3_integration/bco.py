@@ -76,9 +76,10 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import RolloutReturn, Schedule, TrainFreq, TrainFrequencyUnit
 from torch import nn
 
+from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.drq import DrQEncoder
 
-__all__ = ["BCO", "BCOPolicy", "InverseDynamicsModel"]
+__all__ = ["BCO", "BCOPolicy", "InverseDynamicsModel", "bco_preset"]
 
 FEATURE_DIM = 50  # DrQ-v2's feature_dim
 
@@ -442,3 +443,34 @@ class BCO(OffPolicyAlgorithm):
         self.logger.record("bco/policy_loss", policy_loss)
         self.logger.record("bco/agent_transitions", len(obs))
         self.logger.record("bco/demo_pairs", len(inferred))
+
+
+def bco_preset(
+    total_steps: int,
+    action_repeat: int = 1,
+    *,
+    buffer_size: int | None = None,
+    learning_starts: int | None = None,
+    hidden: Sequence[int] | None = None,
+    lr: float | None = None,
+    batch_size: int | None = None,
+) -> dict[str, Any]:
+    """:class:`BCO`'s keyword arguments for a run of ``total_steps`` agent steps (sources: the module docstring).
+
+    :param buffer_size: the agent data kept (default: all of it, ``total_steps``)
+    :param learning_starts: I_pre in environment *frames* (default 4000, as the RL learners' seed frames)
+    :param hidden: policy and inverse-model MLP sizes (default 256, 256)
+    :param lr: Adam's learning rate (default 1e-4); ``batch_size`` default 256
+    """
+    frames = learning_starts if learning_starts is not None else 4000
+    net_arch = list(hidden or [256, 256])
+    return {
+        "pre_demo_steps": max(1, frames // action_repeat),
+        "alpha": 0.5,
+        "learning_rate": lr if lr is not None else 1e-4,
+        "batch_size": batch_size if batch_size is not None else 256,
+        "buffer_size": buffer_size if buffer_size is not None else total_steps,
+        "policy_kwargs": {"net_arch": net_arch, "inverse_net_arch": net_arch},
+        "replay_buffer_class": ADSReplayBuffer,
+        "replay_buffer_kwargs": {"n_steps": 1},
+    }

@@ -43,7 +43,7 @@ from torch.nn import functional as F
 
 from sb3_integration.drq import DrQCritic
 
-__all__ = ["Discriminator", "GAIfOReward", "gradient_penalty"]
+__all__ = ["Discriminator", "GAIfOReward", "gaifo_reward", "gradient_penalty"]
 
 
 class Discriminator(nn.Module):
@@ -262,3 +262,11 @@ class GAIfOReward:
     def __repr__(self) -> str:
         return (f"GAIfOReward(hidden={self.hidden}, learning_rate={self.learning_rate}, batch_size={self.batch_size}, "
                 f"gp_weight={self.gp_weight})")  # fmt: skip
+
+
+def gaifo_reward(expert_observations: Sequence[np.ndarray], hidden: Sequence[int] | None = None) -> GAIfOReward:
+    """The method registry's GAIfO factory: a :class:`GAIfOReward` on the demos' agent observations, its
+    discriminator as wide as the learner's MLP (``hidden``; Table 1's 1024 when ``None``)."""
+    if hidden:
+        return GAIfOReward(list(expert_observations), hidden=tuple(hidden))
+    return GAIfOReward(list(expert_observations))

@@ -12,8 +12,11 @@ A method name is ``<reward>`` or ``<reward>-<schedule>``:
 Every reward combines with every schedule (``ot-ads``, ``goal-ads``, ``lis-exp1m``, ...). A new
 reward is one :func:`register_reward` call (its source registered in ``ads_wrappers.rewards``), a
 new schedule one :func:`register_schedule` call. Methods that are no reward x schedule but a learner
-of their own (``bco``: BCO(alpha), :mod:`sb3_integration.bco`) are :func:`register_learner` entries;
-their :class:`Method` has ``learner`` set (``examples.run_setup.algo`` picks the class from it).
+of their own (``bco``: BCO(alpha), :mod:`sb3_integration.bco`) are :func:`register_learner` entries
+that carry their algorithm, policy and preset (:attr:`Method.learner_entry`); a learner-side reward
+(``gaifo``) carries the factory of its reward object (:meth:`Method.make_learner_reward`). The
+recognizer's update mode follows each schedule's progress rule (one pairing:
+:func:`~sb3_integration.discount.update_mode_for_rule`).
 :func:`parse_method` turns a name into a
 :class:`Method`, which says what to give the wrapper (``reward``) and the callback
 (:meth:`Method.callback_kwargs`)::
@@ -32,7 +35,7 @@ from __future__ import annotations
 
 import difflib
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -48,6 +51,9 @@ from ads_wrappers.schedules import (
     TieredTruncation,
     parse_frames,
 )
+from sb3_integration.bco import BCO, BCOPolicy, bco_preset
+from sb3_integration.discount import DEFAULT_RULE, update_mode_for_rule
+from sb3_integration.gaifo import gaifo_reward
 
 __all__ = [
     "REWARDS",
@@ -68,6 +74,10 @@ __all__ = [
 ]
 
 
+#: ``factory(expert_observations, hidden)`` -> a learner-side reward (``hidden``: the learner's MLP sizes or None)
+LearnerRewardFactory = Callable[[Sequence[Any], "Sequence[int] | None"], Any]
+
+
 class UnknownMethodError(ValueError):
     """A method name the registry cannot parse (the message names close matches and the grammar)."""
 
@@ -78,8 +88,9 @@ class RewardEntry:
 
     :param source: the wrapper's reward source (``ADSRewardWrapper(reward=source)``; ``""``: ``name``)
     :param reward_scale: a fixed reward scale for the replay buffer (``None``: fitted on the first episode)
-    :param learner_side: the learner computes the rewards (e.g. GAIfO's discriminator): the run builds
-        the learner-side reward object and hands it to ``ADSCallback(learner_reward=...)``
+    :param learner_reward: for a reward the learner computes (e.g. GAIfO's discriminator), its factory
+        ``learner_reward(expert_observations, hidden)`` (``hidden``: the learner's MLP sizes or ``None``);
+        the run hands the object to ``ADSCallback(learner_reward=...)``
     """
 
     name: str
@@ -87,7 +98,7 @@ class RewardEntry:
     section: str
     source: str = ""
     reward_scale: float | None = None
-    learner_side: bool = False
+    learner_reward: LearnerRewardFactory | None = field(default=None, repr=False)
 
     @property
     def wrapper_reward(self) -> str:
@@ -102,14 +113,15 @@ class ScheduleEntry:
     :param pattern: regular expression the suffix must match in full
     :param example: a valid suffix, e.g. ``"exp500k"`` (used by tests, ``--help`` and error hints)
     :param section: where the paper has it
-    :param build: ``build(match) -> (schedule, update_mode, description)``
+    :param build: ``build(match) -> (schedule, description)``; the recognizer's update mode follows the
+        schedule's progress rule (:func:`~sb3_integration.discount.update_mode_for_rule`)
     """
 
     usage: str
     pattern: str
     example: str
     section: str
-    build: Callable[[re.Match], tuple[Schedule, str, str]] = field(repr=False)
+    build: Callable[[re.Match], tuple[Schedule, str]] = field(repr=False)
 
 
 @dataclass(frozen=True)
@@ -118,20 +130,30 @@ class LearnerEntry:
 
     ``reward`` is the wrapper's reward source (its rewards go unused; its costs let the callback track
     ``k`` at the evaluations); the callback logs the constant discount 0.99.
+
+    :param algorithm: the algorithm class (an SB3 ``OffPolicyAlgorithm`` that takes the method's place)
+    :param policy: its policy (class or SB3 alias)
+    :param preset: ``preset(obs=..., total_steps=..., action_repeat=..., **overrides)``: its keyword arguments
+    :param takes_demos: the algorithm reads the demos' observations (``model.set_demos(observations)``,
+        after building or loading it)
     """
 
     name: str
     description: str
     section: str
     reward: str = "ot"
+    algorithm: type | None = field(default=None, repr=False)
+    policy: Any = field(default=None, repr=False)
+    preset: Callable[..., dict[str, Any]] | None = field(default=None, repr=False)
+    takes_demos: bool = False
 
 
 @dataclass(frozen=True)
 class Method:
     """A parsed method: the reward source's name, the schedule, and how the recognizer is updated.
 
-    ``learner`` names a learner entry (``"bco"``) whose algorithm replaces the RL learner of ``--algo``;
-    ``None`` for every reward x schedule method.
+    ``learner`` names a learner entry (``"bco"``) whose algorithm replaces the RL learner of ``--algo``
+    (:attr:`learner_entry`); ``None`` for every reward x schedule method.
     """
 
     name: str
@@ -145,8 +167,22 @@ class Method:
     source: str = ""
     #: fixed replay-buffer reward scale (``ADSReplayBuffer(reward_scale=...)``); ``None``: auto
     reward_scale: float | None = None
-    #: the learner computes the rewards (``ADSCallback(learner_reward=...)``, e.g. GAIfO)
-    learner_side: bool = False
+    #: the factory of the reward the learner computes (``ADSCallback(learner_reward=...)``, e.g. GAIfO)
+    learner_reward: LearnerRewardFactory | None = field(default=None, repr=False)
+
+    @property
+    def learner_side(self) -> bool:
+        """Whether the learner computes the rewards (the wrapper then gives costs only)."""
+        return self.learner_reward is not None
+
+    @property
+    def learner_entry(self) -> LearnerEntry | None:
+        """The registry entry of a learner of its own (``None`` for reward x schedule methods)."""
+        return None if self.learner is None else LEARNERS[self.learner]
+
+    def make_learner_reward(self, expert_observations: Sequence[Any], hidden: Sequence[int] | None = None) -> Any:
+        """The learner-side reward object for these demos (``None`` for wrapper-side rewards such as OT)."""
+        return None if self.learner_reward is None else self.learner_reward(expert_observations, hidden)
 
     @property
     def wrapper_reward(self) -> str:
@@ -184,9 +220,10 @@ SCHEDULE_KINDS: list[ScheduleEntry] = []
 LEARNERS: dict[str, LearnerEntry] = {}
 
 
-def register_learner(name: str, description: str, section: str, reward: str = "ot") -> None:
-    """Add a method that is a learner of its own (see :class:`LearnerEntry`), e.g. ``"bco"``."""
-    LEARNERS[name] = LearnerEntry(name, description, section, reward)
+def register_learner(name: str, description: str, section: str, reward: str = "ot", **entry: Any) -> None:
+    """Add a method that is a learner of its own (``entry``: ``algorithm``, ``policy``, ``preset``,
+    ``takes_demos``; see :class:`LearnerEntry`), e.g. ``"bco"``."""
+    LEARNERS[name] = LearnerEntry(name, description, section, reward, **entry)
 
 
 def register_reward(
@@ -196,7 +233,7 @@ def register_reward(
     *,
     source: str | None = None,
     reward_scale: float | None = None,
-    learner_side: bool = False,
+    learner_reward: LearnerRewardFactory | None = None,
 ) -> None:
     """Add a reward to the method names (its wrapper source must be in ``ads_wrappers.rewards.REWARD_SOURCES``).
 
@@ -205,18 +242,18 @@ def register_reward(
     :param section: where the paper has it, e.g. ``"App. A.2"``
     :param source: the wrapper's reward source when it is not ``name`` (``"none"`` for learner-side rewards)
     :param reward_scale: a fixed replay-buffer reward scale (``None``: fitted on the first episode)
-    :param learner_side: the learner computes the rewards (see :class:`RewardEntry`)
+    :param learner_reward: the factory of a reward the learner computes (see :class:`RewardEntry`)
     """
     wrapper = source or name
     if wrapper not in REWARD_SOURCES:
         raise ValueError(
             f"Reward {name!r} has no source {wrapper!r}: register one first with ads_wrappers.rewards.register_reward."
         )
-    REWARDS[name] = RewardEntry(name, description, section, source or "", reward_scale, bool(learner_side))
+    REWARDS[name] = RewardEntry(name, description, section, source or "", reward_scale, learner_reward)
 
 
 def register_schedule(
-    usage: str, pattern: str, example: str, section: str, build: Callable[[re.Match], tuple[Schedule, str, str]]
+    usage: str, pattern: str, example: str, section: str, build: Callable[[re.Match], tuple[Schedule, str]]
 ) -> None:
     """Add a schedule family to the method names (see :class:`ScheduleEntry` for the arguments)."""
     entry = ScheduleEntry(usage, pattern, example, section, build)
@@ -232,29 +269,29 @@ def _frames_text(frames: int) -> str:
     return f"{frames / 1e6:g}M" if frames >= 1_000_000 else f"{frames / 1e3:g}k" if frames >= 1000 else str(frames)
 
 
-def _constant(match: re.Match) -> tuple[Schedule, str, str]:
+def _constant(match: re.Match) -> tuple[Schedule, str]:
     gamma = float(match.group(1))
     if not 0.0 < gamma < 1.0:
         raise ValueError(f"gamma<G> needs 0 < G < 1, got {gamma}.")
-    return ConstantGamma(gamma), "eval", f"constant discount {gamma}"
+    return ConstantGamma(gamma), f"constant discount {gamma}"
 
 
-def _exp(match: re.Match) -> tuple[Schedule, str, str]:
+def _exp(match: re.Match) -> tuple[Schedule, str]:
     frames = parse_frames(match.group(1))
     text = f"gamma 0.9 -> 0.99 exponentially over {_frames_text(frames)} frames"
-    return ExponentialGamma(0.9, 0.99, frames), "eval", text
+    return ExponentialGamma(0.9, 0.99, frames), text
 
 
-def _trunc_linear(match: re.Match) -> tuple[Schedule, str, str]:
+def _trunc_linear(match: re.Match) -> tuple[Schedule, str]:
     frames = parse_frames(match.group(1))
     text = f"demos truncated to a length growing linearly to T over {_frames_text(frames)} frames, gamma 0.99"
-    return LinearTruncation(frames), "eval", text
+    return LinearTruncation(frames), text
 
 
-def _tiers(match: re.Match) -> tuple[Schedule, str, str]:
+def _tiers(match: re.Match) -> tuple[Schedule, str]:
     frames = parse_frames(match.group(1))
     text = f"demos truncated to 25/50/75/100 % of T, next tier every {_frames_text(frames)} frames, gamma 0.99"
-    return TieredTruncation(frames), "eval", text
+    return TieredTruncation(frames), text
 
 
 register_reward("ot", "OT proxy rewards", "Sec. 2.2, App. A.2")
@@ -262,34 +299,35 @@ register_reward("goal", "goal-only rewards r_t = -c(o_t, o^e_T)", "App. C.2")
 register_reward("lis", "LIS rewards (1 if the frame is in the LIS, else 0)", "App. C.3")
 register_reward(
     "gaifo", "GAIfO rewards log D - log(1 - D) of a discriminator on single observations (learner-side)",
-    "Sec. 5.1, App. A.2; with a schedule: App. C.1", source="none", reward_scale=1.0, learner_side=True,
+    "Sec. 5.1, App. A.2; with a schedule: App. C.1", source="none", reward_scale=1.0, learner_reward=gaifo_reward,
 )  # fmt: skip
 
 register_learner(
-    "bco", "BCO(alpha): inverse dynamics model + behavioural cloning (sb3_integration.bco)", "Sec. 5.1, App. A.2"
-)
+    "bco", "BCO(alpha): inverse dynamics model + behavioural cloning (sb3_integration.bco)", "Sec. 5.1, App. A.2",
+    algorithm=BCO, policy=BCOPolicy, preset=bco_preset, takes_demos=True,
+)  # fmt: skip
 register_schedule(
-    "", "", "", "Sec. 5.2, App. A.2", lambda m: (ConstantGamma(0.99), "eval", "fixed discount 0.99 (the baseline)")
+    "", "", "", "Sec. 5.2, App. A.2", lambda m: (ConstantGamma(0.99), "fixed discount 0.99 (the baseline)")
 )
 register_schedule(
     "ads", "ads", "ads", "Sec. 4.2",
-    lambda m: (ADSGamma("reference"), "eval", "ADS, gamma = alpha ** (1/k); reference rule, updated at evaluations"),
+    lambda m: (ADSGamma("reference"), "ADS, gamma = alpha ** (1/k); reference rule, updated at evaluations"),
 )  # fmt: skip
 register_schedule(
     "ads-paper", "ads-paper", "ads-paper", "Sec. 4.2, Algorithm 1",
-    lambda m: (ADSGamma("paper"), "episodes", "ADS, gamma = alpha ** (1/k); paper rule, updated every episode"),
+    lambda m: (ADSGamma("paper"), "ADS, gamma = alpha ** (1/k); paper rule, updated every episode"),
 )  # fmt: skip
 register_schedule("gamma<G>", r"gamma(\d*\.?\d+)", "gamma0.9", "Sec. 5.3", _constant)
 register_schedule("exp<N>", rf"exp{_FRAMES}", "exp500k", "Sec. 5.3", _exp)
 register_schedule("trunc-linear<N>", rf"trunc-linear{_FRAMES}", "trunc-linear1m", "App. C.4", _trunc_linear)
 register_schedule(
     "trunc-k", "trunc-k", "trunc-k", "App. C.4",
-    lambda m: (RecognizerTruncation("reference"), "eval", "demos truncated to the recognizer's k, gamma 0.99"),
+    lambda m: (RecognizerTruncation("reference"), "demos truncated to the recognizer's k, gamma 0.99"),
 )  # fmt: skip
 register_schedule("tiers<N>", rf"tiers{_FRAMES}", "tiers250k", "App. C.5", _tiers)
 register_schedule(
     "tiers-k", "tiers-k", "tiers-k", "App. C.5",
-    lambda m: (RecognizerTiers("reference"), "eval", "demos truncated to 25/50/75/100 % of T, next tier when k "
+    lambda m: (RecognizerTiers("reference"), "demos truncated to 25/50/75/100 % of T, next tier when k "
                "passes the current one, gamma 0.99"),
 )  # fmt: skip
 
@@ -320,6 +358,12 @@ def _unknown(name: str, why: str = "") -> UnknownMethodError:
     )
 
 
+def _update_mode(schedule: Schedule) -> str:
+    """The recognizer's update mode: the one the schedule's progress rule was designed with (the
+    recognizer's default rule, the reference one, for schedules that name none)."""
+    return update_mode_for_rule(schedule.rule if schedule.rule is not None else DEFAULT_RULE)
+
+
 def parse_method(name: str) -> Method:
     """The :class:`Method` called ``name`` (``<reward>`` or ``<reward>-<schedule>``, see the module docstring).
 
@@ -327,7 +371,8 @@ def parse_method(name: str) -> Method:
     """
     if name in LEARNERS:
         entry = LEARNERS[name]
-        return Method(name, entry.reward, ConstantGamma(0.99), "eval", entry.description, entry.section, name)
+        schedule = ConstantGamma(0.99)
+        return Method(name, entry.reward, schedule, _update_mode(schedule), entry.description, entry.section, name)
     rewards = sorted((r for r in REWARDS if name == r or name.startswith(r + "-")), key=len, reverse=True)
     if not rewards:
         raise _unknown(name)
@@ -338,19 +383,19 @@ def parse_method(name: str) -> Method:
         if match is None:
             continue
         try:
-            schedule, update_mode, description = entry.build(match)
+            schedule, description = entry.build(match)
         except ValueError as err:
             raise _unknown(name, f" ({err})") from None
         return Method(
             name=name,
             reward=reward.name,
             schedule=schedule,
-            update_mode=update_mode,
+            update_mode=_update_mode(schedule),
             description=f"{reward.description}, {description}",
             section=_section(reward, entry),
             source=reward.source,
             reward_scale=reward.reward_scale,
-            learner_side=reward.learner_side,
+            learner_reward=reward.learner_reward,
         )
     raise _unknown(name)
 
@@ -361,7 +406,7 @@ def methods_help() -> str:
     lines += [f"    {r.name:<18} {r.description} [{r.section}]" for r in REWARDS.values()]
     lines.append("  schedules:")
     for entry in SCHEDULE_KINDS:
-        _, _, description = entry.build(re.fullmatch(entry.pattern, entry.example))
+        _, description = entry.build(re.fullmatch(entry.pattern, entry.example))
         usage = f"-{entry.usage}" if entry.usage else "(none)"
         lines.append(f"    {usage:<18} {description} (e.g. {_join('ot', entry.example)}) [{entry.section}]")
     if LEARNERS:

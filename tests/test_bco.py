@@ -218,12 +218,13 @@ def test_train_cli_smoke(tmp_path):
     pytest.importorskip("metaworld")
     from examples.common import read_eval_csv
     from examples.run_setup import algo
+    from examples.run_spec import resolve_args
     from examples.train import build_parser, main
 
     argv = ["--task", "door-unlock-v3", "--method", "bco", "--obs", "state", "--frames", "600", "--eval-freq", "200",
             "--eval-episodes", "1", "--num-demos", "2", "--learning-starts", "200", "--demo-dir",
             str(tmp_path / "demos"), "--logdir", str(tmp_path / "runs"), "--no-progress"]  # fmt: skip
-    assert algo(build_parser().parse_args(argv))[0] is BCO
+    assert algo(resolve_args(build_parser().parse_args(argv)))[0] is BCO
     directory = main(argv)
     rows = read_eval_csv(directory / "eval.csv")
     assert [r["frames"] for r in rows] == [200, 400, 600]
