@@ -181,11 +181,11 @@ class ProgressRecognizer:
         self.rule = RecognizerRule(**{**asdict(RULES[rule]), **overrides})
         feats = [torch.as_tensor(np.asarray(f, dtype=np.float32)).reshape(len(f), -1) for f in demo_features]
         self.num_demos = len(feats)
-        self.horizon = int(min(len(f) for f in feats))
-        if self.horizon < 2:
+        self.max_k = int(min(len(f) for f in feats))  # k never exceeds the shortest demo's frame count
+        if self.max_k < 2:
             raise ValueError("Demos need at least 2 frames each for the progress recognizer.")
         self.ref_scores = self._reference_table(feats)  # (T,) score of prefix length q at [q - 1]
-        self.k = max(1, int(self.rule.start_fraction * self.horizon))
+        self.k = max(1, int(self.rule.start_fraction * self.max_k))
         self.unrejectable_prefixes = self._unrejectable_prefixes()
         if self.unrejectable_prefixes:
             warnings.warn(self._unrejectable_message(), UserWarning, stacklevel=2)
@@ -199,16 +199,16 @@ class ProgressRecognizer:
         return gamma_from_progress(self.k, self.alpha)
 
     def _reference_table(self, feats: list[torch.Tensor]) -> np.ndarray:
-        n, t = len(feats), self.horizon
+        n, t = len(feats), self.max_k
         flat = torch.cat([f[:t] for f in feats])  # (N*T, d): one 2-D product, no (N, N, T, d) broadcast
         costs = pairwise_costs(flat, flat, self.metric).reshape(n, t, n, t).transpose(0, 2, 1, 3)  # float64
         first, second = np.nonzero(~np.eye(n, dtype=bool))  # all ordered pairs a != b
-        table = prefix_lis_table(costs[first, second], np.arange(1, self.horizon + 1))  # (P, T)
+        table = prefix_lis_table(costs[first, second], np.arange(1, self.max_k + 1))  # (P, T)
         return _aggregate(table.astype(np.float64), self.rule.ref_aggregate)
 
     def tested_prefixes(self) -> range:
-        """Prefix lengths the rule can test from the start ``k`` on, up to the horizon."""
-        return range(self.k + self.rule.prefix_offset, self.horizon + 1)
+        """Prefix lengths the rule can test from the start ``k`` on, up to ``max_k``."""
+        return range(self.k + self.rule.prefix_offset, self.max_k + 1)
 
     def _unrejectable_prefixes(self) -> list[int]:
         """Tested prefixes whose threshold every episode reaches (``<= 1``, the LIS of one frame)."""
@@ -268,7 +268,7 @@ class ProgressRecognizer:
         r = self.rule
         first = self.k + r.prefix_offset
         n_frames = min(min(c.shape[1] for c in group), min(c.shape[2] for c in group))
-        last = min(first + r.max_increments - 1, self.horizon, n_frames)
+        last = min(first + r.max_increments - 1, self.max_k, n_frames)
         if last < first:
             return
         prefixes = np.arange(first, last + 1)
@@ -279,7 +279,7 @@ class ProgressRecognizer:
         for agent, prefix in zip(agent_scores.tolist(), prefixes.tolist()):
             self.last_agent_score = agent
             self.last_ref_score = float(self.ref_scores[prefix - 1])
-            if agent >= self.threshold(int(prefix)) and self.k < self.horizon:
+            if agent >= self.threshold(int(prefix)) and self.k < self.max_k:
                 self.k += 1
             else:
                 break
@@ -294,7 +294,7 @@ class ProgressRecognizer:
             "lam": self.lam,
             "alpha": self.alpha,
             "metric": self.metric,
-            "horizon": self.horizon,
+            "max_k": self.max_k,
             "ref_scores": [float(x) for x in self.ref_scores],
             "last_agent_score": self.last_agent_score,
             "last_ref_score": self.last_ref_score,
@@ -303,7 +303,9 @@ class ProgressRecognizer:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore ``k`` and counters; refuses a state made with other demos or settings."""
         mine = self.state_dict()
-        for key in ("horizon", "metric", "rule", "lam", "alpha"):
+        if "max_k" not in state and "horizon" in state:  # the name before 0.3
+            state = {**state, "max_k": state["horizon"]}
+        for key in ("max_k", "metric", "rule", "lam", "alpha"):
             if state.get(key) != mine[key]:
                 raise ValueError(
                     f"Recognizer state does not match: {key}={state.get(key)!r} saved, {mine[key]!r} here. "
@@ -311,8 +313,8 @@ class ProgressRecognizer:
                 )
         if not np.allclose(state["ref_scores"], mine["ref_scores"]):
             raise ValueError("Recognizer state was computed on other demos: load the demos of the saved run.")
-        if not 1 <= int(state["k"]) <= self.horizon:
-            raise ValueError(f"Saved k={state['k']} outside [1, {self.horizon}].")
+        if not 1 <= int(state["k"]) <= self.max_k:
+            raise ValueError(f"Saved k={state['k']} outside [1, {self.max_k}].")
         self.k = int(state["k"])
         self.num_updates = int(state["num_updates"])
         self.last_agent_score = float(state["last_agent_score"])

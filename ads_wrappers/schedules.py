@@ -98,14 +98,15 @@ class TrainingProgress:
     :param steps: agent steps so far (SB3's ``num_timesteps``, summed over the envs)
     :param frames: environment frames so far (``steps * action_repeat``)
     :param k: the progress recognizer's ``k`` (``None`` without a recognizer)
-    :param horizon: ``T``, the full horizon in agent steps (``None`` when unknown)
+    :param demo_horizon: ``T``, the full horizon in agent steps (``ADSRewardWrapper.demo_horizon``; ``None``
+        when unknown)
     :param recognizer_gamma: the recognizer's discount ``alpha ** (1/k)``
     """
 
     steps: int
     frames: int
     k: int | None = None
-    horizon: int | None = None
+    demo_horizon: int | None = None
     recognizer_gamma: float | None = None
 
 
@@ -157,12 +158,12 @@ class Schedule(ABC):
         return int(progress.k)
 
     def _horizon(self, progress: TrainingProgress) -> int:
-        if progress.horizon is None or progress.horizon < 1:
+        if progress.demo_horizon is None or progress.demo_horizon < 1:
             raise ValueError(
                 f"{self!r} truncates the demos and needs the full horizon T (in agent steps): wrap the training "
-                "envs with ads_wrappers.ADSRewardWrapper (its demo_horizon), or pass TrainingProgress(horizon=T)."
+                "envs with ads_wrappers.ADSRewardWrapper (its demo_horizon), or pass TrainingProgress(demo_horizon=T)."
             )
-        return int(progress.horizon)
+        return int(progress.demo_horizon)
 
 
 class ConstantGamma(Schedule):

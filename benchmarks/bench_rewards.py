@@ -128,7 +128,7 @@ def bench_recognizer(repeats: int, rng: np.random.Generator) -> list[dict]:
             return rec.update(costs)
 
         upd_fast_t, k_fast = best_time(fast_update, repeats, min_time=0.5)  # sub-ms: many repeats
-        naive = lambda k=start_k: naive_update(k, rec.horizon, ref, costs)  # noqa: E731
+        naive = lambda k=start_k: naive_update(k, rec.max_k, ref, costs)  # noqa: E731
         upd_naive_t, k_naive = best_time(naive, max(1, repeats // 3))
         rows.append({"case": f"recognizer update (k {start_k}->{k_fast})", "fast_s": upd_fast_t,
                      "naive_s": upd_naive_t, "speedup": upd_naive_t / upd_fast_t, "agree": bool(k_fast == k_naive)})

@@ -34,7 +34,7 @@ from sb3_integration.hyperparams import cpu_state_preset, drq_hyperparams
 from sb3_integration.methods import Method
 
 from .gym_envs import make_gym_env, parse_env_kwargs
-from .run_spec import RunSpec, TrainError
+from .run_spec import RunSpec, TrainError, relative_path
 
 __all__ = [
     "algo",
@@ -329,11 +329,13 @@ def run_config(
     digest: str,
     algo_class: type,
     params: dict[str, Any],
+    directory: Path,
 ) -> dict[str, Any]:
-    """The run's ``config.json``: arguments, method, environment, cost, demos, learner, versions."""
+    """The run's ``config.json``: arguments, method, environment, cost, demos, learner, versions; its paths
+    relative to the run ``directory``."""
     view = spec.uses_cost_view
     return {
-        "args": spec.as_dict(),
+        "args": spec.as_dict(relative_to=directory),
         "method": method.config(),
         "frames_per_agent_step": spec.action_repeat,
         "total_agent_steps": spec.total_steps,
@@ -343,7 +345,12 @@ def run_config(
             "input": "cost_view" if view else ("newest_frame" if spec.obs == "pixels" else "observation"),
             "metric": spec.cost_metric,
         },
-        "demos": {"path": str(demo_path), "sha256": digest, "num_demos": len(demos), "lengths": demos.lengths},
+        "demos": {
+            "path": relative_path(demo_path, directory),
+            "sha256": digest,
+            "num_demos": len(demos),
+            "lengths": demos.lengths,
+        },
         "algo": algo_class.__name__,
         "hyperparameters": params,
         "device": device,

@@ -5,8 +5,8 @@ episode length and camera, ``--env``'s settings), refuses combinations that cann
 raises :class:`TrainError` before anything is written) and returns the :class:`RunSpec`. Everything
 after reads the spec, never the parser's namespace: its fields are the resolved flags, its properties
 what follows from them (the method's registry entry, the environment settings shared with the demos,
-the cost, the budget in agent steps). ``config.json`` holds :meth:`RunSpec.as_dict` under ``"args"``;
-:meth:`RunSpec.from_config` reads it back (resume, ``examples.video``).
+the cost, the budget in agent steps). ``config.json`` holds :meth:`RunSpec.as_dict` under ``"args"``, its
+paths relative to the run directory; :meth:`RunSpec.from_config` reads it back (resume, ``examples.video``).
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 from dataclasses import dataclass, fields
 from functools import cached_property
 from pathlib import Path
@@ -27,7 +28,7 @@ from sb3_integration.methods import parse_method as _registry_parse_method
 from .generate_demos import check_demo_file, default_fast_render
 from .gym_envs import parse_env_kwargs
 
-__all__ = ["RunSpec", "TrainError", "demo_file", "parse_method", "resolve_args"]
+__all__ = ["RunSpec", "TrainError", "demo_file", "parse_method", "relative_path", "resolve_args"]
 
 
 class TrainError(ValueError):
@@ -239,22 +240,33 @@ class RunSpec:
         return max(1, self.eval_freq // self.action_repeat)
 
     # ------------------------------------------------------------------ config.json
-    def as_dict(self) -> dict[str, Any]:
-        """The flags as JSON values (paths as strings, ``hidden`` as a list): ``config.json``'s ``"args"``."""
+    def as_dict(self, relative_to: Path | None = None) -> dict[str, Any]:
+        """The flags as JSON values (``hidden`` as a list, paths as strings): ``config.json``'s ``"args"``.
+
+        :param relative_to: write the paths relative to this directory (the run's: a run directory that is
+            moved or shared keeps no machine's absolute paths)
+        """
         out: dict[str, Any] = {}
         for f in fields(self):
             value = getattr(self, f.name)
-            out[f.name] = str(value) if isinstance(value, Path) else list(value) if isinstance(value, tuple) else value
+            if isinstance(value, Path):
+                value = relative_path(value, relative_to) if relative_to is not None else str(value)
+            out[f.name] = list(value) if isinstance(value, tuple) else value
         return out
 
     @classmethod
-    def from_config(cls, args: dict[str, Any], **changes: Any) -> RunSpec:
+    def from_config(cls, args: dict[str, Any], base: Path | None = None, **changes: Any) -> RunSpec:
         """The spec a run's ``config.json`` ``"args"`` describe (flags added since it was written get their
         defaults: ``_ADDED_LATER``), with ``changes`` applied.
 
+        :param base: the directory relative paths are relative to (the run directory)
         :raises TrainError: when a flag is missing or unknown
         """
         values = {**_ADDED_LATER, **args}
+        if base is not None:
+            for name in _PATHS:
+                if values.get(name) is not None:
+                    values[name] = Path(base) / values[name]  # an absolute path stays as it is
         names = {f.name for f in fields(cls)}
         missing, unknown = sorted(names - set(values)), sorted(set(values) - names)
         if missing or unknown:
@@ -263,6 +275,14 @@ class RunSpec:
                 "by this version of examples.train."
             )
         return dataclasses.replace(cls(**values), **changes)
+
+
+_PATHS = ("logdir", "demo_dir", "demos")
+
+
+def relative_path(path: Path, start: Path) -> str:
+    """``path`` relative to the directory ``start`` (``..`` where needed), as ``config.json`` records it."""
+    return os.path.relpath(Path(path).absolute(), Path(start).absolute())
 
 
 #: flags newer than some saved runs, with the value that reproduces those runs

@@ -404,7 +404,7 @@ def _train(spec: RunSpec, device: str, directory: Path, saved_config: dict | Non
     model = algo_class(policy, venv, seed=spec.seed, device=device, verbose=0, **params)
     if checkpoint is None:
         ads_callback = _new_run(spec, method, directory, eval_env, extra_reward)
-        config = run_config(spec, method, device, demos, demo_path, digest, algo_class, params)
+        config = run_config(spec, method, device, demos, demo_path, digest, algo_class, params, directory)
         write_json(directory / CONFIG_FILE, config)
         rows: list[dict] = []
     else:  # the model above, built with the run's settings, takes the saved weights, counters and buffer

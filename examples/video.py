@@ -408,7 +408,7 @@ def render_final_policy(
     out = check_gif_path(Path(out) if out is not None else run / FINAL_POLICY_FILE)
     config = _read_config(run / CONFIG_FILE)
     try:
-        spec = RunSpec.from_config(config["args"], demos=Path(config["demos"]["path"]))
+        spec = RunSpec.from_config(config["args"], base=run, demos=run / config["demos"]["path"])
     except (KeyError, TypeError, TrainError) as err:
         raise VideoError(f"{run / CONFIG_FILE} does not describe an examples.train run ({err}).") from None
     if model is not None and not Path(model).is_file():

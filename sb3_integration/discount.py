@@ -172,7 +172,7 @@ class DiscountController:
             steps=steps,
             frames=steps * self.frames_per_step,
             k=self.k,
-            horizon=self._find_demo_horizon(model.get_env() if model is not None else None),
+            demo_horizon=self._find_demo_horizon(model.get_env() if model is not None else None),
             recognizer_gamma=None if recognizer is None else float(recognizer.gamma),
         )
 

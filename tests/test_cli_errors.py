@@ -352,3 +352,8 @@ def test_the_run_spec_holds_every_flag_of_the_parser(tmp_path):
     assert RunSpec.from_config(old) == spec  # a config.json written before those flags existed
     with pytest.raises(train_cli.TrainError, match="miss"):
         RunSpec.from_config({k: v for k, v in old.items() if k != "frames"})
+    run = tmp_path / "runs" / "task" / "method" / "seed1"
+    shared = spec.as_dict(relative_to=run)  # config.json: paths relative to the run directory
+    assert not Path(shared["logdir"]).is_absolute() and not Path(shared["demo_dir"]).is_absolute()
+    back = RunSpec.from_config(shared, base=run)
+    assert back.logdir.resolve() == spec.logdir.resolve() and back.demo_dir.resolve() == spec.demo_dir.resolve()

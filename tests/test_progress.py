@@ -105,7 +105,7 @@ def test_updates_match_naive(rule, seed, noise, n_updates, n_episodes):
     for _ in range(n_updates):
         episodes = [demos[0][: rng.integers(6, 13)] + noise * rng.normal(size=(1, 3)) for _ in range(n_episodes)]
         assert rec.update([episode_costs(demos, e) for e in episodes]) == naive.update(episodes)
-        assert 1 <= rec.k <= rec.horizon and 0 < rec.gamma < 1
+        assert 1 <= rec.k <= rec.max_k and 0 < rec.gamma < 1
 
 
 def test_expert_like_episode_grows_k_random_one_does_not():
@@ -128,7 +128,7 @@ def test_k_never_exceeds_horizon():
     rec = ProgressRecognizer(demos, max_increments=50)
     for _ in range(5):
         rec.update([episode_costs(demos, demos[0])])
-    assert rec.k == rec.horizon == 8
+    assert rec.k == rec.max_k == 8
 
 
 def test_state_dict_roundtrip_and_mismatch():
@@ -144,6 +144,10 @@ def test_state_dict_roundtrip_and_mismatch():
         ProgressRecognizer(demos, rule="paper").load_state_dict(state)
     with pytest.raises(ValueError, match="other demos"):
         ProgressRecognizer(make_demos(np.random.default_rng(9), n=3, t=16)).load_state_dict(state)
+    older = {("horizon" if key == "max_k" else key): value for key, value in state.items()}  # before 0.3
+    fresh = ProgressRecognizer(demos)
+    fresh.load_state_dict(older)
+    assert fresh.k == rec.k and fresh.max_k == 16
 
 
 def test_bad_arguments():

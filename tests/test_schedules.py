@@ -26,7 +26,7 @@ T = 63  # Meta-World door-unlock: 125 env steps / action repeat 2
 
 def at(frames: int, k: int | None = None, alpha: float = 0.2, horizon: int | None = T) -> TrainingProgress:
     gamma = None if k is None else gamma_from_progress(k, alpha)
-    return TrainingProgress(steps=frames // 2, frames=frames, k=k, horizon=horizon, recognizer_gamma=gamma)
+    return TrainingProgress(steps=frames // 2, frames=frames, k=k, demo_horizon=horizon, recognizer_gamma=gamma)
 
 
 def test_constant_gamma():

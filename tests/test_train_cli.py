@@ -52,6 +52,9 @@ def test_state_smoke_writes_logs_checkpoint_and_eval_csv(state_run):
     assert config["args"]["task"] == TASK and config["frames_per_agent_step"] == 2
     assert config["cost"] == {"encoder": "identity", "input": "observation", "metric": "euclidean"}
     assert config["algo"] == "TD3" and config["hyperparameters"]["batch_size"] == 32
+    # no machine's absolute paths: they are relative to the run directory
+    assert config["demos"]["path"] == f"../../../../demos/{TASK}-state.npz" and config["args"]["logdir"] == "../../.."
+    assert (directory / config["demos"]["path"]).resolve() == (tmp / "demos" / f"{TASK}-state.npz").resolve()
     rows = read_eval_csv(directory / "eval.csv")
     # eval every 126 frames = 63 agent steps: frames 126 and 252, and the final policy at 256 (always
     # evaluated when training ends); frames = agent steps * action repeat

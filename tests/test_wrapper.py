@@ -199,7 +199,7 @@ def test_bad_demos_and_observations(demos):
 def test_make_recognizer_uses_same_features(demos):
     env = ADSRewardWrapper(PointReach(horizon=20), demos)
     rec = env.make_recognizer(rule="paper")
-    assert rec.metric == "euclidean" and rec.horizon == 21
+    assert rec.metric == "euclidean" and rec.max_k == 21
     _, _, info = run_episode(env, expert)
     k = rec.update([info[INFO_KEY]["costs"]])
     assert k == 2
