@@ -95,7 +95,6 @@ from typing import Any
 from stable_baselines3.common.callbacks import CallbackList
 
 from ads_wrappers.wrapper import NonFiniteActionError
-from sb3_integration.bco import BCO
 from sb3_integration.callback import ADSCallback
 from sb3_integration.guards import DivergedError, DivergenceGuard
 from sb3_integration.methods import Method, methods_help
@@ -405,12 +404,13 @@ def _train(spec: RunSpec, device: str, directory: Path, saved_config: dict | Non
     model = algo_class(policy, venv, seed=spec.seed, device=device, verbose=0, **params)
     if checkpoint is None:
         ads_callback = _new_run(spec, method, directory, eval_env, extra_reward)
-        config = run_config(spec, method, device, demos, demo_path, digest, algo_class, params)
+        config = run_config(spec, method, device, demos, demo_path, digest, algo_class, params, directory)
         write_json(directory / CONFIG_FILE, config)
         rows: list[dict] = []
     else:  # the model above, built with the run's settings, takes the saved weights, counters and buffer
         model, ads_callback, rows = _resumed_run(spec, checkpoint, model, eval_env, extra_reward, start_steps)
-    if isinstance(model, BCO):  # BCO(alpha) clones the demos' observations (not saved with the model)
+    learner = spec.method_spec.learner_entry
+    if learner is not None and learner.takes_demos:  # e.g. BCO clones the demos (not saved with the model)
         model.set_demos(demos.observations)
     total_steps = spec.total_steps
     if total_steps <= model.num_timesteps:
