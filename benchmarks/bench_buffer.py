@@ -32,7 +32,7 @@ import torch
 from gymnasium import spaces
 
 from ads_wrappers.contract import INFO_KEY
-from benchmarks.common import machine_info, print_table, write_json_atomic
+from benchmarks.common import machine_info, print_table, recorded_settings, write_json_atomic
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.frame_buffer import ADSFrameReplayBuffer
 
@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     table = print_table(headers, rows)
     payload = {
         "benchmark": "bench_buffer",
-        "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "settings": recorded_settings(args),
         "machine": machine_info(),
         "results": results,
         "table": table,

@@ -37,7 +37,7 @@ import torch
 from ads_wrappers.demos import DemoSet
 from ads_wrappers.encoders import R3MEncoder, ResNet50Encoder
 
-from .common import machine_info, print_table, write_json_atomic
+from .common import machine_info, print_table, recorded_settings, write_json_atomic
 
 DEFAULT_OUT = Path("benchmarks/results/bench_encoder_rank.json")
 WINDOWS = (0, 2, 5)
@@ -229,7 +229,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "results": results,
         "table": table,
         "machine": machine_info(),
-        "argv": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+        "argv": recorded_settings(args),
     }
     write_json_atomic(args.out, payload)
     print(f"\nwrote {args.out}")

@@ -43,7 +43,7 @@ from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from ads_wrappers import ADSRewardWrapper
-from benchmarks.common import best_time, machine_info, print_table, write_json_atomic
+from benchmarks.common import best_time, machine_info, print_table, recorded_settings, write_json_atomic
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.callback import ADSCallback
 
@@ -298,7 +298,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     payload = {
         "benchmark": "bench_overhead",
         "env": args.env,
-        "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "settings": recorded_settings(args),
         "machine": machine_info(),
         "steps_per_s": speeds,
         "cpu": stats["cpu"],

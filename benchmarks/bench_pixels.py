@@ -47,7 +47,7 @@ from stable_baselines3.common.vec_env import SubprocVecEnv  # noqa: E402
 import examples.run_setup as run_setup  # noqa: E402
 from ads_wrappers.envs.metaworld import MetaWorldWrapper  # noqa: E402
 from ads_wrappers.wrapper import ADSRewardWrapper  # noqa: E402
-from benchmarks.common import machine_info, print_table, write_json_atomic  # noqa: E402
+from benchmarks.common import machine_info, print_table, recorded_settings, write_json_atomic  # noqa: E402
 from examples.train import main as train_main  # noqa: E402
 from sb3_integration.drq import DrQSAC, DrQTD3  # noqa: E402
 from sb3_integration.frame_buffer import ADSFrameReplayBuffer  # noqa: E402
@@ -195,7 +195,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     table = print_table(headers, rows)
     payload = {
         "machine": machine_info(),
-        "settings": {k: str(v) for k, v in vars(args).items()},
+        "settings": recorded_settings(args),
         "results": results,
         "table": table,
     }

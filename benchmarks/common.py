@@ -52,3 +52,17 @@ def print_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
 def write_json_atomic(path: str | os.PathLike[str], payload: dict[str, Any]) -> Path:
     """Write JSON atomically (temporary file + ``os.replace``: never half-written)."""
     return atomic_write_json(path, payload, default=float)
+
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def recorded_settings(args: Any) -> dict[str, Any]:
+    """A benchmark's settings as its JSON records them: paths relative to the repository (``..`` where they
+    lie outside it), so the committed file holds no machine's absolute paths."""
+    out: dict[str, Any] = {}
+    for key, value in vars(args).items():
+        if isinstance(value, Path):
+            value = os.path.relpath(value.absolute(), REPO)
+        out[key] = value
+    return out

@@ -2,7 +2,8 @@
 
 :func:`prepare_run_dir` refuses to start over an existing run without ``--overwrite`` and to resume
 one whose settings differ (``RESUME_EXEMPT`` lists those that may change: they do not change what is
-learnt).
+learnt). :func:`shareable_config` rewrites the absolute paths of a ``config.json`` written by an older
+version relative to its run directory (what this version writes).
 """
 
 from __future__ import annotations
@@ -14,10 +15,11 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from .common import run_dir, write_json
 from .monitor import EVAL_FILE, find_checkpoint
-from .run_spec import RunSpec, TrainError
+from .run_spec import RunSpec, TrainError, relative_path
 
-__all__ = ["CONFIG_FILE", "RESUME_EXEMPT", "check_writable", "file_digest", "prepare_run_dir"]
+__all__ = ["CONFIG_FILE", "RESUME_EXEMPT", "check_writable", "file_digest", "prepare_run_dir", "shareable_config"]
 
 
 CONFIG_FILE = "config.json"
@@ -108,3 +110,22 @@ def file_digest(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def shareable_config(directory: Path) -> bool:
+    """Rewrite ``directory/config.json``'s absolute paths (``args``' logdir, demo_dir, demos; the demos' path)
+    relative to where the run was written (``args.logdir/task/method/seedN``), atomically; ``True`` if changed."""
+    path = Path(directory) / CONFIG_FILE
+    config = json.loads(path.read_text())
+    args = config.get("args", {})
+    if not Path(args.get("logdir", ".")).is_absolute():
+        return False  # already relative (or never absolute): nothing to do
+    written_in = run_dir(args["logdir"], args["task"], args["method"], args["seed"])
+    for key in ("logdir", "demo_dir", "demos"):
+        if args.get(key) is not None and Path(args[key]).is_absolute():
+            args[key] = relative_path(Path(args[key]), written_in)
+    demos = config.get("demos", {})
+    if demos.get("path") is not None and Path(demos["path"]).is_absolute():
+        demos["path"] = relative_path(Path(demos["path"]), written_in)
+    write_json(path, config)
+    return True

@@ -357,3 +357,19 @@ def test_the_run_spec_holds_every_flag_of_the_parser(tmp_path):
     assert not Path(shared["logdir"]).is_absolute() and not Path(shared["demo_dir"]).is_absolute()
     back = RunSpec.from_config(shared, base=run)
     assert back.logdir.resolve() == spec.logdir.resolve() and back.demo_dir.resolve() == spec.demo_dir.resolve()
+
+
+def test_shareable_config_makes_an_older_config_relative(tmp_path):
+    from examples.common import write_json
+    from examples.run_dir import shareable_config
+
+    run = tmp_path / "logs" / "reach-v3" / "ot" / "seed3"
+    run.mkdir(parents=True)
+    args = {"logdir": str(tmp_path / "logs"), "task": "reach-v3", "method": "ot", "seed": 3,
+            "demo_dir": str(tmp_path / "demos"), "demos": None}  # fmt: skip
+    write_json(run / "config.json", {"args": args, "demos": {"path": str(tmp_path / "demos" / "r.npz")}})
+    assert shareable_config(run)
+    config = json.loads((run / "config.json").read_text())
+    assert config["args"]["logdir"] == "../../.." and config["args"]["demo_dir"] == "../../../../demos"
+    assert (run / config["demos"]["path"]).resolve() == (tmp_path / "demos" / "r.npz").resolve()
+    assert not shareable_config(run)  # relative already: left as it is
