@@ -209,26 +209,30 @@ def _reports_success(env: Any, seed: int) -> bool:
 
 
 def record_gym_demos(args: argparse.Namespace, parser: CliParser) -> DemoSet:
-    """Demos of ``--env`` from ``--policy`` (any Gymnasium env with Box state observations)."""
+    """Demos of ``--env`` from ``--policy`` (any Gymnasium env with Box state observations; with ``--obs pixels``
+    the observations are its render, :class:`~examples.gym_envs.PixelObservation`, and the policy reads the
+    state in ``info["state"]``)."""
     from .gym_envs import load_policy, make_gym_env, parse_env_kwargs
 
     if args.policy is None:
         parser.fail("--env needs --policy: an SB3 model zip (MODEL.zip[:algo]) or module:function")
-    if args.obs != "state":
-        parser.fail("--env records state observations only: drop --obs pixels")
+    settings = MetaWorldSettings()  # the pixel layout every run uses by default (84 px, 3 frames)
+    pixels = (settings.img_size, settings.frame_stack) if args.obs == "pixels" else None
     try:
         kwargs = parse_env_kwargs(args.env_kwargs)
-        env = make_gym_env(args.env, kwargs, args.seed, args.action_repeat, args.episode_length)
+        env = make_gym_env(args.env, kwargs, args.seed, args.action_repeat, args.episode_length, pixels=pixels)
         policy = load_policy(args.policy, env)
     except ValueError as err:
         parser.fail(err)
     required = _reports_success(env, args.seed) if args.require_success is None else args.require_success
-    meta = {"task": args.env, "obs_type": "state", "action_repeat": args.action_repeat, "suite": "gymnasium",
+    meta = {"task": args.env, "obs_type": args.obs, "action_repeat": args.action_repeat, "suite": "gymnasium",
             "env_kwargs": kwargs, "policy": args.policy}  # fmt: skip
+    if pixels is not None:
+        meta.update(img_size=pixels[0], frame_stack=pixels[1])
     try:
         demos = DemoSet.from_policy(
             env, policy, args.num_demos, max_attempts=args.max_attempts, require_success=required, seed=args.seed,
-            progress=not args.no_progress, metadata=meta,
+            progress=not args.no_progress, metadata=meta, policy_obs_key="state" if pixels else None,
         )  # fmt: skip
     except AttemptsExhaustedError as err:
         parser.fail(f"{attempts_summary(err)}: raise --max-attempts (default 5 x --num-demos) or lower --num-demos.")

@@ -3,9 +3,11 @@ and the expert a user already has (an SB3 model zip or a ``module:function`` pol
 
 Meta-World stays a first-class ``--task`` (scripted experts, cameras, action repeat 2); ``--env ENV_ID``
 takes any env whose observation space is a ``Box`` of state vectors, with ``--env-kwargs`` passed to
-``gymnasium.make``. Success is read from ``info["success"]``, or ``info["is_success"]`` (SB3's key),
-copied to ``info["success"]`` by :class:`SuccessFlag`; an env that reports neither has no success rate,
-and its evaluations report the env's return.
+``gymnasium.make``; ``--obs pixels`` replaces the observation by the env's own render
+(:class:`PixelObservation`: the last frames, resized, channel-first, as the Meta-World pixel envs).
+Success is read from ``info["success"]``, or ``info["is_success"]`` (SB3's key), copied to
+``info["success"]`` by :class:`SuccessFlag`; an env that reports neither has no success rate, and its
+evaluations report the env's return.
 
 Example::
 
@@ -20,14 +22,25 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import cv2
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["ActionRepeat", "SuccessFlag", "load_policy", "make_gym_env", "parse_env_kwargs", "reacher_expert"]
+__all__ = [
+    "ActionRepeat",
+    "PixelObservation",
+    "SuccessFlag",
+    "load_policy",
+    "make_gym_env",
+    "parse_env_kwargs",
+    "reacher_expert",
+]
 
 
 class SuccessFlag(gym.Wrapper):
@@ -57,6 +70,42 @@ class ActionRepeat(gym.Wrapper):
         return obs, total, terminated, truncated, info
 
 
+class PixelObservation(gym.Wrapper):
+    """The env's own render (``render_mode="rgb_array"``) as the observation: the last ``frame_stack`` RGB
+    frames, resized to ``size`` x ``size`` (area interpolation), channel-first ``uint8 (3 * frame_stack,
+    size, size)``, oldest first; a reset fills the stack with its first frame. The state observation is
+    kept in ``info["state"]`` (for an expert that reads states, ``DemoSet.from_policy(policy_obs_key=...)``).
+    """
+
+    def __init__(self, env: gym.Env, size: int = 84, frame_stack: int = 3) -> None:
+        super().__init__(env)
+        if env.render_mode != "rgb_array":
+            raise ValueError(f"PixelObservation needs render_mode='rgb_array', the env has {env.render_mode!r}")
+        self.size, self.frame_stack = int(size), int(frame_stack)
+        self.observation_space = gym.spaces.Box(0, 255, (3 * self.frame_stack, self.size, self.size), np.uint8)
+        self._frames: deque[np.ndarray] = deque(maxlen=self.frame_stack)
+
+    def _frame(self) -> np.ndarray:
+        image = np.asarray(self.env.render())
+        if image.shape[:2] != (self.size, self.size):
+            image = cv2.resize(image, (self.size, self.size), interpolation=cv2.INTER_AREA)
+        return np.ascontiguousarray(image[..., :3].transpose(2, 0, 1), dtype=np.uint8)
+
+    def _observation(self) -> np.ndarray:
+        return np.concatenate(self._frames, axis=0)
+
+    def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:
+        state, info = self.env.reset(**kwargs)
+        frame = self._frame()
+        self._frames.extend([frame] * self.frame_stack)
+        return self._observation(), {**info, "state": state}
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        state, reward, terminated, truncated, info = self.env.step(action)
+        self._frames.append(self._frame())
+        return self._observation(), reward, terminated, truncated, {**info, "state": state}
+
+
 def parse_env_kwargs(text: str | None) -> dict[str, Any]:
     """``--env-kwargs``: a JSON object (``'{"reward_control_weight": 0.1}'``), else a ``ValueError`` saying so."""
     if not text:
@@ -76,13 +125,20 @@ def make_gym_env(
     seed: int | None = None,
     action_repeat: int = 1,
     max_episode_steps: int | None = None,
+    pixels: tuple[int, int] | None = None,
 ) -> gym.Env:
     """``gymnasium.make(env_id, **env_kwargs)`` with :class:`SuccessFlag` (and :class:`ActionRepeat`), seeded.
 
+    :param pixels: ``(size, frame_stack)``: observe the env's render through :class:`PixelObservation`
+        (MuJoCo envs render headless through EGL when ``MUJOCO_GL`` is unset)
     :raises ValueError: for an unknown id, bad kwargs, or an observation space that is not a ``Box``
     """
+    kwargs = dict(env_kwargs or {})
+    if pixels is not None:
+        os.environ.setdefault("MUJOCO_GL", "egl")  # before gymnasium imports MuJoCo (no display here)
+        kwargs.setdefault("render_mode", "rgb_array")
     try:
-        env = gym.make(env_id, max_episode_steps=max_episode_steps, **(env_kwargs or {}))
+        env = gym.make(env_id, max_episode_steps=max_episode_steps, **kwargs)
     except gym.error.Error as err:  # unknown id, missing dependency, ...
         raise ValueError(f"--env {env_id}: {err}") from None
     except TypeError as err:
@@ -97,6 +153,8 @@ def make_gym_env(
     env = SuccessFlag(env)
     if action_repeat > 1:
         env = ActionRepeat(env, action_repeat)
+    if pixels is not None:
+        env = PixelObservation(env, *pixels)
     if seed is not None:
         env.reset(seed=seed)
         env.action_space.seed(seed)

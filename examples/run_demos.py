@@ -88,12 +88,16 @@ def gym_demo_command(spec: RunSpec, path: Path) -> str:
     """The ``ads-demos`` command that records demos for an ``--env`` run."""
     kwargs = f" --env-kwargs '{spec.env_kwargs}'" if spec.env_kwargs else ""
     repeat = f" --action-repeat {spec.action_repeat}" if spec.action_repeat != 1 else ""
-    return f"ads-demos --env {spec.env}{kwargs}{repeat} --policy MODEL.zip|module:function --out {path}"
+    obs = " --obs pixels" if spec.obs == "pixels" else ""
+    return f"ads-demos --env {spec.env}{kwargs}{repeat}{obs} --policy MODEL.zip|module:function --out {path}"
 
 
 def _check_gym_demo_metadata(demos: DemoSet, path: Path, spec: RunSpec) -> None:
     meta, hint = demos.metadata, f"Record demos of this env with {gym_demo_command(spec, path)}."
-    for key, wanted in (("task", spec.env), ("obs_type", "state"), ("action_repeat", spec.action_repeat)):
+    wanted_keys = [("task", spec.env), ("obs_type", spec.obs), ("action_repeat", spec.action_repeat)]
+    if spec.obs == "pixels":
+        wanted_keys += [("img_size", spec.img_size), ("frame_stack", spec.frame_stack)]
+    for key, wanted in wanted_keys:
         if key in meta and meta[key] != wanted:
             raise TrainError(f"Demos {path} were recorded with {key} {meta[key]!r}, not {wanted!r}. {hint}")
     if len(demos) < spec.num_demos:

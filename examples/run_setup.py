@@ -141,7 +141,9 @@ def make_env(
     with the run's cost (encoder, cost view, metric); ``wrapper_kwargs`` go to the wrapper (device, reward, ...)."""
     view = spec.uses_cost_view
     if spec.env is not None:
-        env = make_gym_env(spec.env, parse_env_kwargs(spec.env_kwargs), seed, spec.action_repeat, spec.episode_length)
+        pixels = (spec.img_size, spec.frame_stack) if spec.obs == "pixels" else None
+        kwargs = parse_env_kwargs(spec.env_kwargs)
+        env = make_gym_env(spec.env, kwargs, seed, spec.action_repeat, spec.episode_length, pixels=pixels)
     else:
         env = make_metaworld_env(spec.task, spec.obs, seed=seed, settings=spec.env_settings, render_cost_view=view)
     return ADSRewardWrapper(

@@ -95,16 +95,16 @@ def _resolve_metaworld_args(args: argparse.Namespace) -> None:
 
 
 def _resolve_gym_args(args: argparse.Namespace) -> None:
-    """``--env``: state observations of any registered Gymnasium env; the run is named after the env id."""
+    """``--env``: any registered Gymnasium env, state observations or its own render (``--obs pixels``), with
+    the identity cost; the run is named after the env id."""
     import gymnasium as gym
 
-    if args.obs != "pixels" and args.cost_encoder in (None, "identity"):
-        args.cost_encoder = "identity"
-    else:
+    if args.cost_encoder not in (None, "identity"):
         raise TrainError(
-            "--env runs state observations with the identity cost (pixels through an env's own render are "
-            "not supported yet): drop --obs pixels / --cost-encoder, or use --task for Meta-World pixels"
+            f"--env runs with the identity cost (states, or the newest frame of the pixel stack): --cost-encoder "
+            f"{args.cost_encoder} needs a cost view, which only --task (Meta-World) renders; drop --cost-encoder"
         )
+    args.cost_encoder = "identity"
     try:
         gym.spec(args.env)
         parse_env_kwargs(args.env_kwargs)

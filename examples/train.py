@@ -204,8 +204,9 @@ def _run_args(parser: CliParser) -> None:
     run.add_argument(
         "--env",
         default=None,
-        help="any registered Gymnasium env id with Box state observations instead of --task, e.g. Reacher-v5 "
-        "(needs --demos or DEMO_DIR/ENV-state.npz: record them with ads-demos --env ENV --policy ...)",
+        help="any registered Gymnasium env id instead of --task, e.g. Reacher-v5: its Box state observations, or "
+        "its own render with --obs pixels (needs --demos or DEMO_DIR/ENV-OBS.npz: record them with ads-demos "
+        "--env ENV --policy ...)",
     )
     run.add_argument(
         "--env-kwargs", default=None, help="with --env: a JSON object passed to gymnasium.make"

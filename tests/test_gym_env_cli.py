@@ -63,7 +63,9 @@ def test_ot_and_ot_ads_run_and_resume_on_a_gymnasium_env(tmp_path, demo_file, me
 def test_gym_env_errors_name_the_fix(tmp_path, demo_file, capsys):
     fails(train_main, ["--env", "NoSuchEnv-v0", "--demos", str(demo_file)], capsys, "--env NoSuchEnv-v0")
     fails(train_main, ["--env", ENV, "--task", "door-unlock-v3"], capsys, "exactly one of --task")
-    fails(train_main, ["--env", ENV, "--obs", "pixels"], capsys, "state observations")
+    fails(train_main, ["--env", ENV, "--obs", "pixels", "--cost-encoder", "resnet50"], capsys, "identity cost")
+    fails(train_main, ["--env", ENV, "--obs", "pixels", "--demos", str(demo_file), "--logdir", str(tmp_path)],
+          capsys, "obs_type 'state', not 'pixels'", "--obs pixels")  # fmt: skip
     fails(train_main, ["--env", ENV, "--env-kwargs", "[1]"], capsys, "JSON object")
     missing = tmp_path / "none.npz"
     fails(train_main, ["--env", ENV, "--demos", str(missing), "--logdir", str(tmp_path)], capsys,
@@ -128,3 +130,36 @@ def test_the_report_scores_an_env_without_success_by_its_return(tmp_path, demo_f
     assert summary["improvement"] == {} and summary["iqm"] == {}  # returns do not pool across tasks
     text = (tmp_path / "runs" / "report.md").read_text()
     assert "scored by the env's return" in text and f"| {ENV} | ot-ads | 1 |" in text
+
+
+def test_pixel_observation_is_a_shifting_stack_of_renders():
+    from examples.gym_envs import PixelObservation
+
+    env = make_gym_env(ENV, seed=0, pixels=(32, 3))
+    assert isinstance(env, PixelObservation) and env.observation_space.shape == (9, 32, 32)
+    obs, info = env.reset(seed=0)
+    assert obs.dtype == np.uint8 and info["state"].shape == (10,)
+    assert np.array_equal(obs[:3], obs[3:6]) and np.array_equal(obs[3:6], obs[6:])  # reset: its first frame x3
+    nxt, *_, info = env.step(env.action_space.sample())
+    assert np.array_equal(nxt[:6], obs[3:]) and "state" in info  # shifted by one frame: the frame buffer's rule
+    env.close()
+    with pytest.raises(ValueError, match="rgb_array"):
+        PixelObservation(make_gym_env(ENV), 32, 3)
+
+
+def test_pixels_through_the_env_render_end_to_end(tmp_path):
+    demos = tmp_path / "reacher-pixels.npz"
+    demos_main(["--env", ENV, "--obs", "pixels", "--policy", POLICY, "--num-demos", "2", "--out", str(demos),
+                "--no-progress", "--episode-length", "20"])  # fmt: skip
+    recorded = DemoSet.load(demos)
+    assert recorded.observations[0].shape == (21, 9, 84, 84) and recorded.metadata["obs_type"] == "pixels"
+    argv = ["--env", ENV, "--obs", "pixels", "--demos", str(demos), "--method", "ot-ads", "--frames", "60",
+            "--eval-freq", "40", "--eval-episodes", "1", "--learning-starts", "20", "--num-demos", "2",
+            "--batch-size", "8", "--buffer-size", "200", "--episode-length", "20", "--checkpoint-freq", "0",
+            "--logdir", str(tmp_path / "runs"), "--no-progress"]  # fmt: skip
+    directory = train_main(argv)
+    config = json.loads((directory / "config.json").read_text())
+    assert config["algo"] == "DrQTD3" and config["cost"] == {"encoder": "identity", "input": "newest_frame",
+                                                             "metric": "cosine"}  # fmt: skip
+    rows = read_eval_csv(directory / "eval.csv")
+    assert [r["frames"] for r in rows] == [40, 60] and all(0 < r["gamma"] < 1 for r in rows)
