@@ -23,6 +23,7 @@ from __future__ import annotations
 import importlib
 import json
 import os
+import sys
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
@@ -130,12 +131,13 @@ def make_gym_env(
     """``gymnasium.make(env_id, **env_kwargs)`` with :class:`SuccessFlag` (and :class:`ActionRepeat`), seeded.
 
     :param pixels: ``(size, frame_stack)``: observe the env's render through :class:`PixelObservation`
-        (MuJoCo envs render headless through EGL when ``MUJOCO_GL`` is unset)
+        (MuJoCo envs render through EGL on a Linux machine without a display when ``MUJOCO_GL`` is unset)
     :raises ValueError: for an unknown id, bad kwargs, or an observation space that is not a ``Box``
     """
     kwargs = dict(env_kwargs or {})
     if pixels is not None:
-        os.environ.setdefault("MUJOCO_GL", "egl")  # before gymnasium imports MuJoCo (no display here)
+        if sys.platform == "linux" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            os.environ.setdefault("MUJOCO_GL", "egl")  # headless Linux: before gymnasium imports MuJoCo
         kwargs.setdefault("render_mode", "rgb_array")
     try:
         env = gym.make(env_id, max_episode_steps=max_episode_steps, **kwargs)

@@ -85,7 +85,13 @@ def check_demo_metadata(demos: DemoSet, path: Path, spec: RunSpec) -> None:
 
 
 def gym_demo_command(spec: RunSpec, path: Path) -> str:
-    """The ``ads-demos`` command that records demos for an ``--env`` run."""
+    """How to record demos for an ``--env`` run: the ``ads-demos`` command (it records pixels at the default
+    84 px and 3 frames only)."""
+    if spec.obs == "pixels" and (spec.img_size, spec.frame_stack) != (84, 3):
+        return (
+            f"DemoSet.from_policy on make_gym_env(..., pixels=({spec.img_size}, {spec.frame_stack})) "
+            "(ads-demos records 84 px and 3 frames only), or run with the default --img-size and --frame-stack"
+        )
     kwargs = f" --env-kwargs '{spec.env_kwargs}'" if spec.env_kwargs else ""
     repeat = f" --action-repeat {spec.action_repeat}" if spec.action_repeat != 1 else ""
     obs = " --obs pixels" if spec.obs == "pixels" else ""

@@ -17,7 +17,7 @@ from typing import Any
 
 from .common import run_dir, write_json
 from .monitor import EVAL_FILE, find_checkpoint
-from .run_spec import RunSpec, TrainError, relative_path
+from .run_spec import PATHS_KEY, PATHS_RELATIVE_TO_RUN, RunSpec, TrainError, relative_path
 
 __all__ = ["CONFIG_FILE", "RESUME_EXEMPT", "check_writable", "file_digest", "prepare_run_dir", "shareable_config"]
 
@@ -112,20 +112,24 @@ def file_digest(path: Path) -> str:
     return digest.hexdigest()
 
 
-def shareable_config(directory: Path) -> bool:
-    """Rewrite ``directory/config.json``'s absolute paths (``args``' logdir, demo_dir, demos; the demos' path)
-    relative to where the run was written (``args.logdir/task/method/seedN``), atomically; ``True`` if changed."""
+def shareable_config(directory: Path, cwd: Path | None = None) -> bool:
+    """Rewrite an older ``directory/config.json`` so that its paths (``args``' logdir, demo_dir, demos; the
+    demos' path) are relative to where the run was written (``args.logdir/task/method/seedN``), as this
+    version writes them, and mark it so; atomically. ``True`` if it changed.
+
+    :param cwd: the working directory the run was started from, for older paths written relative to it
+        (default: this process's)
+    """
     path = Path(directory) / CONFIG_FILE
     config = json.loads(path.read_text())
-    args = config.get("args", {})
-    if not Path(args.get("logdir", ".")).is_absolute():
-        return False  # already relative (or never absolute): nothing to do
-    written_in = run_dir(args["logdir"], args["task"], args["method"], args["seed"])
-    for key in ("logdir", "demo_dir", "demos"):
-        if args.get(key) is not None and Path(args[key]).is_absolute():
-            args[key] = relative_path(Path(args[key]), written_in)
-    demos = config.get("demos", {})
-    if demos.get("path") is not None and Path(demos["path"]).is_absolute():
-        demos["path"] = relative_path(Path(demos["path"]), written_in)
+    if config.get(PATHS_KEY) == PATHS_RELATIVE_TO_RUN or "logdir" not in config.get("args", {}):
+        return False
+    start = Path(cwd) if cwd is not None else Path.cwd()
+    args, demos = config["args"], config.get("demos", {})
+    written_in = run_dir(start / args["logdir"], args["task"], args["method"], args["seed"])  # absolute stays
+    for holder, key in ((args, "logdir"), (args, "demo_dir"), (args, "demos"), (demos, "path")):
+        if holder.get(key) is not None:
+            holder[key] = relative_path(start / holder[key], written_in)
+    config[PATHS_KEY] = PATHS_RELATIVE_TO_RUN
     write_json(path, config)
     return True

@@ -34,7 +34,7 @@ from sb3_integration.hyperparams import cpu_state_preset, drq_hyperparams
 from sb3_integration.methods import Method
 
 from .gym_envs import make_gym_env, parse_env_kwargs
-from .run_spec import RunSpec, TrainError, relative_path
+from .run_spec import PATHS_KEY, PATHS_RELATIVE_TO_RUN, RunSpec, TrainError, relative_path
 
 __all__ = [
     "algo",
@@ -337,6 +337,7 @@ def run_config(
     relative to the run ``directory``."""
     view = spec.uses_cost_view
     return {
+        PATHS_KEY: PATHS_RELATIVE_TO_RUN,
         "args": spec.as_dict(relative_to=directory),
         "method": method.config(),
         "frames_per_agent_step": spec.action_repeat,

@@ -28,7 +28,16 @@ from sb3_integration.methods import parse_method as _registry_parse_method
 from .generate_demos import check_demo_file, default_fast_render
 from .gym_envs import parse_env_kwargs
 
-__all__ = ["RunSpec", "TrainError", "demo_file", "parse_method", "relative_path", "resolve_args"]
+__all__ = [
+    "PATHS_KEY",
+    "PATHS_RELATIVE_TO_RUN",
+    "RunSpec",
+    "TrainError",
+    "demo_file",
+    "parse_method",
+    "relative_path",
+    "resolve_args",
+]
 
 
 class TrainError(ValueError):
@@ -278,12 +287,24 @@ class RunSpec:
 
 
 _PATHS = ("logdir", "demo_dir", "demos")
+#: ``config.json``'s mark that its paths are relative to the run directory (written since 0.3; older
+#: configs hold absolute paths, or paths relative to the working directory the run was started from)
+PATHS_KEY, PATHS_RELATIVE_TO_RUN = "paths_relative_to", "run"
 
 
 def relative_path(path: Path, start: Path) -> str:
-    """``path`` relative to the directory ``start`` (``..`` where needed), as ``config.json`` records it."""
-    return os.path.relpath(Path(path).absolute(), Path(start).absolute())
+    """``path`` relative to the directory ``start`` (``..`` where needed, symlinks resolved first, as the OS
+    resolves them before it applies ``..``), as ``config.json`` records it."""
+    return os.path.relpath(Path(path).resolve(), Path(start).resolve())
 
 
 #: flags newer than some saved runs, with the value that reproduces those runs
-_ADDED_LATER: dict[str, Any] = {"env": None, "env_kwargs": None, "trust_checkpoint": False}
+_ADDED_LATER: dict[str, Any] = {
+    "env": None,
+    "env_kwargs": None,
+    "trust_checkpoint": False,
+    "train_freq": None,
+    "gradient_steps": None,
+    "vec_env": "dummy",  # every run was a DummyVecEnv before --vec-env
+    "video": True,
+}

@@ -402,13 +402,15 @@ def render_final_policy(
     from .run_demos import load_demos
     from .run_dir import CONFIG_FILE
     from .run_setup import EVAL_ENV_INDEX, algo, env_seed, make_encoder, make_env
-    from .run_spec import RunSpec, TrainError
+    from .run_spec import PATHS_KEY, PATHS_RELATIVE_TO_RUN, RunSpec, TrainError
 
     run = Path(run)
     out = check_gif_path(Path(out) if out is not None else run / FINAL_POLICY_FILE)
     config = _read_config(run / CONFIG_FILE)
     try:
-        spec = RunSpec.from_config(config["args"], base=run, demos=run / config["demos"]["path"])
+        base = run if config.get(PATHS_KEY) == PATHS_RELATIVE_TO_RUN else None  # older: as written
+        demos_path = Path(config["demos"]["path"]) if base is None else run / config["demos"]["path"]
+        spec = RunSpec.from_config(config["args"], base=base, demos=demos_path)
     except (KeyError, TypeError, TrainError) as err:
         raise VideoError(f"{run / CONFIG_FILE} does not describe an examples.train run ({err}).") from None
     if model is not None and not Path(model).is_file():

@@ -97,7 +97,8 @@ from sb3_integration.learner_steps import GradientStepGate, LearnerRewardHost, p
 __all__ = ["ADSCallback"]
 
 #: The layout of :meth:`ADSCallback.state_dict`; a state from a newer layout is refused on load.
-STATE_VERSION = 2
+#: 3: the recognizer's state names its bound on k ``max_k`` (was ``horizon``; layout 2 still loads).
+STATE_VERSION = 3
 
 
 def resolve_update_mode(update_mode: str | None, rule: str | None, has_eval_env: bool) -> str:

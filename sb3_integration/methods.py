@@ -133,7 +133,8 @@ class LearnerEntry:
 
     :param algorithm: the algorithm class (an SB3 ``OffPolicyAlgorithm`` that takes the method's place)
     :param policy: its policy (class or SB3 alias)
-    :param preset: ``preset(obs=..., total_steps=..., action_repeat=..., **overrides)``: its keyword arguments
+    :param preset: ``preset(total_steps, action_repeat, *, buffer_size=, learning_starts=, hidden=, lr=,
+        batch_size=)`` (each override ``None``: its default): the algorithm's keyword arguments
     :param takes_demos: the algorithm reads the demos' observations (``model.set_demos(observations)``,
         after building or loading it)
     """

@@ -362,6 +362,7 @@ def test_the_run_spec_holds_every_flag_of_the_parser(tmp_path):
 def test_shareable_config_makes_an_older_config_relative(tmp_path):
     from examples.common import write_json
     from examples.run_dir import shareable_config
+    from examples.run_spec import PATHS_KEY
 
     run = tmp_path / "logs" / "reach-v3" / "ot" / "seed3"
     run.mkdir(parents=True)
@@ -372,4 +373,19 @@ def test_shareable_config_makes_an_older_config_relative(tmp_path):
     config = json.loads((run / "config.json").read_text())
     assert config["args"]["logdir"] == "../../.." and config["args"]["demo_dir"] == "../../../../demos"
     assert (run / config["demos"]["path"]).resolve() == (tmp_path / "demos" / "r.npz").resolve()
-    assert not shareable_config(run)  # relative already: left as it is
+    assert config[PATHS_KEY] == "run" and not shareable_config(run)  # marked: left as it is
+    # an older config with paths relative to the working directory it was started from
+    write_json(run / "config.json", {"args": {**args, "logdir": "logs", "demo_dir": "demos"},
+                                     "demos": {"path": "demos/r.npz"}})  # fmt: skip
+    assert shareable_config(run, cwd=tmp_path)
+    config = json.loads((run / "config.json").read_text())
+    assert config["args"]["demo_dir"] == "../../../../demos" and config["demos"]["path"] == "../../../../demos/r.npz"
+    # symlinked run directories: the OS resolves the link before it applies ".."
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "linked").symlink_to(tmp_path / "elsewhere")
+    from examples.run_spec import relative_path
+
+    inside = tmp_path / "linked" / "a" / "b"
+    inside.mkdir(parents=True)
+    (tmp_path / "d.npz").write_text("x")
+    assert (inside / relative_path(tmp_path / "d.npz", inside)).is_file()

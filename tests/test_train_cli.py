@@ -54,6 +54,7 @@ def test_state_smoke_writes_logs_checkpoint_and_eval_csv(state_run):
     assert config["algo"] == "TD3" and config["hyperparameters"]["batch_size"] == 32
     # no machine's absolute paths: they are relative to the run directory
     assert config["demos"]["path"] == f"../../../../demos/{TASK}-state.npz" and config["args"]["logdir"] == "../../.."
+    assert config["paths_relative_to"] == "run"
     assert (directory / config["demos"]["path"]).resolve() == (tmp / "demos" / f"{TASK}-state.npz").resolve()
     rows = read_eval_csv(directory / "eval.csv")
     # eval every 126 frames = 63 agent steps: frames 126 and 252, and the final policy at 256 (always
