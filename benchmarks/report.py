@@ -13,8 +13,10 @@ It reads every ``DIR/TASK/METHOD/seedK/eval.csv`` (``DIR:LABEL`` names that dire
   success (runs that never reach it count as infinite, so the median is infinite when fewer than half
   do); the sub-goal rates Meta-World reports (``near_object``, ``grasp_success``) when the runs logged
   them; wall-clock per 100k frames; each with a 95 % stratified-bootstrap interval over seeds. Then the
-  probability that ``--reference`` (OT+ADS) beats every other method on a seed (by mean success), the
-  interquartile mean over all tasks, and every seed's numbers; where the runs logged the cost timers
+  probability that ``--reference`` (OT+ADS) beats every other method on a seed (by mean success, over
+  all tasks and per task; per task also by each sub-goal rate), the interquartile mean over all tasks, and
+  every seed's numbers; the runs that diverged (``failed.json``: counted with the evaluations they reached,
+  flagged in the table and listed); where the runs logged the cost timers
   (``eval.csv`` columns ``relabel_s`` / ``recognizer_s``), the share of the wall-clock spent in reward
   relabelling and in the recognizer; and each run's ``last_eval.gif`` (the final evaluation's first
   episode beside its matched demo) and ``gamma_k.png``, embedded when present;
@@ -30,7 +32,8 @@ With ``--compare STUDY_DIR`` the report also places each run among that study's 
 and method, cut at the run's frames (:mod:`benchmarks.placement`): one seed is a coin toss, the study over
 seeds is the result.
 
-Everything is written atomically; the bootstrap is seeded, so the report is reproducible.
+Two runs of the same task, method and seed (from two unlabelled directories) stop the report: one would
+replace the other. Everything is written atomically; the bootstrap is seeded, so the report is reproducible.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ import json
 import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -57,9 +60,12 @@ from benchmarks.stats import (
     stratified_bootstrap_ci,
 )
 from examples.common import CliParser, RunInfo, find_runs, fraction_arg, int_arg
-from examples.runs import Rows, any_logged, group_runs, load_runs, method_order, seed_band, seed_rows
+from examples.runs import Rows, Run, any_logged, group_runs, load_runs, method_order, seed_band, seed_rows
 
-__all__ = ["ReportError", "build_parser", "collect", "cost_shares", "main", "run_media", "summarise"]
+__all__ = [
+    "ReportError", "build_parser", "collect", "cost_shares", "failed_runs", "load_study", "main", "run_media",
+    "summarise",
+]  # fmt: skip
 
 SUBGOALS = {"near_object_rate": "near object", "grasp_rate": "grasp"}
 CURVES = {
@@ -83,12 +89,35 @@ def collect(directories: Sequence[str | Path]) -> dict[str, dict[str, dict[int, 
         ``LABEL/METHOD`` (to compare, e.g., two presets' runs of the same method side by side)
     :raises ReportError: for an ``eval.csv`` that cannot be read, naming it and why
     """
-    runs = []
+    groups = group_runs(load_study(directories))
+    return {task: {method: seed_rows(of) for method, of in by_method.items()} for task, by_method in groups.items()}
+
+
+def load_study(directories: Sequence[str | Path]) -> list[Run]:
+    """Every run of ``directories`` (``PATH:LABEL`` as in :func:`collect`), each (task, method, seed) once.
+
+    :raises ReportError: for an unreadable ``eval.csv``, or two runs of the same task, method and seed (one
+        would silently replace the other), naming both and the fix
+    """
+    runs: list[Run] = []
     for entry in directories:
         path, _, label = str(entry).partition(":")
         runs += load_runs([Path(path)], label=label, on_error=_refuse)
-    groups = group_runs(runs)
-    return {task: {method: seed_rows(of) for method, of in by_method.items()} for task, by_method in groups.items()}
+    seen: dict[tuple[str, str, int], Run] = {}
+    for run in runs:
+        first = seen.setdefault((run.task, run.method, run.seed), run)
+        if first is not run:
+            raise ReportError(
+                f"two runs of {run.task} {run.method} seed {run.seed}: {first.directory} and {run.directory}. "
+                "Label one directory (DIR:LABEL) to compare them, or move one away."
+            )
+    return runs
+
+
+def failed_runs(runs: Sequence[Run]) -> list[dict]:
+    """The runs that diverged (``failed.json``): they stay in every number, with the evaluations they reached."""
+    return [{"task": r.task, "method": r.method, "seed": r.seed, "last_frames": int(r.rows[-1]["frames"])}
+            for r in runs if r.failed]  # fmt: skip
 
 
 def _refuse(run: RunInfo, err: Exception) -> None:
@@ -184,6 +213,27 @@ def _per_seed(runs: dict, seeds: list[int], threshold: float, key: str) -> dict[
     return per_seed
 
 
+def _pairs(methods: Iterable[str], reference: str) -> list[tuple[str, str]]:
+    """(reference, other) for every other method; a labelled reference (``LABEL/ot-ads``) only within its label."""
+    methods = sorted(methods)
+    pairs = []
+    for ref in (m for m in methods if m == reference or m.endswith("/" + reference)):
+        label = ref[: -len(reference)]
+        pairs += [(ref, m) for m in methods if m != ref and (m.startswith(label) if label else True)]
+    return pairs
+
+
+def _per_task_improvement(scores: dict[str, dict[str, np.ndarray]], reference: str, reps: int) -> list[dict]:
+    """Per task, P(the reference beats each other method on a seed) on one score (``{method: {task: per seed}}``)."""
+    cells = []
+    for ref, other in _pairs(scores, reference):
+        for task in sorted(set(scores[ref]) & set(scores[other])):
+            mine, theirs = {task: scores[ref][task]}, {task: scores[other][task]}
+            est, low, high = probability_of_improvement(mine, theirs, reps=reps)
+            cells.append({"task": task, "reference": ref, "other": other, "estimate": est, "low": low, "high": high})
+    return cells
+
+
 def summarise(data: dict, reference: str = "ot-ads", threshold: float = 0.5, reps: int = 2000) -> dict:
     """All numbers of the report (see the module docstring). Tasks without a success flag are scored by the
     env's return, in their own table and per-task P(improvement) only (returns do not pool across tasks)."""
@@ -206,29 +256,22 @@ def summarise(data: dict, reference: str = "ot-ads", threshold: float = 0.5, rep
             table.append(entry)
     improvement = {}
     auc = scores.get("mean_success", {})
-    # the reference against every other method; a labelled reference (LABEL/ot-ads) against its own group
-    references = [m for m in sorted(auc) if m == reference or m.endswith("/" + reference)]
-    for ref in references:
-        label = ref[: -len(reference)]
-        others = [m for m in sorted(auc) if m != ref and (m.startswith(label) if label else True)]
-        for other in others:
-            est, low, high = probability_of_improvement(auc[ref], auc[other], reps=reps)
-            tasks = sorted(set(auc[ref]) & set(auc[other]))
-            key = other if ref == reference else f"{other} (vs {ref})"
-            improvement[key] = {"estimate": est, "low": low, "high": high, "tasks": tasks, "reference": ref}
-    per_task_improvement = []
+    for ref, other in _pairs(auc, reference):
+        est, low, high = probability_of_improvement(auc[ref], auc[other], reps=reps)
+        tasks = sorted(set(auc[ref]) & set(auc[other]))
+        key = other if ref == reference else f"{other} (vs {ref})"
+        improvement[key] = {"estimate": est, "low": low, "high": high, "tasks": tasks, "reference": ref}
     by_task = {
         m: {**scores.get("mean_return", {}).get(m, {}), **auc.get(m, {})}
         for m in set(auc) | set(scores.get("mean_return", {}))
     }
-    for ref in [m for m in sorted(by_task) if m == reference or m.endswith("/" + reference)]:
-        label = ref[: -len(reference)]
-        for other in (m for m in sorted(by_task) if m != ref and (m.startswith(label) if label else True)):
-            for task in sorted(set(by_task[ref]) & set(by_task[other])):
-                mine, theirs = {task: by_task[ref][task]}, {task: by_task[other][task]}
-                est, low, high = probability_of_improvement(mine, theirs, reps=reps)
-                per_task_improvement.append({"task": task, "reference": ref, "other": other, "estimate": est,
-                                             "low": low, "high": high})  # fmt: skip
+    per_task_improvement = _per_task_improvement(by_task, reference, reps)
+    subgoal_improvement = [
+        {"score": sub, **cell}
+        for sub in SUBGOALS
+        for cell in _per_task_improvement(scores.get(sub, {}), reference, reps)
+    ]
+    subgoal_improvement.sort(key=lambda c: c["task"])  # stable: each task's sub-goals in SUBGOALS order
     iqm = {}
     for method, per_task in auc.items():
         est, low, high = stratified_bootstrap_ci(per_task, interquartile_mean, reps=reps)
@@ -239,6 +282,7 @@ def summarise(data: dict, reference: str = "ot-ads", threshold: float = 0.5, rep
         "table": table,
         "improvement": improvement,
         "per_task_improvement": per_task_improvement,
+        "subgoal_improvement": subgoal_improvement,
         "iqm": iqm,
         "cost_shares": cost_shares(data),
     }
@@ -252,6 +296,18 @@ def _fmt(cell: dict, digits: int = 2, scale: float = 1.0) -> str:
     return f"{est:.{digits}f} [{low:.{digits}f}, {hi}]"
 
 
+def _diverged(summary: dict) -> dict[tuple[str, str], int]:
+    counts: dict[tuple[str, str], int] = {}
+    for f in summary.get("failed", []):
+        counts[f["task"], f["method"]] = counts.get((f["task"], f["method"]), 0) + 1
+    return counts
+
+
+def _seeds(entry: dict, diverged: dict[tuple[str, str], int]) -> str:
+    n = diverged.get((entry["task"], entry["method"]), 0)
+    return f"{len(entry['seeds'])} ({n} diverged)" if n else str(len(entry["seeds"]))
+
+
 def to_markdown(summary: dict) -> str:
     """The report as Markdown."""
     thr = summary["threshold"]
@@ -262,10 +318,11 @@ def to_markdown(summary: dict) -> str:
     ]
     if not any("mean_success" in e for e in summary["table"]):
         lines = []  # every task is scored by its return (next table)
+    diverged = _diverged(summary)
     for e in (e for e in summary["table"] if "mean_success" in e):
         sub = [(_fmt(e[key]) if key in e else "-") for key in ("grasp_rate", "near_object_rate")]
         lines.append(
-            f"| {e['task']} | {e['method']} | {len(e['seeds'])} | {_fmt(e['mean_success'])} | "
+            f"| {e['task']} | {e['method']} | {_seeds(e, diverged)} | {_fmt(e['mean_success'])} | "
             f"{_fmt(e['final_success'])} | {_fmt(e['frames_to_threshold'], 0, 1000.0)} | {sub[0]} | {sub[1]} | "
             f"{_fmt(e['wall_per_100k_frames_s'], 0)} |"
         )
@@ -278,7 +335,7 @@ def to_markdown(summary: dict) -> str:
         ]
         for e in returns:
             cells = f"{_fmt(e['mean_return'])} | {_fmt(e['final_return'])}"
-            lines.append(f"| {e['task']} | {e['method']} | {len(e['seeds'])} | {cells} |")
+            lines.append(f"| {e['task']} | {e['method']} | {_seeds(e, diverged)} | {cells} |")
     ref = summary["reference"]
     if summary["improvement"]:
         lines += [
@@ -295,6 +352,11 @@ def to_markdown(summary: dict) -> str:
         lines += ["| task | reference | other method | P(improvement) [95% CI] |", "|---|---|---|---|"]
         for c in summary["per_task_improvement"]:
             lines.append(f"| {c['task']} | {c['reference']} | {c['other']} | {_fmt(c)} |")
+    if summary.get("subgoal_improvement"):
+        lines += ["", "Per task, the same on the sub-goal rates (mean over evaluations of each seed):", ""]
+        lines += ["| task | sub-goal | reference | other method | P(improvement) [95% CI] |", "|---|---|---|---|---|"]
+        for c in summary["subgoal_improvement"]:
+            lines.append(f"| {c['task']} | {SUBGOALS[c['score']]} | {c['reference']} | {c['other']} | {_fmt(c)} |")
     if summary["iqm"]:
         lines += ["", "Interquartile mean of the mean success over all runs of all tasks:", ""]
         lines += ["| method | tasks | IQM [95% CI] |", "|---|---|---|"]
@@ -308,6 +370,11 @@ def to_markdown(summary: dict) -> str:
             for s, m, f, k in zip(e["seeds"], e[mean]["per_seed"], e[final]["per_seed"], e["final_k"], strict=True)
         ]
         lines.append(f"* {e['task']} {e['method']}: " + "; ".join(cells))
+    if summary.get("failed"):
+        title = "Runs that diverged (`failed.json`); their evaluations up to then count in every number above:"
+        lines += ["", title, ""]
+        lines += [f"* {f['task']} {f['method']} seed {f['seed']}: last evaluation at {f['last_frames']} frames"
+                  for f in summary["failed"]]  # fmt: skip
     if summary.get("cost_shares"):
         title = "Share of the wall-clock (whole run, mean over seeds) in reward relabelling and in the recognizer:"
         lines += ["", title, ""]
@@ -407,12 +474,14 @@ def build_parser() -> CliParser:
     return parser
 
 
-def _inputs(args: argparse.Namespace) -> tuple[dict, Path]:
-    """The runs' data and the output folder, checked before any number is computed.
+def _inputs(args: argparse.Namespace) -> tuple[dict, list[dict], Path]:
+    """The runs' data, the runs that diverged and the output folder, checked before any number is computed.
 
     :raises ReportError: for a damaged ``eval.csv``, no runs, or an ``--out`` that cannot be written
     """
-    data = collect(args.directories)
+    runs = load_study(args.directories)
+    groups = group_runs(runs)
+    data = {task: {method: seed_rows(of) for method, of in by_method.items()} for task, by_method in groups.items()}
     if not data:
         raise ReportError(
             f"no runs with evaluations under {', '.join(args.directories)}: expected DIR/TASK/METHOD/seedK/eval.csv "
@@ -423,7 +492,7 @@ def _inputs(args: argparse.Namespace) -> tuple[dict, Path]:
         check_writable_file(out / "report.md")
     except ValueError as err:
         raise ReportError(f"--out: {err} Choose another --out.") from None
-    return data, out
+    return data, failed_runs(runs), out
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
@@ -431,10 +500,11 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        data, out = _inputs(args)
+        data, failed, out = _inputs(args)
     except ReportError as err:
         parser.fail(err)
     summary = summarise(data, args.reference, args.threshold, args.reps)
+    summary["failed"] = failed
     summary["media"] = run_media(args.directories, out)
     markdown = to_markdown(summary)
     if args.compare is not None:

@@ -10,7 +10,7 @@ import pytest
 from scipy import stats as scipy_stats
 
 from benchmarks import report, stats, sweep
-from examples.common import read_eval_csv, run_dir, write_eval_csv
+from examples.common import FAILED_FILE, read_eval_csv, run_dir, write_eval_csv
 
 
 def _rows(successes, eval_freq=1000, **extra):
@@ -104,6 +104,28 @@ def test_report_on_known_runs(tmp_path):
     labelled = report.collect([tmp_path, f"{tmp_path}:again"])["task-v3"]
     assert sorted(labelled) == ["again/ot", "again/ot-ads", "ot", "ot-ads"]
     assert labelled["again/ot-ads"] == labelled["ot-ads"]
+
+
+def test_report_compares_sub_goals_flags_diverged_runs_and_refuses_duplicate_seeds(tmp_path):
+    grasp = {"ot-ads": [0.3, 0.2, 0.1], "ot": [0.2, 0.0, 0.0]}
+    for method, rates in grasp.items():
+        for seed, rate in enumerate(rates, start=1):
+            rows = _rows([0.0, 0.0], grasp_rate=rate, near_object_rate=0.5)
+            write_eval_csv(run_dir(tmp_path / "a", "lever-v3", method, seed) / "eval.csv", rows)
+    (run_dir(tmp_path / "a", "lever-v3", "ot", 3) / FAILED_FILE).write_text("{}")
+    summary = report.main([str(tmp_path / "a"), "--reps", "200"])
+    cells = {c["score"]: c for c in summary["subgoal_improvement"]}
+    # the slow count over the 3 x 3 pairs: 0.3 beats all, 0.2 beats 2 and ties 1, 0.1 beats 2
+    assert cells["grasp_rate"]["estimate"] == pytest.approx((3 + 2.5 + 2) / 9)
+    assert cells["near_object_rate"]["estimate"] == pytest.approx(0.5)  # all ties
+    assert summary["failed"] == [{"task": "lever-v3", "method": "ot", "seed": 3, "last_frames": 2000}]
+    text = (tmp_path / "a" / "report.md").read_text()
+    assert "| lever-v3 | ot | 3 (1 diverged) |" in text and "| lever-v3 | grasp | ot-ads | ot |" in text
+    assert "lever-v3 ot seed 3: last evaluation at 2000 frames" in text
+    write_eval_csv(run_dir(tmp_path / "b", "lever-v3", "ot", 2) / "eval.csv", _rows([1.0, 1.0]))
+    with pytest.raises(report.ReportError, match="two runs of lever-v3 ot seed 2.*DIR:LABEL"):
+        report.collect([tmp_path / "a", tmp_path / "b"])
+    assert "b/ot" in report.collect([tmp_path / "a", f"{tmp_path / 'b'}:b"])["lever-v3"]
 
 
 def test_a_users_run_is_placed_among_the_study_seeds(tmp_path):
