@@ -10,8 +10,7 @@ first access, so ``import ads_wrappers.atomic`` (or plotting code) does not pay 
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from .lazy import lazy_exports
 
 #: The public names, each with the module (under ``ads_wrappers``) that defines it: the one listing,
 #: from which ``__all__``, ``__getattr__`` and ``__dir__`` are derived.
@@ -61,13 +60,4 @@ __all__ = sorted(_EXPORTS)
 __version__ = "0.1.0"
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _EXPORTS:
-        raise AttributeError(f"module 'ads_wrappers' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"ads_wrappers.{_EXPORTS[name]}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

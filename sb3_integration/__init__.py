@@ -17,8 +17,7 @@ else lives in its module (``sb3_integration.discount``, ``.evaluation``, ``.lear
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from ads_wrappers.lazy import lazy_exports
 
 _EXPORTS = {
     "ADSCallback": "callback",
@@ -59,14 +58,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'sb3_integration' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"sb3_integration.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

@@ -5,8 +5,7 @@ Names are imported lazily, so ``import ads_wrappers.envs`` works without Meta-Wo
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from ads_wrappers.lazy import lazy_exports
 
 #: The public names, each with the module (under ``ads_wrappers.envs``) that defines it: the one listing,
 #: from which this package's and those modules' ``__all__``, ``__getattr__`` and ``__dir__`` are derived.
@@ -32,13 +31,4 @@ _EXPORTS: dict[str, str] = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    """Import Meta-World names on first use."""
-    if name in _EXPORTS:
-        module = importlib.import_module(f".{_EXPORTS[name]}", __name__)
-        return getattr(module, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(list(globals()) + list(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
