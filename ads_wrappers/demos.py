@@ -182,8 +182,7 @@ class DemoSet:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(
-                f"demo file not found: {path}. Create one with DemoSet.save() "
-                "(e.g. via examples/generate_demos)."
+                f"demo file not found: {path}. Create one with DemoSet.save() (e.g. via examples/generate_demos)."
             )
         with open(path, "rb") as f:
             magic = f.read(6)

@@ -96,8 +96,9 @@ def bench_relabel(dim: int, repeats: int, rng: np.random.Generator) -> list[dict
         inputs = {"numpy": (ep64, stacked), "torch": (torch.from_numpy(ep64), torch.from_numpy(stacked))}
         for backend, args in inputs.items():
             batch_t, (best, batch_r) = best_time(lambda a=args: pot_batch_relabel(*a, metric), max(1, repeats // 3))
-            rows.append(_relabel_row(f"relabel d={dim}: POT solve_batch ({backend})", fast_t, fast, batch_t, best,
-                                     batch_r))
+            rows.append(
+                _relabel_row(f"relabel d={dim}: POT solve_batch ({backend})", fast_t, fast, batch_t, best, batch_r)
+            )
     return rows
 
 
@@ -105,8 +106,14 @@ def _relabel_row(case: str, fast_t: float, fast, naive_t: float, best: int, naiv
     """One table row; results agree when the matched demo is the same and rewards match to 1e-6."""
     rel_err = float(np.abs(fast.frame_rewards - naive_r).max() / np.abs(naive_r).max())
     agree = fast.demo_index == best and rel_err < 1e-6
-    return {"case": case, "fast_s": fast_t, "naive_s": naive_t, "speedup": naive_t / fast_t,
-            "agree": bool(agree), "max_rel_err": rel_err}
+    return {
+        "case": case,
+        "fast_s": fast_t,
+        "naive_s": naive_t,
+        "speedup": naive_t / fast_t,
+        "agree": bool(agree),
+        "max_rel_err": rel_err,
+    }
 
 
 def bench_recognizer(repeats: int, rng: np.random.Generator) -> list[dict]:
@@ -117,8 +124,15 @@ def bench_recognizer(repeats: int, rng: np.random.Generator) -> list[dict]:
     demo_costs = demo_costs.transpose(0, 2, 1, 3)
     table_fast_t, rec = best_time(lambda: ProgressRecognizer(demos), repeats)
     table_naive_t, ref = best_time(lambda: naive_reference_table(demo_costs), 1)
-    rows = [{"case": "recognizer start-up table", "fast_s": table_fast_t, "naive_s": table_naive_t,
-             "speedup": table_naive_t / table_fast_t, "agree": bool(np.array_equal(rec.ref_scores, ref))}]
+    rows = [
+        {
+            "case": "recognizer start-up table",
+            "fast_s": table_fast_t,
+            "naive_s": table_naive_t,
+            "speedup": table_naive_t / table_fast_t,
+            "agree": bool(np.array_equal(rec.ref_scores, ref)),
+        }
+    ]
     episodes = [demos[i % N_DEMOS] + 0.2 * rng.normal(size=demos[0].shape).astype(np.float32) for i in range(N_EVAL)]
     costs = [pairwise_costs(e, flat, "euclidean").reshape(t1, N_DEMOS, t1).transpose(1, 0, 2) for e in episodes]
     for start_k in (rec.k, T // 2):  # at the start of training (int(0.2 T)) and half-way
@@ -130,8 +144,15 @@ def bench_recognizer(repeats: int, rng: np.random.Generator) -> list[dict]:
         upd_fast_t, k_fast = best_time(fast_update, repeats, min_time=0.5)  # sub-ms: many repeats
         naive = lambda k=start_k: naive_update(k, rec.max_k, ref, costs)  # noqa: E731
         upd_naive_t, k_naive = best_time(naive, max(1, repeats // 3))
-        rows.append({"case": f"recognizer update (k {start_k}->{k_fast})", "fast_s": upd_fast_t,
-                     "naive_s": upd_naive_t, "speedup": upd_naive_t / upd_fast_t, "agree": bool(k_fast == k_naive)})
+        rows.append(
+            {
+                "case": f"recognizer update (k {start_k}->{k_fast})",
+                "fast_s": upd_fast_t,
+                "naive_s": upd_naive_t,
+                "speedup": upd_naive_t / upd_fast_t,
+                "agree": bool(k_fast == k_naive),
+            }
+        )
     return rows
 
 
@@ -149,8 +170,17 @@ def main(argv: list[str] | None = None) -> dict:
     rows += bench_recognizer(repeats, rng)
     table = print_table(
         ["case", "ours (ms)", "reference (ms)", "speed-up", "results agree", "max rel. err"],
-        [[r["case"], r["fast_s"] * 1e3, r["naive_s"] * 1e3, f"{r['speedup']:.1f}x", r["agree"],
-          f"{r['max_rel_err']:.1e}" if "max_rel_err" in r else "-"] for r in rows],
+        [
+            [
+                r["case"],
+                r["fast_s"] * 1e3,
+                r["naive_s"] * 1e3,
+                f"{r['speedup']:.1f}x",
+                r["agree"],
+                f"{r['max_rel_err']:.1e}" if "max_rel_err" in r else "-",
+            ]
+            for r in rows
+        ],
     )
     payload = {"rows": rows, "table": table, "machine": machine_info(), "T": T, "num_demos": N_DEMOS}
     write_json_atomic(args.out, payload)

@@ -42,8 +42,16 @@ def convert(path: Path, task: str, out: Path, max_frames: int) -> Path:
         })  # fmt: skip
     directory = run_dir(out, task, method, seed)
     write_eval_csv(directory / "eval.csv", rows)
-    write_json(directory / "config.json", {"source": "shared/trial/trial_ads.py", "file": path.name,
-                                           "max_frames": max_frames, "task": task, "seed": seed})
+    write_json(
+        directory / "config.json",
+        {
+            "source": "shared/trial/trial_ads.py",
+            "file": path.name,
+            "max_frames": max_frames,
+            "task": task,
+            "seed": seed,
+        },
+    )
     return directory
 
 

@@ -41,8 +41,10 @@ def naive_reference_table(demo_costs: np.ndarray) -> np.ndarray:
     """
     n, _, t, _ = demo_costs.shape
     return np.array(
-        [np.median([naive_score(demo_costs[a, b], k) for a in range(n) for b in range(n) if a != b])
-         for k in range(1, t + 1)]
+        [
+            np.median([naive_score(demo_costs[a, b], k) for a in range(n) for b in range(n) if a != b])
+            for k in range(1, t + 1)
+        ]
     )
 
 

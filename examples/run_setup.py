@@ -134,9 +134,7 @@ def env_seed(seed: int, index: int, start_steps: int) -> int:
     return (int(seed) * 10_007 + index * 101 + start_steps * 7) % (2**31 - 1)
 
 
-def make_env(
-    spec: RunSpec, demos: DemoSet, encoder: Any, seed: int, **wrapper_kwargs: Any
-) -> ADSRewardWrapper:
+def make_env(spec: RunSpec, demos: DemoSet, encoder: Any, seed: int, **wrapper_kwargs: Any) -> ADSRewardWrapper:
     """One env of the run (Meta-World ``--task`` or Gymnasium ``--env``), ``ADSRewardWrapper(Monitor(env), demos)``
     with the run's cost (encoder, cost view, metric); ``wrapper_kwargs`` go to the wrapper (device, reward, ...)."""
     view = spec.uses_cost_view

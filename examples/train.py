@@ -208,9 +208,7 @@ def _run_args(parser: CliParser) -> None:
         "its own render with --obs pixels (needs --demos or DEMO_DIR/ENV-OBS.npz: record them with ads-demos "
         "--env ENV --policy ...)",
     )
-    run.add_argument(
-        "--env-kwargs", default=None, help="with --env: a JSON object passed to gymnasium.make"
-    )
+    run.add_argument("--env-kwargs", default=None, help="with --env: a JSON object passed to gymnasium.make")
     run.add_argument(
         "--method",
         default="ot-ads",
@@ -448,9 +446,7 @@ def _checkpoint(spec: RunSpec, directory: Path) -> tuple[Path | None, dict]:
         ) from None
 
 
-def _new_run(
-    spec: RunSpec, method: Method, directory: Path, eval_env: Any, extra_reward: Any
-) -> ADSCallback:
+def _new_run(spec: RunSpec, method: Method, directory: Path, eval_env: Any, extra_reward: Any) -> ADSCallback:
     """A fresh run directory and the run's ADS callback."""
     if spec.overwrite:
         clear_run_dir(directory)
@@ -485,9 +481,7 @@ def _resumed_run(
     return model, ads_callback, rows
 
 
-def _learn(
-    spec: RunSpec, model: Any, ads: ADSCallback, monitor: RunMonitor, total_steps: int, resumed: bool
-) -> None:
+def _learn(spec: RunSpec, model: Any, ads: ADSCallback, monitor: RunMonitor, total_steps: int, resumed: bool) -> None:
     """SB3's ``learn()`` with ADS (gamma, k, evaluations) and the monitor (eval.csv, checkpoints); a diverged
     run is marked failed (``failed.json``)."""
     directory = monitor.directory

@@ -419,17 +419,13 @@ def test_from_policy_requires_success_key():
         DemoSet.from_policy(LuckyEnv(report_success=False), lambda obs: 1, 1, progress=False)
     with pytest.raises(DemoCollectionError, match="is_success"):
         DemoSet.from_policy(LuckyEnv(), lambda obs: 1, 1, success_key="is_success", progress=False)
-    demos = DemoSet.from_policy(
-        LuckyEnv(report_success=False), lambda obs: 1, 1, require_success=False, progress=False
-    )
+    demos = DemoSet.from_policy(LuckyEnv(report_success=False), lambda obs: 1, 1, require_success=False, progress=False)
     assert len(demos) == 1
 
 
 def test_from_policy_max_episode_steps_and_bad_num_demos():
     env = LuckyEnv(terminate=False)
-    demos = DemoSet.from_policy(
-        env, lambda obs: 1, 1, require_success=False, max_episode_steps=5, progress=False
-    )
+    demos = DemoSet.from_policy(env, lambda obs: 1, 1, require_success=False, max_episode_steps=5, progress=False)
     assert demos.lengths == [6]
     with pytest.raises(ValueError, match="num_demos"):
         DemoSet.from_policy(env, lambda obs: 1, 0)

@@ -210,6 +210,7 @@ def test_state_dict_round_trip_and_save_load_run(tmp_path):
     save_run(tmp_path / "ckpt", model, callback)
     venv = DummyVecEnv([lambda: ADSRewardWrapper(PointMass(), DEMOS, reward="none")])
     again = GAIfOReward(DEMOS, hidden=(16, 16), batch_size=32)
+
     def fresh_model():
         return TD3("MlpPolicy", venv, replay_buffer_class=ADSReplayBuffer, learning_starts=30, batch_size=16,
                    buffer_size=1000, device="cpu", policy_kwargs=dict(net_arch=[8]),
@@ -278,7 +279,6 @@ def test_help_lists_gaifo_with_its_sections():
     assert "gaifo" in text and "[Sec. 5.1, App. A.2; with a schedule: App. C.1]" in text
     assert parse_method("gaifo-ads").section == "Sec. 5.1, App. A.2; with a schedule: App. C.1 + Sec. 4.2"
     assert parse_method("gaifo").config()["reward_scale"] == 1.0 and parse_method("ot").config()["reward_scale"] is None
-
 
 
 def test_examples_train_gaifo_on_metaworld_state(tmp_path):

@@ -71,7 +71,7 @@ def episode_costs(rec_demos, episode):
 
 def test_gamma_mapping():
     assert gamma_from_progress(1, 0.2) == pytest.approx(0.2)
-    assert gamma_from_progress(10, 0.2) == pytest.approx(0.2 ** 0.1)
+    assert gamma_from_progress(10, 0.2) == pytest.approx(0.2**0.1)
     assert gamma_from_progress(0, 0.2) == pytest.approx(0.2)  # k clipped to >= 1
     assert 0 < gamma_from_progress(10**9, 0.999999) < 1
     gammas = [gamma_from_progress(k) for k in range(1, 200)]
@@ -178,8 +178,12 @@ def test_fast_percentile_equals_numpy(values, q):
 def brute_reference(demos, how):
     """``how`` (np.median or np.min) over ordered demo pairs of every prefix's LIS: double loops."""
     t = min(len(d) for d in demos)
-    table = [[score(euclid(a[:t], b[:t]), k) for k in range(1, t + 1)]
-             for i, a in enumerate(demos) for j, b in enumerate(demos) if i != j]
+    table = [
+        [score(euclid(a[:t], b[:t]), k) for k in range(1, t + 1)]
+        for i, a in enumerate(demos)
+        for j, b in enumerate(demos)
+        if i != j
+    ]
     return how(np.array(table, dtype=np.float64), axis=0)
 
 
@@ -210,8 +214,7 @@ def test_reference_table_keeps_float64_near_ties():
     1e-9 (float64), a tie broken towards FAR in float32. Both pairs' LIS at prefix 2 is 2, not 1."""
     check_construction()
     demos = [np.stack([np.array([2.0, 0.0], np.float32), ORIGIN]), np.stack([FAR, NEAR])]
-    scores32 = [quadratic_lis(list(np.argmin(brute_costs(a, b, np.float32), axis=1)))
-                for a, b in (demos, demos[::-1])]
+    scores32 = [quadratic_lis(list(np.argmin(brute_costs(a, b, np.float32), axis=1))) for a, b in (demos, demos[::-1])]
     assert scores32 == [1, 1]  # what float32 costs would give at prefix 2 (NEAR ties with both of A's frames)
     paper = ProgressRecognizer(demos, rule="paper")
     assert paper.ref_scores.tolist() == brute_reference(demos, np.min).tolist() == [1.0, 2.0]
