@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -105,9 +106,11 @@ def _parts(model: TD3, steps: int) -> dict[str, float]:
 
 
 def sbx_ms_per_step(steps: int) -> float | None:
-    """SBX's (JAX) TD3 on the same shapes: milliseconds per gradient step after its compile, best of 3; ``None``
-    without ``sbx-rl``. Its update reads ``model.gamma``, not the n-step ``discounts`` of an ADS buffer, so it
-    is a speed reference here, not a learner of this library."""
+    """SBX's (JAX) TD3 on the same shapes, one XLA thread: milliseconds per gradient step after its compile,
+    best of 3; ``None`` without ``sbx-rl``. Its ``steps`` steps run in one compiled loop (one call, one
+    sample): the update's own cost. A run calls it once per agent step (``train_freq=1``), where sampling,
+    conversion and dispatch come on top: ``benchmarks.bench_backends`` measures that side by side."""
+    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
     try:
         from sbx import TD3 as SbxTD3
     except ImportError:
@@ -160,7 +163,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         print(f"| {name} | {v['ms_per_step']:.2f} | {base / v['ms_per_step']:.2f}x | {same} |")
     sbx = sbx_ms_per_step(args.steps)
     if sbx is not None:
-        print(f"| SBX TD3 (JAX, its own Adam; not an ADS learner) | {sbx:.2f} | {base / sbx:.2f}x | - |")
+        label = f"SBX TD3 (JAX, its own Adam; {args.steps} steps in one compiled loop)"
+        print(f"| {label} | {sbx:.2f} | {base / sbx:.2f}x | - |")
     result = {"steps": args.steps, "parts_s_per_step": parts, "adam_variants": variants, "sbx_ms_per_step": sbx,
               "torch": th.__version__, "created": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
     atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")

@@ -353,6 +353,7 @@ def run_config(
             "lengths": demos.lengths,
         },
         "algo": algo_class.__name__,
+        "algo_module": algo_class.__module__,
         "hyperparameters": params,
         "device": device,
         "versions": versions(),

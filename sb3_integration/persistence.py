@@ -4,8 +4,9 @@ A run directory holds::
 
     weights.pt          the networks and optimisers (SB3's ``get_parameters()``), torch variables
                         such as SAC's ``log_ent_coef``, and a learner-side reward's state (GAIfO's
-                        discriminator): tensors and plain values only, read with
-                        ``torch.load(weights_only=True)``
+                        discriminator) and, for an SBX (JAX) learner, its flax train states
+                        (:mod:`sb3_integration.jax_weights`): tensors and plain values only, read
+                        with ``torch.load(weights_only=True)``
     ads_state.json      ``ADSCallback.state_dict()`` (recognizer state, gamma, k, counters, config),
                         the buffer's ``RewardScale`` state (saved even without the buffer) and the
                         model's counters (steps, updates, episodes) and shapes
@@ -50,6 +51,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from ads_wrappers.atomic import atomic_write
 from ads_wrappers.scale import RewardScale
 from sb3_integration.callback import ADSCallback
+from sb3_integration.jax_weights import JaxWeightsError, is_jax_model, jax_weights, load_jax_weights
 
 __all__ = ["CheckpointError", "UntrustedRunError", "buffer_pickle_nbytes", "load_run", "load_weights", "save_run"]
 
@@ -150,12 +152,16 @@ def _model_weights(model: BaseAlgorithm) -> dict[str, Any]:
     """State dicts of the networks and optimisers plus the torch variables (SB3's own split)."""
     _, variable_names = model._get_torch_save_params()
     variables = {name: _attr(model, name).detach().clone() for name in variable_names}
-    return {"parameters": model.get_parameters(), "variables": variables}
+    weights = {"parameters": model.get_parameters(), "variables": variables}
+    if is_jax_model(model):  # SBX: the networks are flax states, which SB3's split does not see
+        weights["jax"] = jax_weights(model)
+    return weights
 
 
 def _model_counters(model: BaseAlgorithm) -> dict[str, Any]:
     return {
         "class": type(model).__name__,
+        "library": type(model).__module__.partition(".")[0],  # sbx's TD3 is not SB3's
         "num_timesteps": int(model.num_timesteps),
         "n_updates": int(getattr(model, "_n_updates", 0)),
         "episode_num": int(getattr(model, "_episode_num", 0)),
@@ -398,13 +404,23 @@ def load_weights(path_dir: str | os.PathLike[str], model: BaseAlgorithm) -> dict
         ) from None
     for name, tensor in weights.get("variables", {}).items():
         _attr(model, name).data.copy_(tensor)
+    if is_jax_model(model) or "jax" in weights:
+        try:
+            if not is_jax_model(model):
+                raise JaxWeightsError("they are an SBX (JAX) learner's, the model given is not one")
+            load_jax_weights(model, weights.get("jax", {}))
+        except JaxWeightsError as err:
+            raise CheckpointError(
+                f"{path / WEIGHTS_FILE} does not fit the model given ({err}): build it with the run's settings "
+                "(an SBX run loads into the same SBX algorithm)."
+            ) from None
     return weights
 
 
 def _load_weights(path: Path, model: BaseAlgorithm, state: dict[str, Any]) -> None:
     saved = state.get("model", {})
     mine = _model_counters(model)
-    for key in ("class", "n_envs", "observation_shape", "action_shape"):
+    for key in ("class", "library", "n_envs", "observation_shape", "action_shape"):
         if key in saved and saved[key] != mine[key]:
             raise CheckpointError(
                 f"{path} was saved from a model with {key} {saved[key]!r}, the model given has {mine[key]!r}: "
