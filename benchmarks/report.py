@@ -68,6 +68,7 @@ __all__ = [
 ]  # fmt: skip
 
 SUBGOALS = {"near_object_rate": "near object", "grasp_rate": "grasp"}
+RATES = ("success_rate", *SUBGOALS)  # fractions of evaluation episodes, drawn on [0, 1]
 CURVES = {
     "success_rate": ("curves_success.png", "success rate"),
     "gamma": ("curves_gamma.png", "discount $\\gamma$"),
@@ -415,7 +416,9 @@ def plot_curves(data: dict, out: Path, dpi: int = 110) -> list[Path]:
             ax.set_xlabel("frames (k)")
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
-        axes[0][0].legend(fontsize=8)
+            if key in RATES:  # one scale for every task: a flat 0 reads as 0, not as a zoomed-in line
+                ax.set_ylim(-0.03, 1.03)
+            ax.legend(fontsize=8)  # each panel its own seed counts
         fig.tight_layout()
         written.append(atomic_write(out / name, lambda f, fig=fig: fig.savefig(f, format="png", dpi=dpi)))
         fig.clear()
