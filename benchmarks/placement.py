@@ -23,10 +23,12 @@ from typing import Any
 import numpy as np
 
 from benchmarks.stats import mean_success, probability_of_improvement
+from examples.runs import Rows
 
 __all__ = ["placement", "placement_markdown"]
 
-Data = Mapping[str, Mapping[str, Mapping[int, list[dict]]]]
+#: ``{task: {method: {seed: eval rows}}}`` (``benchmarks.report.collect``)
+Data = Mapping[str, Mapping[str, Mapping[int, Rows]]]
 
 
 def _cut(rows: list[dict], frames: int) -> list[dict]:
