@@ -258,8 +258,10 @@ def summarise(data: dict, reference: str = "ot-ads", threshold: float = 0.5, rep
     improvement = {}
     auc = scores.get("mean_success", {})
     for ref, other in _pairs(auc, reference):
-        est, low, high = probability_of_improvement(auc[ref], auc[other], reps=reps)
         tasks = sorted(set(auc[ref]) & set(auc[other]))
+        if not tasks:  # run on other tasks only: nothing to compare
+            continue
+        est, low, high = probability_of_improvement(auc[ref], auc[other], reps=reps)
         key = other if ref == reference else f"{other} (vs {ref})"
         improvement[key] = {"estimate": est, "low": low, "high": high, "tasks": tasks, "reference": ref}
     by_task = {

@@ -113,7 +113,9 @@ def test_report_compares_sub_goals_flags_diverged_runs_and_refuses_duplicate_see
             rows = _rows([0.0, 0.0], grasp_rate=rate, near_object_rate=0.5)
             write_eval_csv(run_dir(tmp_path / "a", "lever-v3", method, seed) / "eval.csv", rows)
     (run_dir(tmp_path / "a", "lever-v3", "ot", 3) / FAILED_FILE).write_text("{}")
+    write_eval_csv(run_dir(tmp_path / "a", "other-v3", "gaifo", 1) / "eval.csv", _rows([0.5]))  # no ot-ads there
     summary = report.main([str(tmp_path / "a"), "--reps", "200"])
+    assert list(summary["improvement"]) == ["ot"]  # gaifo shares no task with ot-ads: no P over nothing
     cells = {c["score"]: c for c in summary["subgoal_improvement"]}
     # the slow count over the 3 x 3 pairs: 0.3 beats all, 0.2 beats 2 and ties 1, 0.1 beats 2
     assert cells["grasp_rate"]["estimate"] == pytest.approx((3 + 2.5 + 2) / 9)
