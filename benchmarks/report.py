@@ -420,7 +420,8 @@ def plot_curves(data: dict, out: Path, dpi: int = 110) -> list[Path]:
             ax.grid(alpha=0.3)
             if key in RATES:  # one scale for every task: a flat 0 reads as 0, not as a zoomed-in line
                 ax.set_ylim(-0.03, 1.03)
-            ax.legend(fontsize=8)  # each panel its own seed counts
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=8)  # each panel its own seed counts
         fig.tight_layout()
         written.append(atomic_write(out / name, lambda f, fig=fig: fig.savefig(f, format="png", dpi=dpi)))
         fig.clear()
