@@ -205,3 +205,42 @@ def test_sweep_runs_end_to_end(tmp_path, demo_dir, backend, capsys):
     assert "[2/2]" in out and "success" in out
     again = sweep.main(argv)  # resumable: everything is done already
     assert [r["status"] for r in again] == ["skipped", "skipped"]
+
+
+def test_collect_runs_copies_finished_and_diverged_runs_with_shareable_configs(tmp_path):
+    import json
+
+    from benchmarks import collect_runs
+
+    logdir, dest = tmp_path / "logs", tmp_path / "results"
+
+    def run(method: str, frames_done: int, failed: bool = False) -> Path:
+        directory = run_dir(logdir, "t-v3", method, 1)
+        write_eval_csv(directory / "eval.csv", _rows([0.0, 0.5]))
+        args = {"task": "t-v3", "method": method, "seed": 1, "frames": 2000, "logdir": str(logdir),
+                "demo_dir": str(tmp_path / "demos"), "demos": None}  # fmt: skip
+        config = {"args": args, "demos": {"path": str(tmp_path / "demos" / "t-v3-state.npz")}}
+        (directory / "config.json").write_text(json.dumps(config))
+        (directory / "checkpoint").mkdir()
+        (directory / "checkpoint" / "train_state.json").write_text(json.dumps({"frames": frames_done}))
+        (directory / "progress.csv").write_text("not collected")
+        if failed:
+            (directory / "failed.json").write_text("{}")
+        return directory
+
+    run("ot", 2000), run("ot-ads", 1000), run("gaifo", 1000, failed=True)
+    assert [s for s, _ in collect_runs.main([str(logdir), str(dest), "--dry-run"])] == ["new", "new"]
+    assert not dest.exists()  # a dry run writes nothing
+    changed = collect_runs.main([str(logdir), str(dest)])
+    assert [(s, p.relative_to(dest).as_posix()) for s, p in changed] == [
+        ("new", "t-v3/gaifo/seed1"), ("new", "t-v3/ot/seed1")
+    ]  # fmt: skip
+    copied = dest / "t-v3" / "ot" / "seed1"
+    assert sorted(p.name for p in copied.iterdir()) == ["config.json", "eval.csv"]
+    assert (dest / "t-v3" / "gaifo" / "seed1" / "failed.json").is_file()
+    config = json.loads((copied / "config.json").read_text())
+    assert config["paths_relative_to"] == "run" and config["args"]["logdir"] == "../../.."
+    assert config["demos"]["path"] == "../../../../demos/t-v3-state.npz"
+    assert collect_runs.main([str(logdir), str(dest)]) == []  # nothing changed since
+    write_eval_csv(run_dir(logdir, "t-v3", "ot", 1) / "eval.csv", _rows([0.0, 1.0]))
+    assert [s for s, _ in collect_runs.main([str(logdir), str(dest)])] == ["updated"]

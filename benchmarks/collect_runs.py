@@ -1,0 +1,102 @@
+"""Copy a sweep's finished runs into a results directory: the files a study commits, with shareable configs.
+
+A run ``LOGDIR/TASK/METHOD/seedK/`` is finished when its checkpoint reached the frames its ``config.json``
+asks for, or when it diverged (``failed.json``): a study reports every run it started, so a diverged run is
+collected too. For each finished run this copies ``eval.csv``, ``config.json``, ``last_eval.gif``,
+``gamma_k.png`` and ``failed.json`` (those present) to ``DEST/TASK/METHOD/seedK/``, each atomically, and
+rewrites the copy's paths relative to the run directory (:func:`examples.run_dir.shareable_config`: no
+machine's absolute paths in committed results). Runs still training are left alone, and nothing under
+``LOGDIR`` is changed. It prints each run it copied for the first time (``new``) or whose files changed
+(``updated``), so a study can commit each run as it lands.
+
+Usage::
+
+    python -m benchmarks.collect_runs LOGDIR DEST [--dry-run]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+from ads_wrappers.atomic import atomic_write
+from examples.common import FAILED_FILE, find_runs
+from examples.monitor import EVAL_FILE, GAMMA_K_FILE, find_checkpoint, read_train_state
+from examples.run_dir import CONFIG_FILE, shareable_config
+
+__all__ = ["COLLECTED", "collect_runs", "finished", "main"]
+
+#: The files of a run that a study commits (the checkpoint, logs and event files stay behind).
+COLLECTED = (EVAL_FILE, CONFIG_FILE, "last_eval.gif", GAMMA_K_FILE, FAILED_FILE)
+
+
+def finished(directory: Path) -> bool:
+    """Whether the run in ``directory`` diverged, or its checkpoint holds the frames its config asks for."""
+    if (directory / FAILED_FILE).is_file():
+        return True
+    try:
+        budget = int(json.loads((directory / CONFIG_FILE).read_text())["args"]["frames"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return False  # no readable config yet: the run has not really started
+    return int(read_train_state(find_checkpoint(directory)).get("frames", 0)) >= budget
+
+
+def collect_runs(logdir: Path, dest: Path, dry_run: bool = False) -> list[tuple[str, Path]]:
+    """Copy every finished run of ``logdir`` into ``dest``; return ``(new | updated, destination)`` of each
+    run whose copy is new or changed (in ``logdir``'s order)."""
+    changed = []
+    for run in find_runs([logdir]):
+        source = run.path.parent
+        if not finished(source):
+            continue
+        target = Path(dest) / source.relative_to(logdir)
+        status = _copy(source, target, dry_run)
+        if status:
+            changed.append((status, target))
+    return changed
+
+
+def _copy(source: Path, target: Path, dry_run: bool) -> str | None:
+    """Copy the run's files; ``new``, ``updated`` or ``None`` (the copy was already the same)."""
+    before = {name: _read(target / name) for name in COLLECTED}
+    status = "new" if before[EVAL_FILE] is None else None
+    for name in COLLECTED:
+        data = _read(source / name)
+        if data is None:
+            continue
+        if dry_run:
+            status = status or ("updated" if name != CONFIG_FILE and data != before[name] else None)
+            continue
+        target.mkdir(parents=True, exist_ok=True)
+        atomic_write(target / name, lambda f, data=data: f.write(data))
+    if not dry_run and (target / CONFIG_FILE).is_file():
+        shareable_config(target)
+    if status is None and not dry_run:
+        status = "updated" if any(_read(target / n) != before[n] for n in COLLECTED) else None
+    return status
+
+
+def _read(path: Path) -> bytes | None:
+    return path.read_bytes() if path.is_file() else None
+
+
+def main(argv: Sequence[str] | None = None) -> list[tuple[str, Path]]:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.collect_runs", description=__doc__.split("\n")[0])
+    parser.add_argument("logdir", type=Path, help="the sweep's log directory (LOGDIR/TASK/METHOD/seedK/)")
+    parser.add_argument("dest", type=Path, help="the results directory the finished runs are copied to")
+    parser.add_argument("--dry-run", action="store_true", help="only say what would be copied")
+    args = parser.parse_args(argv)
+    if not args.logdir.is_dir():
+        parser.error(f"{args.logdir} is not a directory: give the sweep's --logdir")
+    changed = collect_runs(args.logdir, args.dest, args.dry_run)
+    for status, target in changed:
+        print(f"{status}: {target}")
+    if not changed:
+        print(f"nothing new under {args.logdir}")
+    return changed
+
+
+if __name__ == "__main__":
+    main()
