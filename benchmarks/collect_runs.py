@@ -17,12 +17,13 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 from collections.abc import Sequence
 from pathlib import Path
 
 from ads_wrappers.atomic import atomic_write
-from examples.common import FAILED_FILE, find_runs
+from examples.common import FAILED_FILE, LOCK_FILE, find_runs
 from examples.monitor import EVAL_FILE, GAMMA_K_FILE, find_checkpoint, read_train_state
 from examples.run_dir import CONFIG_FILE, shareable_config
 
@@ -33,14 +34,32 @@ COLLECTED = (EVAL_FILE, CONFIG_FILE, "last_eval.gif", GAMMA_K_FILE, FAILED_FILE)
 
 
 def finished(directory: Path) -> bool:
-    """Whether the run in ``directory`` diverged, or its checkpoint holds the frames its config asks for."""
+    """Whether the run in ``directory`` diverged, or its checkpoint holds the frames its config asks for, and
+    no process is writing it (a run resumed with a larger ``--frames`` keeps its first config)."""
+    if _being_written(directory):
+        return False
     if (directory / FAILED_FILE).is_file():
         return True
     try:
         budget = int(json.loads((directory / CONFIG_FILE).read_text())["args"]["frames"])
+        frames = int(read_train_state(find_checkpoint(directory)).get("frames", 0))
     except (OSError, ValueError, KeyError, TypeError):
-        return False  # no readable config yet: the run has not really started
-    return int(read_train_state(find_checkpoint(directory)).get("frames", 0)) >= budget
+        return False  # no readable config or checkpoint state (yet): not a finished run
+    return frames >= budget
+
+
+def _being_written(directory: Path) -> bool:
+    """Whether a training process holds the run's lock (``examples.common.lock_run_dir``); the lock file is
+    only read, never written."""
+    try:
+        with open(directory / LOCK_FILE, "rb") as f:
+            fcntl.flock(f.fileno(), fcntl.LOCK_SH | fcntl.LOCK_NB)
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+    except FileNotFoundError:
+        return False
+    except BlockingIOError:
+        return True
+    return False
 
 
 def collect_runs(logdir: Path, dest: Path, dry_run: bool = False) -> list[tuple[str, Path]]:
@@ -59,23 +78,24 @@ def collect_runs(logdir: Path, dest: Path, dry_run: bool = False) -> list[tuple[
 
 
 def _copy(source: Path, target: Path, dry_run: bool) -> str | None:
-    """Copy the run's files; ``new``, ``updated`` or ``None`` (the copy was already the same)."""
+    """Make ``target`` hold the run's files (a file gone from the run, e.g. the ``failed.json`` of a run
+    started again, goes from the copy too); ``new``, ``updated`` or ``None`` (already the same)."""
     before = {name: _read(target / name) for name in COLLECTED}
-    status = "new" if before[EVAL_FILE] is None else None
-    for name in COLLECTED:
-        data = _read(source / name)
+    wanted = {name: _read(source / name) for name in COLLECTED}
+    if dry_run:  # config.json is compared after its paths are rewritten, so only by a real copy
+        differ = any(wanted[n] != before[n] for n in COLLECTED if n != CONFIG_FILE)
+        return "new" if before[EVAL_FILE] is None else ("updated" if differ else None)
+    target.mkdir(parents=True, exist_ok=True)
+    for name, data in wanted.items():
         if data is None:
-            continue
-        if dry_run:
-            status = status or ("updated" if name != CONFIG_FILE and data != before[name] else None)
-            continue
-        target.mkdir(parents=True, exist_ok=True)
-        atomic_write(target / name, lambda f, data=data: f.write(data))
-    if not dry_run and (target / CONFIG_FILE).is_file():
+            (target / name).unlink(missing_ok=True)
+        elif data != before[name]:
+            atomic_write(target / name, lambda f, data=data: f.write(data))
+    if (target / CONFIG_FILE).is_file():
         shareable_config(target)
-    if status is None and not dry_run:
-        status = "updated" if any(_read(target / n) != before[n] for n in COLLECTED) else None
-    return status
+    if before[EVAL_FILE] is None:
+        return "new"
+    return "updated" if any(_read(target / n) != before[n] for n in COLLECTED) else None
 
 
 def _read(path: Path) -> bytes | None:

@@ -10,7 +10,7 @@ import pytest
 from scipy import stats as scipy_stats
 
 from benchmarks import report, stats, sweep
-from examples.common import FAILED_FILE, read_eval_csv, run_dir, write_eval_csv
+from examples.common import FAILED_FILE, lock_run_dir, read_eval_csv, run_dir, write_eval_csv
 
 
 def _rows(successes, eval_freq=1000, **extra):
@@ -243,4 +243,11 @@ def test_collect_runs_copies_finished_and_diverged_runs_with_shareable_configs(t
     assert config["demos"]["path"] == "../../../../demos/t-v3-state.npz"
     assert collect_runs.main([str(logdir), str(dest)]) == []  # nothing changed since
     write_eval_csv(run_dir(logdir, "t-v3", "ot", 1) / "eval.csv", _rows([0.0, 1.0]))
+    with lock_run_dir(run_dir(logdir, "t-v3", "ot", 1)):  # being written (e.g. resumed with more --frames)
+        assert collect_runs.main([str(logdir), str(dest)]) == []
     assert [s for s, _ in collect_runs.main([str(logdir), str(dest)])] == ["updated"]
+    # the diverged run started again and finished: its failed.json goes from the copy too
+    (run_dir(logdir, "t-v3", "gaifo", 1) / "failed.json").unlink()
+    (run_dir(logdir, "t-v3", "gaifo", 1) / "checkpoint" / "train_state.json").write_text('{"frames": 2000}')
+    assert [s for s, _ in collect_runs.main([str(logdir), str(dest)])] == ["updated"]
+    assert not (dest / "t-v3" / "gaifo" / "seed1" / "failed.json").exists()
