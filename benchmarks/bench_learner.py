@@ -106,11 +106,11 @@ def _parts(model: TD3, steps: int) -> dict[str, float]:
 
 
 def sbx_ms_per_step(steps: int) -> float | None:
-    """SBX's (JAX) TD3 on the same shapes, one XLA thread: milliseconds per gradient step after its compile,
-    best of 3; ``None`` without ``sbx-rl``. Its ``steps`` steps run in one compiled loop (one call, one
-    sample): the update's own cost. A run calls it once per agent step (``train_freq=1``), where sampling,
-    conversion and dispatch come on top: ``benchmarks.bench_run_speed`` measures that side by side."""
-    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+    """SBX's (JAX) TD3 on the same shapes, XLA's multi-threaded Eigen off: milliseconds per gradient step
+    after its compile, best of 3; ``None`` without ``sbx-rl``. Its ``steps`` steps run in one compiled loop
+    (one call, one sample): the update's own cost. A run calls it once per agent step (``train_freq=1``),
+    where sampling, conversion and dispatch come on top: ``benchmarks.bench_run_speed`` measures that."""
+    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")  # XLA's kernels on the calling thread
     try:
         from sbx import TD3 as SbxTD3
     except ImportError:

@@ -6,10 +6,11 @@ keywords (optax's Adam without torch's ``foreach`` switch). Every variant runs a
 ``ADSRewardWrapper`` relabelling, ``ADSReplayBuffer`` (3-step returns, whose discounts SBX reads too),
 ``ADSCallback`` with the method's schedule, GAIfO's discriminator where the method has one, and an
 evaluation of ``--eval-episodes`` episodes every ``--steps`` agent steps (``examples.train``'s default:
-every 10k frames), with one torch or XLA thread. Each variant is warmed up past ``learning_starts`` (SBX
-past its compile); then the variants are timed in turn, round after round, one chunk of ``--steps`` agent
-steps each, so that drifting machine load hits all alike. The table gives seconds per 100k frames (wall
-and this process's CPU time, mean over rounds) and each variant's time relative to the first.
+every 10k frames), with one torch thread (SBX: XLA's multi-threaded Eigen off). Each variant is warmed up
+past ``learning_starts`` (SBX past its compile); then the variants are timed in turn, round after round, one
+chunk of ``--steps`` agent steps each, so that drifting machine load hits all alike. The table gives seconds
+per 100k frames (wall and this process's CPU time, mean over rounds) and each variant's time relative to the
+first.
 
 SBX's TD3 is not SB3's update for update: its actor maximises the minimum of the two critics (SB3's the
 first critic) and it moves the target networks before the actor step (SB3 after it). ``jax`` needs
@@ -35,7 +36,7 @@ import numpy as np
 from benchmarks.common import machine_info, print_table, recorded_settings, write_json_atomic
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_run_speed.json"
-XLA_ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+XLA_ONE_THREAD = "--xla_cpu_multi_thread_eigen=false"  # XLA's CPU kernels on the calling thread
 
 
 def sbx_params(params: dict[str, Any]) -> dict[str, Any]:

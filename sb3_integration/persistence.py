@@ -161,7 +161,7 @@ def _model_weights(model: BaseAlgorithm) -> dict[str, Any]:
 def _model_counters(model: BaseAlgorithm) -> dict[str, Any]:
     return {
         "class": type(model).__name__,
-        "library": type(model).__module__.partition(".")[0],  # sbx's TD3 is not SB3's
+        "library": "sbx" if is_jax_model(model) else "torch",  # SBX's TD3 is not SB3's, though both are TD3
         "num_timesteps": int(model.num_timesteps),
         "n_updates": int(getattr(model, "_n_updates", 0)),
         "episode_num": int(getattr(model, "_episode_num", 0)),

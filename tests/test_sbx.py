@@ -76,12 +76,35 @@ def test_save_run_round_trips_an_sbx_learner(tmp_path):
 def test_sbx_and_torch_weights_do_not_load_into_each_other(tmp_path):
     model, callback = _trained(80)
     save_run(tmp_path / "jax", model, callback)
-    with pytest.raises(CheckpointError, match="library 'sbx'.*has 'stable_baselines3'"):
+    with pytest.raises(CheckpointError, match="library 'sbx'.*has 'torch'"):
         load_run(tmp_path / "jax", _model(TD3))
     torch_model, torch_callback = _model(TD3), ADSCallback(recognizer_kwargs={"rule": "paper"})
     torch_model.learn(80, callback=torch_callback)
     save_run(tmp_path / "torch", torch_model, torch_callback)
-    with pytest.raises(CheckpointError, match="library 'stable_baselines3'.*has 'sbx'"):
+    with pytest.raises(CheckpointError, match="library 'torch'.*has 'sbx'"):
         load_run(tmp_path / "torch", _model())
     with pytest.raises(CheckpointError, match="does not fit"):  # the weights alone (to act with a saved policy)
         load_weights(tmp_path / "torch", _model())
+
+
+def test_sbx_sac_round_trips_with_its_exploration_keys_and_a_bad_save_leaves_the_model_as_it_was(tmp_path):
+    from sbx import SAC as SbxSAC
+
+    model, callback = _model(SbxSAC), ADSCallback(recognizer_kwargs={"rule": "paper"})
+    model.learn(120, callback=callback)
+    save_run(tmp_path, model, callback)
+    saved = th.load(tmp_path / "weights.pt", weights_only=True)["jax"]
+    assert {"policy/key", "policy/noise_key"} <= set(saved) and any(k.startswith("ent_coef_state/") for k in saved)
+    fresh, _ = load_run(tmp_path, _model(SbxSAC, seed=9))  # its steps still Python ints: they take the saved dtype
+    mine, theirs = jax_weights(model), jax_weights(fresh)
+    assert mine.keys() == theirs.keys() and all(th.equal(mine[k], theirs[k]) for k in mine)
+    wrong = _model(SbxSAC, seed=9)
+    wrong_before = jax_weights(wrong)
+    bad = dict(saved)
+    bad["qf_state/params/params/VmapContinuousCritic_0/Dense_0/kernel"] = th.zeros(3)
+    from sb3_integration.jax_weights import JaxWeightsError, load_jax_weights
+
+    with pytest.raises(JaxWeightsError, match="VmapContinuousCritic_0/Dense_0/kernel"):
+        load_jax_weights(wrong, bad)
+    after = jax_weights(wrong)
+    assert all(th.equal(after[k], wrong_before[k]) for k in after)  # all or nothing
