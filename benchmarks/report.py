@@ -412,7 +412,8 @@ def plot_curves(data: dict, out: Path, dpi: int = 110) -> list[Path]:
                 frames, mean, low, high = seed_band(list(runs.values()), key, "bootstrap")
                 if not len(frames):
                     continue
-                ax.plot(frames / 1e3, mean, color=colors[method], label=f"{method} ({len(runs)})")
+                logged = sum(any_logged([rows], key) for rows in runs.values())  # seeds with this metric
+                ax.plot(frames / 1e3, mean, color=colors[method], label=f"{method} ({logged})")
                 ax.fill_between(frames / 1e3, low, high, color=colors[method], alpha=0.2, linewidth=0)
             ax.set_title(task)
             ax.set_xlabel("frames (k)")
