@@ -90,7 +90,11 @@ def collect(directories: Sequence[str | Path]) -> dict[str, dict[str, dict[int, 
         ``LABEL/METHOD`` (to compare, e.g., two presets' runs of the same method side by side)
     :raises ReportError: for an ``eval.csv`` that cannot be read, naming it and why
     """
-    groups = group_runs(load_study(directories))
+    return _by_seed(load_study(directories))
+
+
+def _by_seed(runs: Sequence[Run]) -> dict[str, dict[str, dict[int, Rows]]]:
+    groups = group_runs(runs)
     return {task: {method: seed_rows(of) for method, of in by_method.items()} for task, by_method in groups.items()}
 
 
@@ -487,8 +491,7 @@ def _inputs(args: argparse.Namespace) -> tuple[dict, list[dict], Path]:
     :raises ReportError: for a damaged ``eval.csv``, no runs, or an ``--out`` that cannot be written
     """
     runs = load_study(args.directories)
-    groups = group_runs(runs)
-    data = {task: {method: seed_rows(of) for method, of in by_method.items()} for task, by_method in groups.items()}
+    data = _by_seed(runs)
     if not data:
         raise ReportError(
             f"no runs with evaluations under {', '.join(args.directories)}: expected DIR/TASK/METHOD/seedK/eval.csv "
