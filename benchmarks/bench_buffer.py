@@ -96,8 +96,7 @@ def buffer_bytes(buffer: Any) -> tuple[int, int]:
     return allocated, allocated * buffer.size() // buffer.buffer_size
 
 
-def main(argv: list[str] | None = None) -> dict[str, Any]:
-    """Run the benchmark, print the table, write the JSON results; returns the payload."""
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--transitions", type=int, default=3000, help="buffer capacity = transitions added")
     parser.add_argument("--n-envs", type=int, default=1)
@@ -113,28 +112,26 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parser.parse_args(argv)
     if args.quick:
         args.transitions, args.repeats = 1000, 10
-    torch.set_num_threads(args.threads)
+    return args
 
-    space = spaces.Box(0, 255, (3 * args.frame_stack, args.img_size, args.img_size), np.uint8)
-    action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
-    capacity = -(-args.transitions // args.n_envs) * args.n_envs
-    buffers = {
-        name: cls(capacity, space, action_space, device="cpu", n_envs=args.n_envs, n_steps=3, gamma=0.99)
-        for name, cls in _BUFFERS.items()
-    }
-    add_s = fill(buffers, args, space)
+
+def sample_seconds(buffers: dict[str, Any], batch: int, repeats: int) -> dict[str, list[float]]:
+    """Wall seconds of each ``sample(batch)``, the buffers alternating, after one warm-up call each."""
+    seconds: dict[str, list[float]] = {name: [] for name in buffers}
     for buffer in buffers.values():
-        assert buffer.n_ready > 0.9 * buffer.size() * buffer.n_envs
-
-    sample_s: dict[str, list[float]] = {name: [] for name in buffers}
-    for buffer in buffers.values():  # warm-up
-        buffer.sample(args.batch)
-    for _ in range(args.repeats):
+        buffer.sample(batch)
+    for _ in range(repeats):
         for name, buffer in buffers.items():
             t0 = time.perf_counter()
-            buffer.sample(args.batch)
-            sample_s[name].append(time.perf_counter() - t0)
+            buffer.sample(batch)
+            seconds[name].append(time.perf_counter() - t0)
+    return seconds
 
+
+def results_rows(
+    buffers: dict[str, Any], add_s: dict[str, list[float]], sample_s: dict[str, list[float]]
+) -> tuple[dict[str, dict[str, Any]], list[list[Any]]]:
+    """Bytes per transition, sample and add times per buffer, as JSON results and table rows."""
     rows, results = [], {}
     base = None
     for name, buffer in buffers.items():
@@ -155,6 +152,24 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         }
         gb = results[name]["table1_150k_gb"]
         rows.append([name, per_alloc / 1e3, per_used / 1e3, per_alloc / base, gb, sample_ms, add_us])
+    return results, rows
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """Run the benchmark, print the table, write the JSON results; returns the payload."""
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    space = spaces.Box(0, 255, (3 * args.frame_stack, args.img_size, args.img_size), np.uint8)
+    action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+    capacity = -(-args.transitions // args.n_envs) * args.n_envs
+    buffers = {
+        name: cls(capacity, space, action_space, device="cpu", n_envs=args.n_envs, n_steps=3, gamma=0.99)
+        for name, cls in _BUFFERS.items()
+    }
+    add_s = fill(buffers, args, space)
+    for buffer in buffers.values():
+        assert buffer.n_ready > 0.9 * buffer.size() * buffer.n_envs
+    results, rows = results_rows(buffers, add_s, sample_seconds(buffers, args.batch, args.repeats))
     print(
         f"\n{args.transitions} transitions ({args.n_envs} env(s), episodes of {args.episode_length} steps) of "
         f"{tuple(space.shape)} uint8 stacks; sample({args.batch}), 3-step returns, median of {args.repeats}"

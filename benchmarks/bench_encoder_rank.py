@@ -148,11 +148,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> dict[str, Any]:
-    """Run the benchmark; print the table and write the JSON."""
-    args = build_parser().parse_args(argv)
-    torch.set_num_threads(args.threads)
-    args.work_dir.mkdir(parents=True, exist_ok=True)
+def load_demos(args: argparse.Namespace) -> DemoSet:
+    """``--demos``, or pixel demos recorded into the work directory; refuses demos without cost views."""
     if args.demos is not None:
         demos = DemoSet.load(args.demos)
     else:
@@ -161,34 +158,38 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         )
     if demos.cost_views is None:
         raise SystemExit("the demos hold no cost views: record them with --obs pixels")
-    views = demos.cost_views
+    return demos
 
-    byol_info: dict[str, Any] = {}
-    byol_path = args.byol_weights
-    if byol_path is None:
-        from examples.finetune_encoder import checkpoint_path
-        from examples.finetune_encoder import main as finetune
 
-        byol_path = args.work_dir / f"byol-{args.size}px-{args.byol_steps}steps-seed{args.seed}.pth"
-        demo_file = args.demos or args.work_dir / f"{args.task}-{args.size}px.npz"
-        t0 = time.perf_counter()
-        finetune([
-            "--demos", str(demo_file), "--out", str(byol_path), "--steps", str(args.byol_steps),
-            "--batch-size", str(args.byol_batch_size), "--img-size", str(args.size), "--lr", str(args.byol_lr),
-            "--hidden-dim", str(args.byol_hidden_dim), "--seed", str(args.seed), "--init", args.byol_init,
-            "--crop-min-scale", str(args.byol_crop_min_scale), "--flip-prob", str(args.byol_flip_prob),
-            "--device", "cpu", "--overwrite", "--keep-checkpoint",
-        ])  # fmt: skip
-        ckpt = checkpoint_path(byol_path)
-        losses = torch.load(ckpt, weights_only=True)["losses"]
-        ckpt.unlink()
-        byol_info = {
-            "steps": args.byol_steps, "batch_size": args.byol_batch_size, "img_size": args.size, "lr": args.byol_lr,
-            "hidden_dim": args.byol_hidden_dim, "init": args.byol_init, "crop_min_scale": args.byol_crop_min_scale,
-            "flip_prob": args.byol_flip_prob, "seconds": time.perf_counter() - t0,
-            "loss_first_10": float(np.mean(losses[:10])), "loss_last_10": float(np.mean(losses[-10:])),
-        }  # fmt: skip
+def train_byol(args: argparse.Namespace) -> tuple[Path, dict[str, Any]]:
+    """BYOL-fine-tune a ResNet-50 on the demos' cost views; returns its weights and what the run did."""
+    from examples.finetune_encoder import checkpoint_path
+    from examples.finetune_encoder import main as finetune
 
+    byol_path = args.work_dir / f"byol-{args.size}px-{args.byol_steps}steps-seed{args.seed}.pth"
+    demo_file = args.demos or args.work_dir / f"{args.task}-{args.size}px.npz"
+    t0 = time.perf_counter()
+    finetune([
+        "--demos", str(demo_file), "--out", str(byol_path), "--steps", str(args.byol_steps),
+        "--batch-size", str(args.byol_batch_size), "--img-size", str(args.size), "--lr", str(args.byol_lr),
+        "--hidden-dim", str(args.byol_hidden_dim), "--seed", str(args.seed), "--init", args.byol_init,
+        "--crop-min-scale", str(args.byol_crop_min_scale), "--flip-prob", str(args.byol_flip_prob),
+        "--device", "cpu", "--overwrite", "--keep-checkpoint",
+    ])  # fmt: skip
+    ckpt = checkpoint_path(byol_path)
+    losses = torch.load(ckpt, weights_only=True)["losses"]
+    ckpt.unlink()
+    info = {
+        "steps": args.byol_steps, "batch_size": args.byol_batch_size, "img_size": args.size, "lr": args.byol_lr,
+        "hidden_dim": args.byol_hidden_dim, "init": args.byol_init, "crop_min_scale": args.byol_crop_min_scale,
+        "flip_prob": args.byol_flip_prob, "seconds": time.perf_counter() - t0,
+        "loss_first_10": float(np.mean(losses[:10])), "loss_last_10": float(np.mean(losses[-10:])),
+    }  # fmt: skip
+    return byol_path, info
+
+
+def build_encoders(args: argparse.Namespace, byol_path: Path) -> dict[str, Any]:
+    """The encoders compared, by table label (``None``: raw pixels)."""
     encoders: dict[str, Any] = {"identity (raw pixels)": None}
     torch.manual_seed(args.seed)
     with warnings.catch_warnings():
@@ -199,15 +200,30 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         encoders["resnet50 ImageNet"] = ResNet50Encoder(weights=args.imagenet_weights)
     if args.r3m_weights is not None:
         encoders["R3M (pooled)"] = R3MEncoder(weights=args.r3m_weights)
+    return encoders
 
+
+def score_encoders(encoders: dict[str, Any], demos: DemoSet) -> dict[str, dict[str, float]]:
+    """The matching score of every encoder on the demos' cost views, and of a uniform match."""
     results: dict[str, dict[str, float]] = {}
     for name, encoder in encoders.items():
         t0 = time.perf_counter()
-        features = encode_all(encoder, views)
+        features = encode_all(encoder, demos.cost_views)
         results[name] = {**summarise(match_errors(features)), "dim": int(features[0].shape[1])}
         results[name]["encode_seconds"] = time.perf_counter() - t0
     results["chance (uniform match)"] = summarise_chance(demos.lengths)
+    return results
 
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """Run the benchmark; print the table and write the JSON."""
+    args = build_parser().parse_args(argv)
+    torch.set_num_threads(args.threads)
+    args.work_dir.mkdir(parents=True, exist_ok=True)
+    demos = load_demos(args)
+    views = demos.cost_views
+    byol_path, byol_info = (args.byol_weights, {}) if args.byol_weights is not None else train_byol(args)
+    results = score_encoders(build_encoders(args, byol_path), demos)
     headers = ["encoder", "dim", *(f"within {w}" for w in WINDOWS), "mean |t err|"]
     rows = [
         [name, r.get("dim", "-"), *(f"{r[f'within_{w}']:.3f}" for w in WINDOWS), f"{r['mean_abs_error']:.2f}"]

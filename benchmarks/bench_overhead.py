@@ -194,7 +194,7 @@ def component_costs(models: dict[str, tuple[TD3, Any]], steps: int) -> dict[str,
     return out
 
 
-def main(argv: list[str] | None = None) -> dict[str, Any]:
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
     default_env = "door-unlock-v3" if _has_metaworld() else "pointmass"
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env", default=default_env, help=f"Meta-World v3 task or 'pointmass' (default {default_env})")
@@ -213,27 +213,27 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parser.parse_args(argv)
     if args.quick:
         args.rounds, args.steps, args.warmup, args.learning_starts = 2, 300, 400, 200
-    torch.set_num_threads(args.threads)
+    return args
 
-    env_fn, demos = make_env_and_demos(args.env, args.seed, args.n_demos)
-    models = {}
-    for variant in ("plain", "ads"):
-        model, cb = build(variant, env_fn, demos, args)
-        model.learn(args.warmup, callback=cb)  # past learning_starts: every timed step trains
-        models[variant] = (model, cb)
-    speeds: dict[str, dict[str, list[float]]] = {v: {"cpu": [], "wall": []} for v in ("plain", "ads")}
-    for r in range(args.rounds):
-        for variant in ("plain", "ads"):
-            model, cb = models[variant]
-            cpu, wall = steps_per_second(model, cb, args.steps)
+
+def alternating_rounds(models: dict[str, tuple[TD3, Any]], rounds: int, steps: int) -> dict[str, dict[str, list]]:
+    """Steps per CPU and wall second of each variant, timed in alternating chunks ``A B A B ...``."""
+    speeds: dict[str, dict[str, list[float]]] = {v: {"cpu": [], "wall": []} for v in models}
+    for r in range(rounds):
+        for variant, (model, cb) in models.items():
+            cpu, wall = steps_per_second(model, cb, steps)
             speeds[variant]["cpu"].append(cpu)
             speeds[variant]["wall"].append(wall)
         print(
-            f"round {r + 1}/{args.rounds}: steps/CPU-s plain {speeds['plain']['cpu'][-1]:.1f} "
+            f"round {r + 1}/{rounds}: steps/CPU-s plain {speeds['plain']['cpu'][-1]:.1f} "
             f"ads {speeds['ads']['cpu'][-1]:.1f} | steps/wall-s plain {speeds['plain']['wall'][-1]:.1f} "
             f"ads {speeds['ads']['wall'][-1]:.1f}"
         )
+    return speeds
 
+
+def speed_stats(speeds: dict[str, dict[str, list[float]]]) -> dict[str, dict[str, Any]]:
+    """Per clock: mean and std steps/s per variant, the ratio ads / plain, overhead and paired ratios."""
     stats: dict[str, dict[str, Any]] = {}
     for clock in ("cpu", "wall"):
         mean = {v: float(np.mean(speeds[v][clock])) for v in speeds}
@@ -246,28 +246,21 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "paired_ratios": paired,
             "median_paired_ratio": float(np.median(paired)),
         }
-    ads_model, ads_cb = models["ads"]
-    print(
-        f"\nenv {args.env}, TD3 256x256, batch {args.batch_size}, {args.rounds} x {args.steps} steps per variant, "
-        f"{args.threads} torch thread(s)"
-    )
+    return stats
+
+
+def print_speeds(stats: dict[str, dict[str, Any]]) -> str:
+    """The A/B table and the paired ratios; returns the table."""
     rows = []
     for clock, label in (("cpu", "CPU"), ("wall", "wall")):
         st = stats[clock]
-        rows.append(
-            [
-                f"plain TD3 (n_steps=3), {label}",
-                st["mean_steps_per_s"]["plain"],
-                st["std_steps_per_s"]["plain"],
-                1.0,
-                0.0,
-            ]
-        )
+        mean, std = st["mean_steps_per_s"], st["std_steps_per_s"]
+        rows.append([f"plain TD3 (n_steps=3), {label}", mean["plain"], std["plain"], 1.0, 0.0])
         rows.append(
             [
                 f"TD3 + ADS wrapper/buffer/callback, {label}",
-                st["mean_steps_per_s"]["ads"],
-                st["std_steps_per_s"]["ads"],
+                mean["ads"],
+                std["ads"],
                 st["ratio_ads_over_plain"],
                 st["overhead_pct"],
             ]
@@ -277,9 +270,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         paired = stats[clock]["paired_ratios"]
         print(f"paired {clock} ratios: {', '.join(f'{x:.3f}' for x in paired)} (median {np.median(paired):.3f})")
     print("CPU time (this process only) is the primary figure: wall time also counts other processes' load.")
-    print(f"ADS run: k={ads_cb.k}, gamma={ads_cb.gamma:.4f}, episodes={ads_cb.n_train_episodes}\n")
+    return table
 
-    components = component_costs(models, args.steps)
+
+def print_components(components: dict[str, Any]) -> None:
     plain_us, ads_us = components["plain"]["total"], components["ads"]["total"]
     rows = [[name, us, 100.0 * us / plain_us] for name, us in components["extra_us_per_step"].items()]
     rows.append(["sum (estimated overhead)", sum(r[1] for r in rows), components["estimated_overhead_pct"]])
@@ -287,14 +281,38 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print_table(["ADS component (instrumented run)", "extra CPU us / step", "% of plain step"], rows)
     print()
 
-    micro = []
-    if not args.no_micro:
-        probe = env_fn()
-        obs_dim, act_dim = probe.observation_space.shape[0], probe.action_space.shape[0]
-        probe.close()
-        micro = sample_micro(obs_dim, act_dim, args.buffer_size, args.batch_size, repeats=200)
-        print_table(["buffer", "size", "batch", "sample() us (best of 200)"], micro)
 
+def env_sample_micro(env_fn: Callable[[], gym.Env], args: argparse.Namespace) -> list[list[Any]]:
+    """:func:`sample_micro` at the env's observation and action sizes, printed."""
+    probe = env_fn()
+    obs_dim, act_dim = probe.observation_space.shape[0], probe.action_space.shape[0]
+    probe.close()
+    micro = sample_micro(obs_dim, act_dim, args.buffer_size, args.batch_size, repeats=200)
+    print_table(["buffer", "size", "batch", "sample() us (best of 200)"], micro)
+    return micro
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    env_fn, demos = make_env_and_demos(args.env, args.seed, args.n_demos)
+    models = {}
+    for variant in ("plain", "ads"):
+        model, cb = build(variant, env_fn, demos, args)
+        model.learn(args.warmup, callback=cb)  # past learning_starts: every timed step trains
+        models[variant] = (model, cb)
+    speeds = alternating_rounds(models, args.rounds, args.steps)
+    stats = speed_stats(speeds)
+    ads_cb = models["ads"][1]
+    print(
+        f"\nenv {args.env}, TD3 256x256, batch {args.batch_size}, {args.rounds} x {args.steps} steps per variant, "
+        f"{args.threads} torch thread(s)"
+    )
+    table = print_speeds(stats)
+    print(f"ADS run: k={ads_cb.k}, gamma={ads_cb.gamma:.4f}, episodes={ads_cb.n_train_episodes}\n")
+    components = component_costs(models, args.steps)
+    print_components(components)
+    micro = [] if args.no_micro else env_sample_micro(env_fn, args)
     payload = {
         "benchmark": "bench_overhead",
         "env": args.env,

@@ -315,17 +315,16 @@ def _seeds(entry: dict, diverged: dict[tuple[str, str], int]) -> str:
     return f"{len(entry['seeds'])} ({n} diverged)" if n else str(len(entry["seeds"]))
 
 
-def to_markdown(summary: dict) -> str:
-    """The report as Markdown."""
-    thr = summary["threshold"]
-    lines = [
-        "| task | method | seeds | mean success over evals [95% CI] | final success (last 3) | "
-        f"median frames to {thr:.0%} (k frames) | grasp rate | near-object rate | wall s / 100k frames |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    if not any("mean_success" in e for e in summary["table"]):
-        lines = []  # every task is scored by its return (next table)
-    diverged = _diverged(summary)
+def _score_tables(summary: dict) -> list[str]:
+    """The per-task table of success (and, for tasks without a success flag, of return)."""
+    thr, diverged = summary["threshold"], _diverged(summary)
+    lines = []
+    if any("mean_success" in e for e in summary["table"]):
+        lines = [
+            "| task | method | seeds | mean success over evals [95% CI] | final success (last 3) | "
+            f"median frames to {thr:.0%} (k frames) | grasp rate | near-object rate | wall s / 100k frames |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
     for e in (e for e in summary["table"] if "mean_success" in e):
         sub = [(_fmt(e[key]) if key in e else "-") for key in ("grasp_rate", "near_object_rate")]
         lines.append(
@@ -343,7 +342,12 @@ def to_markdown(summary: dict) -> str:
         for e in returns:
             cells = f"{_fmt(e['mean_return'])} | {_fmt(e['final_return'])}"
             lines.append(f"| {e['task']} | {e['method']} | {_seeds(e, diverged)} | {cells} |")
-    ref = summary["reference"]
+    return lines
+
+
+def _improvement_tables(summary: dict) -> list[str]:
+    """P(improvement) pooled, per task and per sub-goal, then the IQM across tasks."""
+    ref, lines = summary["reference"], []
     if summary["improvement"]:
         lines += [
             "",
@@ -369,7 +373,12 @@ def to_markdown(summary: dict) -> str:
         lines += ["| method | tasks | IQM [95% CI] |", "|---|---|---|"]
         for method, cell in sorted(summary["iqm"].items()):
             lines.append(f"| {method} | {len(cell['tasks'])} | {_fmt(cell)} |")
-    lines += ["", "Per seed (mean success over evals / final success / final k):", ""]
+    return lines
+
+
+def _run_lists(summary: dict) -> list[str]:
+    """Every seed's numbers, the diverged runs, and where the wall-clock went."""
+    lines = ["", "Per seed (mean success over evals / final success / final k):", ""]
     for e in summary["table"]:
         mean, final = ("mean_success", "final_success") if "mean_success" in e else ("mean_return", "final_return")
         cells = [
@@ -391,6 +400,12 @@ def to_markdown(summary: dict) -> str:
                 f"| {c['task']} | {c['method']} | {c['seeds']} | {100 * c['relabel_share']:.2f} % | "
                 f"{100 * c['recognizer_share']:.2f} % |"
             )
+    return lines
+
+
+def to_markdown(summary: dict) -> str:
+    """The report as Markdown: scores, probabilities of improvement, per-seed lists, media."""
+    lines = _score_tables(summary) + _improvement_tables(summary) + _run_lists(summary)
     if summary.get("media"):
         lines += _media_markdown(summary["media"])
     return "\n".join(lines) + "\n"

@@ -35,3 +35,33 @@ def test_a_clock_feature_matches_perfectly_and_chance_is_exact():
     expected = np.mean([abs(i - j) for i in range(7) for j in range(7)])
     assert np.isclose(chance["mean_abs_error"], expected)
     assert np.isclose(chance["within_0"], 1 / 7)
+
+
+class _MeanColourEncoder:
+    """A stand-in for the ResNets (no torchvision needed): the mean colour of each frame."""
+
+    def __init__(self, weights=None) -> None:
+        self.weights = weights
+
+    def encode(self, views: np.ndarray, batch_size: int = 64) -> np.ndarray:
+        return views.reshape(len(views), -1, 3).mean(axis=1).astype(np.float32) + 1.0
+
+
+def test_main_scores_every_encoder_and_writes_the_json(tmp_path, monkeypatch):
+    import json
+
+    from ads_wrappers.demos import DemoSet
+    from benchmarks import bench_encoder_rank
+
+    rng = np.random.default_rng(0)
+    views = [rng.integers(0, 256, (n, 8, 8, 3), dtype=np.uint8) for n in (5, 6)]
+    obs = [rng.normal(size=(len(v), 3)).astype(np.float32) for v in views]
+    DemoSet(obs, cost_views=views, metadata={"task": "toy"}).save(tmp_path / "demos.npz")
+    monkeypatch.setattr(bench_encoder_rank, "ResNet50Encoder", _MeanColourEncoder)
+    argv = ["--demos", str(tmp_path / "demos.npz"), "--byol-weights", str(tmp_path / "byol.pth")]
+    payload = bench_encoder_rank.main([*argv, "--work-dir", str(tmp_path / "work"), "--out", str(tmp_path / "r.json")])
+    names = ["identity (raw pixels)", "resnet50 random init", "resnet50 BYOL (random init)", "chance (uniform match)"]
+    assert list(payload["results"]) == names
+    assert payload["results"]["resnet50 random init"]["dim"] == 3
+    assert payload["byol"] == {"weights": str(tmp_path / "byol.pth")}
+    assert json.loads((tmp_path / "r.json").read_text())["results"] == payload["results"]

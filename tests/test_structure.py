@@ -1,7 +1,7 @@
 """The shape of the code, as the design promises it (DESIGN.md): sizes, import direction, one public listing.
 
-Counts follow DESIGN.md: a module has at most 600 lines; a function at most 80 and a class at most 300
-lines of *code* (blank lines, comment lines and docstrings aside).
+Counts follow DESIGN.md: a module has at most 600 lines; a function at most 70 and a class at most 300
+lines of *code* (blank lines, comment lines and docstrings aside). The benchmarks are held to the same sizes.
 """
 
 from __future__ import annotations
@@ -13,13 +13,14 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("ads_wrappers", "sb3_integration", "examples")
-MAX_MODULE_LINES, MAX_FUNCTION_CODE, MAX_CLASS_CODE = 600, 80, 300
+PACKAGES = ("ads_wrappers", "sb3_integration", "examples", "benchmarks")
+MAX_MODULE_LINES, MAX_FUNCTION_CODE, MAX_CLASS_CODE = 600, 70, 300
 #: what each package may not import (imports point one way: examples -> sb3_integration -> ads_wrappers)
 FORBIDDEN = {
     "ads_wrappers": ("sb3_integration", "examples", "stable_baselines3", "sb3_contrib", "benchmarks"),
     "sb3_integration": ("examples", "benchmarks"),
     "examples": ("benchmarks",),
+    "benchmarks": (),  # the benchmarks may measure every layer
 }
 
 
