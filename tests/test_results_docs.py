@@ -1,0 +1,39 @@
+"""The committed study, its report and the docs that quote it agree: no run is left out of the report, and
+the run count the README and docs/results.md give is the count committed."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+STUDY = ROOT / "benchmarks" / "results" / "study_tasks"
+PLANNED = 60  # benchmarks/results/study_tasks/PLAN.md: 4 tasks x 2 methods x 5 seeds + 4 ablations x 5 seeds
+
+
+def committed_runs() -> set[tuple[str, str, int]]:
+    return {
+        (p.parts[-4], p.parts[-3], int(p.parts[-2].removeprefix("seed"))) for p in STUDY.glob("*/*/seed*/eval.csv")
+    }
+
+
+def reported_runs() -> set[tuple[str, str, int]]:
+    table = json.loads((STUDY / "report.json").read_text())["table"]
+    return {(e["task"], e["method"], seed) for e in table for seed in e["seeds"]}
+
+
+def test_the_committed_report_covers_every_committed_run():
+    assert reported_runs() == committed_runs(), (
+        "benchmarks/results/study_tasks/report.json is stale: regenerate it with "
+        "`python -m benchmarks.report benchmarks/results/study_tasks --out benchmarks/results/study_tasks`"
+    )
+
+
+@pytest.mark.parametrize("doc", ["README.md", "docs/results.md"])
+def test_the_docs_quote_the_committed_run_count(doc: str):
+    n = len(committed_runs())
+    counts = {int(m) for m in re.findall(rf"\b(\d+) of {PLANNED}\b", (ROOT / doc).read_text())}
+    assert counts == {n}, f"{doc} says {sorted(counts)} of {PLANNED} study runs, {n} are committed"
