@@ -14,21 +14,30 @@ STUDY = ROOT / "benchmarks" / "results" / "study_tasks"
 PLANNED = 60  # benchmarks/results/study_tasks/PLAN.md: 4 tasks x 2 methods x 5 seeds + 4 ablations x 5 seeds
 
 
-def committed_runs() -> set[tuple[str, str, int]]:
+#: each committed report of the study, and the study directories it was written from
+REPORTS = {
+    STUDY: [STUDY],
+    STUDY / "combined": [STUDY, ROOT / "benchmarks" / "results" / "study_utd1"],  # with door-unlock's OT / OT+ADS
+}
+
+
+def committed_runs(directory: Path = STUDY) -> set[tuple[str, str, int]]:
     return {
-        (p.parts[-4], p.parts[-3], int(p.parts[-2].removeprefix("seed"))) for p in STUDY.glob("*/*/seed*/eval.csv")
+        (p.parts[-4], p.parts[-3], int(p.parts[-2].removeprefix("seed"))) for p in directory.glob("*/*/seed*/eval.csv")
     }
 
 
-def reported_runs() -> set[tuple[str, str, int]]:
-    table = json.loads((STUDY / "report.json").read_text())["table"]
+def reported_runs(report: Path) -> set[tuple[str, str, int]]:
+    table = json.loads((report / "report.json").read_text())["table"]
     return {(e["task"], e["method"], seed) for e in table for seed in e["seeds"]}
 
 
-def test_the_committed_report_covers_every_committed_run():
-    assert reported_runs() == committed_runs(), (
-        "benchmarks/results/study_tasks/report.json is stale: regenerate it with "
-        "`python -m benchmarks.report benchmarks/results/study_tasks --out benchmarks/results/study_tasks`"
+@pytest.mark.parametrize("report", list(REPORTS), ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_each_committed_report_covers_every_committed_run(report: Path):
+    sources = REPORTS[report]
+    assert reported_runs(report) == set().union(*(committed_runs(d) for d in sources)), (
+        f"{report.relative_to(ROOT)}/report.json is stale: regenerate it with `python -m benchmarks.report "
+        f"{' '.join(d.relative_to(ROOT).as_posix() for d in sources)} --out {report.relative_to(ROOT).as_posix()}`"
     )
 
 
