@@ -3,7 +3,7 @@
 Usage::
 
     python -m benchmarks.report benchmarks/results/study [MORE_DIRS[:LABEL] ...] [--out DIR]
-        [--reference ot-ads] [--threshold 0.5] [--compare benchmarks/results/study_utd1]
+        [--reference ot-ads [gaifo-ads ...]] [--threshold 0.5] [--compare benchmarks/results/study_utd1]
 
 It reads every ``DIR/TASK/METHOD/seedK/eval.csv`` (``DIR:LABEL`` names that directory's methods
 ``LABEL/METHOD``) and writes into ``--out`` (default: the first ``DIR``):
@@ -14,7 +14,8 @@ It reads every ``DIR/TASK/METHOD/seedK/eval.csv`` (``DIR:LABEL`` names that dire
   do); the sub-goal rates Meta-World reports (``near_object``, ``grasp_success``) when the runs logged
   them; wall-clock per 100k frames; each with a 95 % stratified-bootstrap interval over seeds. Then the
   probability that ``--reference`` (OT+ADS) beats every other method on a seed (by mean success, over
-  all tasks and per task; per task also by each sub-goal rate), the interquartile mean over all tasks, and
+  all tasks and per task; per task also by each sub-goal rate; each further reference, e.g. ``gaifo-ads``,
+  against the methods not compared yet), the interquartile mean over all tasks, and
   every seed's numbers; the runs that diverged (``failed.json``: counted with the evaluations they reached,
   flagged in the table and listed); where the runs logged the cost timers
   (``eval.csv`` columns ``relabel_s`` / ``recognizer_s``), the share of the wall-clock spent in reward
@@ -218,17 +219,26 @@ def _per_seed(runs: dict, seeds: list[int], threshold: float, key: str) -> dict[
     return per_seed
 
 
-def _pairs(methods: Iterable[str], reference: str) -> list[tuple[str, str]]:
-    """(reference, other) for every other method; a labelled reference (``LABEL/ot-ads``) only within its label."""
+def _references(reference: str | Sequence[str]) -> list[str]:
+    return [reference] if isinstance(reference, str) else list(reference)
+
+
+def _pairs(methods: Iterable[str], reference: str | Sequence[str]) -> list[tuple[str, str]]:
+    """(reference, other) for every other method, reference by reference (a pair whose reverse is already
+    there is left out); a labelled reference (``LABEL/ot-ads``) only within its label."""
     methods = sorted(methods)
-    pairs = []
-    for ref in (m for m in methods if m == reference or m.endswith("/" + reference)):
-        label = ref[: -len(reference)]
-        pairs += [(ref, m) for m in methods if m != ref and (m.startswith(label) if label else True)]
+    pairs: list[tuple[str, str]] = []
+    for name in _references(reference):
+        for ref in (m for m in methods if m == name or m.endswith("/" + name)):
+            label = ref[: -len(name)]
+            others = (m for m in methods if m != ref and (m.startswith(label) if label else True))
+            pairs += [(ref, m) for m in others if (m, ref) not in pairs]
     return pairs
 
 
-def _per_task_improvement(scores: dict[str, dict[str, np.ndarray]], reference: str, reps: int) -> list[dict]:
+def _per_task_improvement(
+    scores: dict[str, dict[str, np.ndarray]], reference: str | Sequence[str], reps: int
+) -> list[dict]:
     """Per task, P(the reference beats each other method on a seed) on one score (``{method: {task: per seed}}``)."""
     cells = []
     for ref, other in _pairs(scores, reference):
@@ -239,9 +249,12 @@ def _per_task_improvement(scores: dict[str, dict[str, np.ndarray]], reference: s
     return cells
 
 
-def summarise(data: dict, reference: str = "ot-ads", threshold: float = 0.5, reps: int = 2000) -> dict:
+def summarise(data: dict, reference: str | Sequence[str] = "ot-ads", threshold: float = 0.5, reps: int = 2000) -> dict:
     """All numbers of the report (see the module docstring). Tasks without a success flag are scored by the
-    env's return, in their own table and per-task P(improvement) only (returns do not pool across tasks)."""
+    env's return, in their own table and per-task P(improvement) only (returns do not pool across tasks).
+    ``reference``: one method, or several (the first is *the* reference: its pooled rows are keyed by the
+    other method alone, the others' by ``"OTHER (vs REF)"``)."""
+    references = _references(reference)
     scores: dict[str, dict[str, dict[str, np.ndarray]]] = {}  # score -> method -> task -> per-seed
     table = []
     for task in sorted(data):
@@ -266,7 +279,7 @@ def summarise(data: dict, reference: str = "ot-ads", threshold: float = 0.5, rep
         if not tasks:  # run on other tasks only: nothing to compare
             continue
         est, low, high = probability_of_improvement(auc[ref], auc[other], reps=reps)
-        key = other if ref == reference else f"{other} (vs {ref})"
+        key = other if ref == references[0] else f"{other} (vs {ref})"
         improvement[key] = {"estimate": est, "low": low, "high": high, "tasks": tasks, "reference": ref}
     by_task = {
         m: {**scores.get("mean_return", {}).get(m, {}), **auc.get(m, {})}
@@ -284,7 +297,8 @@ def summarise(data: dict, reference: str = "ot-ads", threshold: float = 0.5, rep
         est, low, high = stratified_bootstrap_ci(per_task, interquartile_mean, reps=reps)
         iqm[method] = {"estimate": est, "low": low, "high": high, "tasks": sorted(per_task)}
     return {
-        "reference": reference,
+        "reference": references[0],
+        "references": references,
         "threshold": threshold,
         "table": table,
         "improvement": improvement,
@@ -349,10 +363,11 @@ def _improvement_tables(summary: dict) -> list[str]:
     """P(improvement) pooled, per task and per sub-goal, then the IQM across tasks."""
     ref, lines = summary["reference"], []
     if summary["improvement"]:
+        more = "; a row 'METHOD (vs REF)': REF against METHOD" if len(summary.get("references", [])) > 1 else ""
         lines += [
             "",
             f"Probability that {ref} beats each method on a seed (mean success over evaluations; a "
-            f"labelled {ref} against its own group):",
+            f"labelled {ref} against its own group{more}):",
             "",
         ]
         lines += ["| other method | tasks | P(improvement) [95% CI] |", "|---|---|---|"]
@@ -489,7 +504,11 @@ def build_parser() -> CliParser:
         "that directory's method names with LABEL/",
     )
     parser.add_argument("--out", type=Path, default=None, help="where to write (default: the first directory)")
-    parser.add_argument("--reference", default="ot-ads", help="method compared against every other one")
+    parser.add_argument(
+        "--reference", nargs="+", default=["ot-ads"], metavar="METHOD",
+        help="method compared against every other one; more methods: each against those not compared yet "
+        "(e.g. ot-ads gaifo-ads; the first one places --compare's runs)",
+    )  # fmt: skip
     success_level = fraction_arg("a success level")
     parser.add_argument("--threshold", type=success_level, default=0.5, help="success level for 'frames to reach'")
     parser.add_argument("--reps", type=int_arg(1), default=2000, help="bootstrap resamples")
@@ -537,7 +556,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
             study = collect([args.compare])
         except ReportError as err:
             parser.fail(f"--compare: {err}")
-        summary["placement"] = placement(data, study, args.reference, args.reps)
+        summary["placement"] = placement(data, study, args.reference[0], args.reps)
         markdown += "\n".join(placement_markdown(summary["placement"], str(args.compare))) + "\n"
     atomic_write_text(out / "report.md", markdown)
     atomic_write_text(out / "report.json", json.dumps(summary, indent=2, default=float) + "\n")

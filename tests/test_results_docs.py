@@ -37,7 +37,8 @@ def test_each_committed_report_covers_every_committed_run(report: Path):
     sources = REPORTS[report]
     assert reported_runs(report) == set().union(*(committed_runs(d) for d in sources)), (
         f"{report.relative_to(ROOT)}/report.json is stale: regenerate it with `python -m benchmarks.report "
-        f"{' '.join(d.relative_to(ROOT).as_posix() for d in sources)} --out {report.relative_to(ROOT).as_posix()}`"
+        f"{' '.join(d.relative_to(ROOT).as_posix() for d in sources)} --out {report.relative_to(ROOT).as_posix()}` "
+        "(docs/results.md has each report's full command)"
     )
 
 

@@ -130,6 +130,23 @@ def test_report_compares_sub_goals_flags_diverged_runs_and_refuses_duplicate_see
     assert "b/ot" in report.collect([tmp_path / "a", f"{tmp_path / 'b'}:b"])["lever-v3"]
 
 
+def test_further_references_compare_the_methods_not_compared_yet():
+    methods = ["gaifo", "gaifo-ads", "ot", "ot-ads"]
+    assert report._pairs(methods, ["ot-ads", "gaifo-ads"]) == [
+        ("ot-ads", "gaifo"), ("ot-ads", "gaifo-ads"), ("ot-ads", "ot"),
+        ("gaifo-ads", "gaifo"), ("gaifo-ads", "ot"),  # not ("gaifo-ads", "ot-ads"): the reverse of a pair above
+    ]  # fmt: skip
+    data = {"door-v3": {m: {s: _rows([v, v]) for s, v in enumerate(values, start=1)} for m, values in {
+        "gaifo": [0.0, 0.1], "gaifo-ads": [0.2, 0.3], "ot": [0.1, 0.2], "ot-ads": [0.4, 0.5]}.items()}}  # fmt: skip
+    summary = report.summarise(data, ["ot-ads", "gaifo-ads"], reps=200)
+    assert summary["reference"] == "ot-ads" and summary["references"] == ["ot-ads", "gaifo-ads"]
+    assert list(summary["improvement"]) == ["gaifo", "gaifo-ads", "ot", "gaifo (vs gaifo-ads)", "ot (vs gaifo-ads)"]
+    # by hand over the 2 x 2 seed pairs: 0.2 and 0.3 beat 0.0 and 0.1; against 0.1 and 0.2, 0.2 ties 0.2
+    assert summary["improvement"]["gaifo (vs gaifo-ads)"]["estimate"] == pytest.approx(1.0)
+    assert summary["improvement"]["ot (vs gaifo-ads)"]["estimate"] == pytest.approx((2 + 1.5) / 4)
+    assert "a row 'METHOD (vs REF)'" in report.to_markdown(summary)
+
+
 def test_a_users_run_is_placed_among_the_study_seeds(tmp_path):
     from benchmarks.placement import placement
 
