@@ -505,9 +505,9 @@ def build_parser() -> CliParser:
     )
     parser.add_argument("--out", type=Path, default=None, help="where to write (default: the first directory)")
     parser.add_argument(
-        "--reference", nargs="+", default=["ot-ads"], metavar="METHOD",
-        help="method compared against every other one; more methods: each against those not compared yet "
-        "(e.g. ot-ads gaifo-ads; the first one places --compare's runs)",
+        "--reference", nargs="+", default=None, metavar="METHOD",
+        help="method compared against every other one (default ot-ads); more methods: each against those not "
+        "compared yet (e.g. ot-ads gaifo-ads; the first one places --compare's runs)",
     )  # fmt: skip
     success_level = fraction_arg("a success level")
     parser.add_argument("--threshold", type=success_level, default=0.5, help="success level for 'frames to reach'")
@@ -522,7 +522,8 @@ def build_parser() -> CliParser:
 def _inputs(args: argparse.Namespace) -> tuple[dict, list[dict], Path]:
     """The runs' data, the runs that diverged and the output folder, checked before any number is computed.
 
-    :raises ReportError: for a damaged ``eval.csv``, no runs, or an ``--out`` that cannot be written
+    :raises ReportError: for a damaged ``eval.csv``, no runs, a ``--reference`` without runs, or an ``--out``
+        that cannot be written
     """
     runs = load_study(args.directories)
     data = _by_seed(runs)
@@ -531,6 +532,13 @@ def _inputs(args: argparse.Namespace) -> tuple[dict, list[dict], Path]:
             f"no runs with evaluations under {', '.join(args.directories)}: expected DIR/TASK/METHOD/seedK/eval.csv "
             "files written by examples.train"
         )
+    methods = sorted({m for by_method in data.values() for m in by_method})
+    for ref in args.reference or ():  # the default, ot-ads, may be absent: a study of other methods
+        if not any(m == ref or m.endswith("/" + ref) for m in methods):
+            raise ReportError(
+                f"--reference {ref}: no runs of that method under {', '.join(args.directories)} (methods: "
+                f"{', '.join(methods)}). Name one of those."
+            )
     out = args.out or Path(args.directories[0].partition(":")[0])
     try:
         check_writable_file(out / "report.md")
@@ -547,7 +555,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
         data, failed, out = _inputs(args)
     except ReportError as err:
         parser.fail(err)
-    summary = summarise(data, args.reference, args.threshold, args.reps)
+    references = args.reference or ["ot-ads"]
+    summary = summarise(data, references, args.threshold, args.reps)
     summary["failed"] = failed
     summary["media"] = run_media(args.directories, out)
     markdown = to_markdown(summary)
@@ -556,7 +565,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
             study = collect([args.compare])
         except ReportError as err:
             parser.fail(f"--compare: {err}")
-        summary["placement"] = placement(data, study, args.reference[0], args.reps)
+        summary["placement"] = placement(data, study, references[0], args.reps)
         markdown += "\n".join(placement_markdown(summary["placement"], str(args.compare))) + "\n"
     atomic_write_text(out / "report.md", markdown)
     atomic_write_text(out / "report.json", json.dumps(summary, indent=2, default=float) + "\n")

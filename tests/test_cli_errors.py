@@ -259,6 +259,8 @@ def test_report_refuses_no_runs_and_an_out_under_a_file(tmp_path, a_file, capsys
     study = write_study(tmp_path / "study")
     fails(report.main, [str(study), "--out", str(a_file / "out")], capsys, "--out", "is a file, not a folder")
     fails(report.main, [str(study), "--threshold", "2"], capsys, "--threshold", "[0, 1]")
+    fails(report.main, [str(study), "--reference", "ot-adz"], capsys, "--reference ot-adz", "methods: ot")
+    assert not (study / "report.md").exists()
 
 
 def test_plot_warns_naming_each_malformed_eval_csv(tmp_path, capsys):
