@@ -138,7 +138,41 @@ def run_one(spec: RunSpec) -> dict:
         code = subprocess.call(command(spec, state), cwd=_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
     status = "finished" if code == 0 else f"failed (exit {code}, see {spec.directory / 'sweep.log'})"
     return {"run": spec.name, "status": status, "state": state, "summary": _summary(spec),
-            "seconds": round(time.time() - started, 1)}  # fmt: skip
+            "seconds": round(time.time() - started, 1), "frames_trained": spec.frames - frames}  # fmt: skip
+
+
+class Progress:
+    """The sweep's count of finished runs and its estimate of the time left.
+
+    The estimate is the frames still to train times the wall seconds per frame of the runs this sweep
+    finished (``None`` before the first), shared among ``jobs`` parallel runs.
+    """
+
+    def __init__(self, specs: Sequence[RunSpec], jobs: int) -> None:
+        self.total, self.done, self.jobs = len(specs), 0, max(1, int(jobs))
+        self.states = {spec.name: run_state(spec) for spec in specs}  # at the sweep's start
+        self.left = {  # frames still to train, per run not finished
+            spec.name: spec.frames - self.states[spec.name][1]
+            for spec in specs
+            if self.states[spec.name][0] not in ("done", "failed")
+        }
+        self.seconds = self.frames = 0.0
+
+    def record(self, result: dict) -> None:
+        self.done += 1
+        self.left.pop(result["run"], None)
+        if result["status"] == "finished" and result.get("frames_trained", 0) > 0:
+            self.seconds += result["seconds"]
+            self.frames += result["frames_trained"]
+
+    def eta(self) -> str:
+        """E.g. ``"; 10 runs left (1.50M frames), about 6.2 h at this sweep's pace"`` (empty when unknown)."""
+        if not self.left or not self.frames:
+            return ""
+        frames, runs = sum(self.left.values()), len(self.left)
+        hours = frames * self.seconds / self.frames / min(self.jobs, runs) / 3600
+        amount = f"{frames / 1e6:.2f}M" if frames >= 1e6 else f"{frames / 1e3:.0f}k"
+        return f"; {runs} run{'s' * (runs > 1)} left ({amount} frames), about {hours:.1f} h at this sweep's pace"
 
 
 def _targets(args: argparse.Namespace) -> list[tuple[str, bool]]:
@@ -284,15 +318,15 @@ def main(argv: Sequence[str] | None = None) -> list[dict]:
     except ValueError as err:
         parser.fail(err)
     specs = plan(args)
-    total, counter = len(specs), itertools.count(1)
+    total, progress = len(specs), Progress(specs, args.jobs)
     print(f"sweep: {total} runs ({backend}, {args.jobs} at a time) -> {args.logdir}", flush=True)
-    for spec in specs:
-        state, frames = run_state(spec)
-        print(f"  {spec.name}: {state}" + (f" from {frames} frames" if state == "resume" else ""), flush=True)
+    for name, (state, frames) in progress.states.items():
+        print(f"  {name}: {state}" + (f" from {frames} frames" if state == "resume" else ""), flush=True)
 
     def report(result: dict) -> dict:
-        print(f"[{next(counter)}/{total}] {result['run']}: {result['status']} in {result['seconds']} s "
-              f"({result['summary']})", flush=True)  # fmt: skip
+        progress.record(result)
+        print(f"[{progress.done}/{total}] {result['run']}: {result['status']} in {result['seconds']} s "
+              f"({result['summary']}){progress.eta()}", flush=True)  # fmt: skip
         return result
 
     if backend == "ray":

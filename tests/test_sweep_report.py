@@ -191,6 +191,22 @@ def test_sweep_plans_and_resumes(tmp_path):
     assert sweep.run_state(spec)[0] == "done"
 
 
+def test_sweep_progress_estimates_the_time_left_from_its_own_runs(tmp_path):
+    specs = [sweep.RunSpec("t-v3", m, 1, 1000, "state", str(tmp_path)) for m in ("ot", "ot-ads", "gaifo")]
+    (specs[1].directory / "checkpoint").mkdir(parents=True)
+    (specs[1].directory / "checkpoint" / "train_state.json").write_text('{"frames": 400}')  # resumes at 400
+    progress = sweep.Progress(specs, jobs=2)
+    assert progress.left == {specs[0].name: 1000, specs[1].name: 600, specs[2].name: 1000}
+    assert progress.eta() == ""  # nothing measured yet
+    progress.record({"run": specs[1].name, "status": "finished", "seconds": 1800.0, "frames_trained": 600})
+    # 3 s per frame, 2000 frames left over 2 runs at a time: 3000 s
+    assert progress.eta() == "; 2 runs left (2k frames), about 0.8 h at this sweep's pace"
+    progress.record({"run": specs[0].name, "status": "failed (exit 1)", "seconds": 5.0, "frames_trained": 1000})
+    assert (
+        progress.done == 2 and progress.eta().startswith("; 1 run left (1k frames)") and "about 0.8 h" in progress.eta()
+    )
+
+
 pytest.importorskip("metaworld")
 
 _TINY = ["--eval-freq", "200", "--eval-episodes", "1", "--learning-starts", "100", "--num-demos", "2",
