@@ -37,10 +37,12 @@ __all__ = [
     "ActionRepeat",
     "PixelObservation",
     "SuccessFlag",
+    "load_features",
     "load_policy",
     "make_gym_env",
     "parse_env_kwargs",
     "reacher_expert",
+    "reacher_goal_features",
 ]
 
 
@@ -174,16 +176,30 @@ def load_policy(spec: str, env: gym.Env) -> Callable[[Any], Any]:
     path, _, algo = spec.partition(".zip")
     if spec.endswith(".zip") or algo.startswith(":"):
         return _sb3_policy(Path(path + ".zip"), algo.lstrip(":") or None)
+    return _import_function(spec, "--policy", "an SB3 model zip (model.zip[:td3]) or module:function")
+
+
+def load_features(spec: str) -> Callable[[np.ndarray], np.ndarray]:
+    """The cost features of ``--cost-features module:function``: a function mapping a batch of observations
+    ``(n, obs_dim)`` to features ``(n, d)``, applied to the demos and the agent alike (the OT cost and the
+    progress recognizer compare these instead of the raw states).
+
+    :raises ValueError: naming what could not be loaded
+    """
+    return _import_function(spec, "--cost-features", "module:function (e.g. examples.gym_envs:reacher_goal_features)")
+
+
+def _import_function(spec: str, flag: str, expected: str) -> Callable[..., Any]:
     module_name, sep, function = spec.partition(":")
-    if not sep or not function:
-        raise ValueError(f"--policy {spec!r}: give an SB3 model zip (model.zip[:td3]) or module:function")
+    if not sep or not module_name or not function:
+        raise ValueError(f"{flag} {spec!r}: give {expected}")
     try:
         module = importlib.import_module(module_name)
     except ImportError as err:
-        raise ValueError(f"--policy {spec!r}: cannot import {module_name} ({err})") from None
+        raise ValueError(f"{flag} {spec!r}: cannot import {module_name} ({err})") from None
     fn = getattr(module, function, None)
     if not callable(fn):
-        raise ValueError(f"--policy {spec!r}: {module_name} has no function {function}")
+        raise ValueError(f"{flag} {spec!r}: {module_name} has no function {function}")
     return fn
 
 
@@ -205,6 +221,18 @@ def _sb3_policy(path: Path, algo: str | None) -> Callable[[Any], Any]:
             continue
         return lambda obs: model.predict(obs, deterministic=True)[0]
     raise ValueError(f"--policy {path}: not an SB3 model zip of {', '.join(names)} ({'; '.join(errors)})")
+
+
+def reacher_goal_features(observations: np.ndarray) -> np.ndarray:
+    """``Reacher-v5``'s fingertip-to-target vector (the last two entries of each observation): goal-relative
+    cost features for ``--cost-features``. Demos that reach different targets agree in them where the raw
+    states (arm angles, the target's position) do not.
+
+    >>> reacher_goal_features(np.arange(20.0).reshape(2, 10))
+    array([[ 8.,  9.],
+           [18., 19.]], dtype=float32)
+    """
+    return np.asarray(observations, dtype=np.float32)[..., 8:10]
 
 
 def reacher_expert(obs: np.ndarray) -> np.ndarray:

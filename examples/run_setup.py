@@ -14,7 +14,7 @@ import importlib.metadata
 import math
 import platform
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,7 @@ from sb3_integration.frame_buffer import ADSFrameReplayBuffer
 from sb3_integration.hyperparams import cpu_state_preset, drq_hyperparams
 from sb3_integration.methods import Method
 
-from .gym_envs import make_gym_env, parse_env_kwargs
+from .gym_envs import load_features, make_gym_env, parse_env_kwargs
 from .run_spec import PATHS_KEY, PATHS_RELATIVE_TO_RUN, RunSpec, TrainError, relative_path
 
 __all__ = [
@@ -110,9 +110,14 @@ def torch_threads(spec: RunSpec) -> Iterator[None]:
 # --------------------------------------------------------------------------------------------------
 # Cost encoder and environments
 # --------------------------------------------------------------------------------------------------
-def make_encoder(spec: RunSpec, device: str) -> ResNet50Encoder | IdentityEncoder | None:
-    """The cost encoder of ``--cost-encoder`` / ``--resnet-weights`` (``None``: raw state vectors; pixels
-    with ``identity``: the newest frame of the stack)."""
+def make_encoder(spec: RunSpec, device: str) -> ResNet50Encoder | IdentityEncoder | Callable | None:
+    """The cost encoder of ``--cost-features``, or of ``--cost-encoder`` / ``--resnet-weights`` (``None``: raw
+    state vectors; pixels with ``identity``: the newest frame of the stack)."""
+    if spec.cost_features is not None:  # --env state runs (RunSpec checks it)
+        try:
+            return load_features(spec.cost_features)
+        except ValueError as err:
+            raise TrainError(str(err)) from None
     if spec.cost_encoder == "identity":
         return IdentityEncoder(last_channels=3) if spec.obs == "pixels" else None
     cls = R3MEncoder if spec.cost_encoder == "r3m" else ResNet50Encoder
@@ -343,6 +348,7 @@ def run_config(
         "env": spec.env_settings.as_dict(),
         "cost": {
             "encoder": spec.cost_encoder,
+            **({"features": spec.cost_features} if spec.cost_features is not None else {}),
             "input": "cost_view" if view else ("newest_frame" if spec.obs == "pixels" else "observation"),
             "metric": spec.cost_metric,
         },

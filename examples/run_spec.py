@@ -26,7 +26,7 @@ from sb3_integration.methods import Method, UnknownMethodError
 from sb3_integration.methods import parse_method as _registry_parse_method
 
 from .generate_demos import check_demo_file, default_fast_render
-from .gym_envs import parse_env_kwargs
+from .gym_envs import load_features, parse_env_kwargs
 
 __all__ = [
     "PATHS_KEY",
@@ -93,6 +93,11 @@ def _resolve_metaworld_args(args: argparse.Namespace) -> None:
         raise TrainError("--cost-encoder r3m needs --resnet-weights /path/to/model.pt (R3M's ResNet-50 checkpoint)")
     if args.env_kwargs is not None:
         raise TrainError("--env-kwargs goes with --env (Meta-World tasks take their settings as flags)")
+    if args.cost_features is not None:
+        raise TrainError(
+            "--cost-features goes with --env (Meta-World tasks compare their states, or the --cost-encoder "
+            "features of the cost view)"
+        )
     if args.action_repeat is None:
         args.action_repeat = 2
     if args.episode_length is None:
@@ -114,6 +119,13 @@ def _resolve_gym_args(args: argparse.Namespace) -> None:
             f"{args.cost_encoder} needs a cost view, which only --task (Meta-World) renders; drop --cost-encoder"
         )
     args.cost_encoder = "identity"
+    if args.cost_features is not None:
+        if args.obs != "state":
+            raise TrainError("--cost-features maps state observations: drop it, or use --obs state")
+        try:
+            load_features(args.cost_features)  # fails before the log directory is made
+        except ValueError as err:
+            raise TrainError(str(err)) from None
     try:
         gym.spec(args.env)
         parse_env_kwargs(args.env_kwargs)
@@ -167,6 +179,7 @@ class RunSpec:
     demo_seed: int
     # reward and schedule
     cost_encoder: str
+    cost_features: str | None
     resnet_weights: str
     ads_lambda: float
     ads_alpha: float
@@ -300,6 +313,7 @@ def relative_path(path: Path, start: Path) -> str:
 
 #: flags newer than some saved runs, with the value that reproduces those runs
 _ADDED_LATER: dict[str, Any] = {
+    "cost_features": None,
     "env": None,
     "env_kwargs": None,
     "trust_checkpoint": False,

@@ -268,6 +268,15 @@ def _cost_args(parser: CliParser) -> None:
         help="resnet50: 'imagenet' or a torchvision resnet50 .pth (e.g. from examples.finetune_encoder); "
         "r3m: the path of R3M's model.pt (required)",
     )
+    cost.add_argument(
+        "--cost-features",
+        default=None,
+        metavar="MODULE:FUNCTION",
+        help="--env state runs: a function mapping a batch of observations (n, obs_dim) to the features (n, d) "
+        "that the OT cost and the progress recognizer compare, for demos and agent alike (e.g. "
+        "examples.gym_envs:reacher_goal_features: goal-relative features, so that demos reaching different "
+        "goals agree); it is imported, so name only code you trust",
+    )
     cost.add_argument("--ads-lambda", type=float, default=0.9, help="strictness lambda of the progress test")
     cost.add_argument("--ads-alpha", type=float, default=0.2, help="gamma = alpha ** (1 / k)")
 

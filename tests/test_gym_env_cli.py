@@ -10,6 +10,7 @@ import pytest
 
 pytest.importorskip("mujoco")
 
+from ads_wrappers import ADSRewardWrapper  # noqa: E402
 from ads_wrappers.demos import DemoSet  # noqa: E402
 from examples.common import read_eval_csv  # noqa: E402
 from examples.generate_demos import main as demos_main  # noqa: E402
@@ -19,6 +20,7 @@ from tests.test_cli_errors import fails  # noqa: E402
 
 ENV = "Reacher-v5"
 POLICY = "examples.gym_envs:reacher_expert"
+FEATURES = "examples.gym_envs:reacher_goal_features"
 
 
 @pytest.fixture(scope="module")
@@ -60,6 +62,25 @@ def test_ot_and_ot_ads_run_and_resume_on_a_gymnasium_env(tmp_path, demo_file, me
     assert [r["frames"] for r in read_eval_csv(directory / "eval.csv")] == [150, 300, 450]
 
 
+def test_cost_features_are_what_the_cost_compares(tmp_path, demo_file, capsys):
+    from examples.run_setup import make_encoder
+    from examples.run_spec import RunSpec
+
+    directory = train_main([*_train_args(tmp_path, demo_file, frames=150), "--cost-features", FEATURES])
+    config = json.loads((directory / "config.json").read_text())
+    assert config["args"]["cost_features"] == FEATURES and config["cost"]["features"] == FEATURES
+    spec = RunSpec.from_config(config["args"], base=directory)
+    demos = DemoSet.load(demo_file)
+    wrapper = ADSRewardWrapper(make_gym_env(ENV, seed=0), demos, encoder=make_encoder(spec, "cpu"))
+    assert wrapper.demo_features[0].shape == (51, 2)  # the fingertip-to-target vector, not the state
+    np.testing.assert_array_equal(wrapper.demo_features[0], demos.observations[0][:, 8:10].astype(np.float32))
+    fails(train_main, [*_train_args(tmp_path, demo_file, frames=300), "--resume"], capsys, "cost_features")
+    from examples.video import VideoError, render_final_policy
+
+    with pytest.raises(VideoError, match="--env run"):  # a run directory names code: it is never imported
+        render_final_policy(directory)
+
+
 def test_gym_env_errors_name_the_fix(tmp_path, demo_file, capsys):
     fails(train_main, ["--env", "NoSuchEnv-v0", "--demos", str(demo_file)], capsys, "--env NoSuchEnv-v0")
     fails(train_main, ["--env", ENV, "--task", "door-unlock-v3"], capsys, "exactly one of --task")
@@ -67,6 +88,10 @@ def test_gym_env_errors_name_the_fix(tmp_path, demo_file, capsys):
     fails(train_main, ["--env", ENV, "--obs", "pixels", "--demos", str(demo_file), "--logdir", str(tmp_path)],
           capsys, "obs_type 'state', not 'pixels'", "--obs pixels")  # fmt: skip
     fails(train_main, ["--env", ENV, "--env-kwargs", "[1]"], capsys, "JSON object")
+    fails(train_main, ["--env", ENV, "--cost-features", "nomodule_xyz:f"], capsys, "--cost-features", "cannot import")
+    fails(train_main, ["--env", ENV, "--cost-features", "examples.gym_envs"], capsys, "give module:function")
+    fails(train_main, ["--env", ENV, "--cost-features", FEATURES, "--obs", "pixels"], capsys, "--obs state")
+    fails(train_main, ["--task", "door-unlock-v3", "--cost-features", FEATURES], capsys, "goes with --env")
     missing = tmp_path / "none.npz"
     fails(train_main, ["--env", ENV, "--demos", str(missing), "--logdir", str(tmp_path)], capsys,
           "ads-demos --env Reacher-v5", str(missing))  # fmt: skip
