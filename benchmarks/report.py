@@ -223,13 +223,18 @@ def _references(reference: str | Sequence[str]) -> list[str]:
     return [reference] if isinstance(reference, str) else list(reference)
 
 
+def _is(method: str, name: str) -> bool:
+    """Whether ``method`` is ``name``, or ``name`` with a directory label (``LABEL/name``)."""
+    return method == name or method.endswith("/" + name)
+
+
 def _pairs(methods: Iterable[str], reference: str | Sequence[str]) -> list[tuple[str, str]]:
     """(reference, other) for every other method, reference by reference (a pair whose reverse is already
     there is left out); a labelled reference (``LABEL/ot-ads``) only within its label."""
     methods = sorted(methods)
     pairs: list[tuple[str, str]] = []
     for name in _references(reference):
-        for ref in (m for m in methods if m == name or m.endswith("/" + name)):
+        for ref in (m for m in methods if _is(m, name)):
             label = ref[: -len(name)]
             others = (m for m in methods if m != ref and (m.startswith(label) if label else True))
             pairs += [(ref, m) for m in others if (m, ref) not in pairs]
@@ -534,7 +539,7 @@ def _inputs(args: argparse.Namespace) -> tuple[dict, list[dict], Path]:
         )
     methods = sorted({m for by_method in data.values() for m in by_method})
     for ref in args.reference or ():  # the default, ot-ads, may be absent: a study of other methods
-        if not any(m == ref or m.endswith("/" + ref) for m in methods):
+        if not any(_is(m, ref) for m in methods):
             raise ReportError(
                 f"--reference {ref}: no runs of that method under {', '.join(args.directories)} (methods: "
                 f"{', '.join(methods)}). Name one of those."

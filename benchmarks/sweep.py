@@ -145,7 +145,7 @@ class Progress:
     """The sweep's count of finished runs and its estimate of the time left.
 
     The estimate is the frames still to train times the wall seconds per frame of the runs this sweep
-    finished (``None`` before the first), shared among ``jobs`` parallel runs.
+    finished (unknown before the first), shared among ``jobs`` parallel runs.
     """
 
     def __init__(self, specs: Sequence[RunSpec], jobs: int) -> None:
@@ -318,7 +318,8 @@ def main(argv: Sequence[str] | None = None) -> list[dict]:
     except ValueError as err:
         parser.fail(err)
     specs = plan(args)
-    total, progress = len(specs), Progress(specs, args.jobs)
+    progress = Progress(specs, args.jobs)
+    total = progress.total
     print(f"sweep: {total} runs ({backend}, {args.jobs} at a time) -> {args.logdir}", flush=True)
     for name, (state, frames) in progress.states.items():
         print(f"  {name}: {state}" + (f" from {frames} frames" if state == "resume" else ""), flush=True)

@@ -33,8 +33,8 @@ from sb3_integration.frame_buffer import ADSFrameReplayBuffer
 from sb3_integration.hyperparams import cpu_state_preset, drq_hyperparams
 from sb3_integration.methods import Method
 
-from .gym_envs import load_features, make_gym_env, parse_env_kwargs
-from .run_spec import PATHS_KEY, PATHS_RELATIVE_TO_RUN, RunSpec, TrainError, relative_path
+from .gym_envs import make_gym_env, parse_env_kwargs
+from .run_spec import PATHS_KEY, PATHS_RELATIVE_TO_RUN, RunSpec, TrainError, cost_features, relative_path
 
 __all__ = [
     "algo",
@@ -114,10 +114,7 @@ def make_encoder(spec: RunSpec, device: str) -> ResNet50Encoder | IdentityEncode
     """The cost encoder of ``--cost-features``, or of ``--cost-encoder`` / ``--resnet-weights`` (``None``: raw
     state vectors; pixels with ``identity``: the newest frame of the stack)."""
     if spec.cost_features is not None:  # --env state runs (RunSpec checks it)
-        try:
-            return load_features(spec.cost_features)
-        except ValueError as err:
-            raise TrainError(str(err)) from None
+        return cost_features(spec.cost_features)
     if spec.cost_encoder == "identity":
         return IdentityEncoder(last_channels=3) if spec.obs == "pixels" else None
     cls = R3MEncoder if spec.cost_encoder == "r3m" else ResNet50Encoder

@@ -15,6 +15,7 @@ import argparse
 import dataclasses
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from functools import cached_property
 from pathlib import Path
@@ -108,6 +109,17 @@ def _resolve_metaworld_args(args: argparse.Namespace) -> None:
         args.fast_render = default_fast_render()
 
 
+def cost_features(name: str) -> Callable[[Any], Any]:
+    """The function ``--cost-features`` names (:func:`~examples.gym_envs.load_features`).
+
+    :raises TrainError: naming what could not be loaded
+    """
+    try:
+        return load_features(name)
+    except ValueError as err:
+        raise TrainError(str(err)) from None
+
+
 def _resolve_gym_args(args: argparse.Namespace) -> None:
     """``--env``: any registered Gymnasium env, state observations or its own render (``--obs pixels``), with
     the identity cost; the run is named after the env id."""
@@ -122,10 +134,7 @@ def _resolve_gym_args(args: argparse.Namespace) -> None:
     if args.cost_features is not None:
         if args.obs != "state":
             raise TrainError("--cost-features maps state observations: drop it, or use --obs state")
-        try:
-            load_features(args.cost_features)  # fails before the log directory is made
-        except ValueError as err:
-            raise TrainError(str(err)) from None
+        cost_features(args.cost_features)  # fails before the log directory is made
     try:
         gym.spec(args.env)
         parse_env_kwargs(args.env_kwargs)
