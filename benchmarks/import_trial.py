@@ -1,11 +1,11 @@
-"""Bring the outputs of the independent trial script (``../shared/trial/trial_ads.py``) into the study layout.
+"""Bring the outputs of an independent trial script (``trial_ads.py``, not in this repository) into the study layout.
 
 The trial writes one JSON line per evaluation (``step``, ``frames``, ``success``, ``grasp``, ``near``,
 ``gamma``, ``k``). This writes them as ``OUT/TASK/trial-METHOD/seedK/eval.csv`` (plus a ``config.json``
 naming the source), up to ``--max-frames``, so that ``benchmarks.report`` compares them with the
 library's runs on equal budgets::
 
-    python -m benchmarks.import_trial ../shared/trial/results/du_ads_s1.jsonl ... --task door-unlock-v3 \\
+    python -m benchmarks.import_trial TRIAL_DIR/results/du_ads_s1.jsonl ... --task door-unlock-v3 \\
         --out benchmarks/results/study --max-frames 150066
 
 File names must look like ``<anything>_<ads|ot>_s<seed>.jsonl``.
@@ -21,6 +21,7 @@ from pathlib import Path
 
 from examples.common import run_dir, write_eval_csv, write_json
 
+SOURCE = "trial_ads.py, an independent re-implementation (not in this repository)"
 _NAME = re.compile(r"_(ads|ot)_s(\d+)\.jsonl$")
 
 
@@ -45,7 +46,7 @@ def convert(path: Path, task: str, out: Path, max_frames: int) -> Path:
     write_json(
         directory / "config.json",
         {
-            "source": "shared/trial/trial_ads.py",
+            "source": SOURCE,
             "file": path.name,
             "max_frames": max_frames,
             "task": task,

@@ -1,6 +1,6 @@
 """GAIfO (Torabi, Warnell, Stone 2018) as a learner-side reward: a discriminator on single observations.
 
-As the authors' code does it (``/work/shared/REFERENCE.md``; paper Sec. 5.1 and App. A.2, GAIfO+ADS
+As the authors' code does it (docs/paper_vs_reference.md; paper Sec. 5.1 and App. A.2, GAIfO+ADS
 App. C.1):
 
 * the discriminator ``D`` sees **single observations** (the paper: "we replace the input of the

@@ -204,7 +204,7 @@ def cpu_state_preset(
     keyword                  value       why
     =======================  ==========  ==========================================================
     ``net_arch``             [256, 256]  Table 1's 1024-wide layers train 6-10x slower on a CPU
-    ``optimizer_kwargs``     foreach     Adam's multi-tensor step (same parameters bit for bit, 5-8 % faster)
+    ``optimizer_kwargs``     foreach     Adam's multi-tensor step (same parameters bit for bit, 0-8 % faster)
     ``batch_size``           256         Table 1's 512 halved with the width (SB3 zoo size)
     ``learning_rate``        3e-4        Table 1's 1e-4 learns too slowly for 150k frames with the
                                          smaller networks: door-unlock-v3, 150k frames, mean
@@ -228,8 +228,8 @@ def cpu_state_preset(
     """
     sizes: dict[str, Any] = {
         "batch_size": 256,
-        # Adam's multi-tensor step: bit-identical parameters to the default for-loop step, 5-8 % less
-        # time per TD3 update (python -m benchmarks.bench_learner)
+        # Adam's multi-tensor step: bit-identical parameters to the default for-loop step, 0-8 % less
+        # time per TD3 update (1.00x-1.08x over three measurements; python -m benchmarks.bench_learner)
         "policy_kwargs": {"net_arch": [256, 256], "optimizer_kwargs": {"foreach": True}},
         "learning_rate": CPU_STATE_LEARNING_RATE,
         "learning_starts": CPU_STATE_SEED_FRAMES // int(action_repeat),
