@@ -5,12 +5,15 @@ A 150k-frame state run spends about 75 % of its wall time in ``TD3.train``. This
 ``TD3.train`` on the CPU state preset's shapes (256-wide networks, batch 256, 3-step returns, obs 39,
 action 4: door-unlock-v3), one thread, and splits one step into its parts with torch's profiler-free
 timers: sampling, the target (no grad), critic forward + backward + Adam, actor forward + backward + Adam,
-the two Polyak updates. Then it runs the same steps with Adam's ``foreach`` and ``fused`` implementations
-from the same start and says whether the parameters stay bit-identical to the default (for-loop) Adam.
+the two Polyak updates, SB3's way and LeanTD3's, step by step in turn. Then it runs the same steps with
+Adam's ``foreach`` and ``fused`` implementations, and with :class:`~sb3_integration.td3_update.LeanTD3`
+(no critic weight gradients in the actor step, multi-tensor Polyak updates), from the same start, the
+variants in turn for ``--rounds`` rounds, and says whether the parameters stay bit-identical to SB3's TD3
+with its default (for-loop) Adam.
 
 Usage::
 
-    python -m benchmarks.bench_learner [--steps 600] [--out benchmarks/results/bench_learner.json]
+    python -m benchmarks.bench_learner [--steps 600] [--rounds 3] [--out benchmarks/results/bench_learner.json]
 
 Prints a table and writes JSON (atomically). Timings are noisy on a shared machine: compare the ratios
 of one run.
@@ -34,6 +37,7 @@ from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
 from ads_wrappers.atomic import atomic_write_text
+from sb3_integration.td3_update import LeanTD3, no_grad_for, own_parameters, polyak_update_foreach
 
 OBS, ACT = 39, 4
 
@@ -49,12 +53,12 @@ class _Shapes(gym.Env):
         return np.zeros(OBS, np.float32), 0.0, False, False, {}
 
 
-def make_model(optimizer_kwargs: dict[str, Any] | None = None, transitions: int = 5000) -> TD3:
+def make_model(optimizer_kwargs: dict[str, Any] | None = None, transitions: int = 5000, algo: type[TD3] = TD3) -> TD3:
     """TD3 with the CPU state preset's shapes and a replay buffer filled with fixed random transitions."""
     policy_kwargs: dict[str, Any] = {"net_arch": [256, 256]}
     if optimizer_kwargs:
         policy_kwargs["optimizer_kwargs"] = optimizer_kwargs
-    model = TD3("MlpPolicy", _Shapes(), batch_size=256, learning_rate=3e-4, policy_kwargs=policy_kwargs, n_steps=3,
+    model = algo("MlpPolicy", _Shapes(), batch_size=256, learning_rate=3e-4, policy_kwargs=policy_kwargs, n_steps=3,
                 seed=0, policy_delay=1, target_policy_noise=0.1, target_noise_clip=0.3, buffer_size=transitions,
                 learning_starts=0, device="cpu")  # fmt: skip
     rng = np.random.default_rng(0)
@@ -74,35 +78,47 @@ def _train(model: TD3, steps: int) -> float:
     return (time.perf_counter() - started) / steps
 
 
-def _parts(model: TD3, steps: int) -> dict[str, float]:
-    """Seconds per step of each part of TD3's update (as ``TD3.train`` does it, policy delay 1)."""
-    total = dict.fromkeys(("sample", "target", "critic", "actor", "polyak"), 0.0)
-    for _ in range(steps):
-        t0 = time.perf_counter()
-        data = model.replay_buffer.sample(256)
-        t1 = time.perf_counter()
-        with th.no_grad():
-            noise = (th.randn_like(data.actions) * 0.1).clamp(-0.3, 0.3)
-            next_actions = (model.actor_target(data.next_observations) + noise).clamp(-1, 1)
-            next_q = th.min(th.cat(model.critic_target(data.next_observations, next_actions), 1), 1, keepdim=True)[0]
-            target = data.rewards + (1 - data.dones) * data.discounts * next_q
-        t2 = time.perf_counter()
-        loss = sum(F.mse_loss(q, target) for q in model.critic(data.observations, data.actions))
-        model.critic.optimizer.zero_grad()
-        loss.backward()
-        model.critic.optimizer.step()
-        t3 = time.perf_counter()
+PARTS = ("sample", "target", "critic", "actor", "polyak")
+
+
+def _step_parts(model: TD3, lean: bool) -> list[float]:
+    """Seconds of each part of one TD3 update (as ``TD3.train`` does it, policy delay 1); ``lean``: the actor
+    step with the critic's weight gradients off and the multi-tensor Polyak update, as ``LeanTD3`` does."""
+    polyak = polyak_update_foreach if lean else polyak_update
+    t0 = time.perf_counter()
+    data = model.replay_buffer.sample(256)
+    t1 = time.perf_counter()
+    with th.no_grad():
+        noise = (th.randn_like(data.actions) * 0.1).clamp(-0.3, 0.3)
+        next_actions = (model.actor_target(data.next_observations) + noise).clamp(-1, 1)
+        next_q = th.min(th.cat(model.critic_target(data.next_observations, next_actions), 1), 1, keepdim=True)[0]
+        target = data.rewards + (1 - data.dones) * data.discounts * next_q
+    t2 = time.perf_counter()
+    loss = sum(F.mse_loss(q, target) for q in model.critic(data.observations, data.actions))
+    model.critic.optimizer.zero_grad()
+    loss.backward()
+    model.critic.optimizer.step()
+    t3 = time.perf_counter()
+    with no_grad_for(own_parameters(model.critic, model.actor) if lean else []):
         actor_loss = -model.critic.q1_forward(data.observations, model.actor(data.observations)).mean()
         model.actor.optimizer.zero_grad()
         actor_loss.backward()
-        model.actor.optimizer.step()
-        t4 = time.perf_counter()
-        polyak_update(model.critic.parameters(), model.critic_target.parameters(), 0.005)
-        polyak_update(model.actor.parameters(), model.actor_target.parameters(), 0.005)
-        t5 = time.perf_counter()
-        for key, dt in zip(total, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4), strict=True):
-            total[key] += dt
-    return {key: value / steps for key, value in total.items()}
+    model.actor.optimizer.step()
+    t4 = time.perf_counter()
+    polyak(model.critic.parameters(), model.critic_target.parameters(), 0.005)
+    polyak(model.actor.parameters(), model.actor_target.parameters(), 0.005)
+    t5 = time.perf_counter()
+    return [t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4]
+
+
+def _parts(model: TD3, steps: int) -> dict[str, dict[str, float]]:
+    """Median seconds per step of each part, SB3's way and LeanTD3's, alternating step by step on one model
+    (so that a busy machine slows both alike)."""
+    samples: dict[str, list[list[float]]] = {"SB3 TD3": [], "LeanTD3": []}
+    for i in range(steps):
+        for name in ("SB3 TD3", "LeanTD3")[:: 1 if i % 2 else -1]:
+            samples[name].append(_step_parts(model, lean=name == "LeanTD3"))
+    return {name: dict(zip(PARTS, np.median(np.array(s), axis=0).tolist(), strict=True)) for name, s in samples.items()}
 
 
 def sbx_ms_per_step(steps: int) -> float | None:
@@ -133,31 +149,57 @@ def sbx_ms_per_step(steps: int) -> float | None:
     return 1e3 * min(times)
 
 
+# (name, algorithm, Adam keywords); the first is the reference the others are compared with, bit for bit
+VARIANTS: tuple[tuple[str, type[TD3], dict[str, Any] | None], ...] = (
+    ("SB3 TD3, for-loop Adam (torch's CPU default)", TD3, None),
+    ("SB3 TD3, foreach Adam", TD3, {"foreach": True}),
+    ("SB3 TD3, fused Adam", TD3, {"fused": True}),
+    ("LeanTD3, foreach Adam (the CPU state preset)", LeanTD3, {"foreach": True}),
+)
+
+
+def measure_variants(steps: int, rounds: int) -> dict[str, dict[str, Any]]:
+    """Each variant's median milliseconds per step over ``rounds`` rounds (variants in turn, each from the same
+    start) and whether its parameters after the steps equal the reference's bit for bit."""
+    times: dict[str, list[float]] = {name: [] for name, _, _ in VARIANTS}
+    params: dict[str, th.Tensor] = {}
+    for _ in range(rounds):
+        for name, algo, kwargs in VARIANTS:
+            model = make_model(kwargs, algo=algo)
+            _train(model, 20)  # warm-up (same for every variant, so they stay comparable)
+            times[name].append(1e3 * _train(model, steps))
+            params[name] = th.cat([p.detach().flatten() for p in model.policy.parameters()])
+    reference = params[VARIANTS[0][0]]
+    return {
+        name: {
+            "ms_per_step": float(np.median(times[name])),
+            "ms_per_step_rounds": times[name],
+            "bit_identical": bool(th.equal(params[name], reference)),
+            "max_abs_diff": float((params[name] - reference).abs().max()),
+        }  # fmt: skip
+        for name, _, _ in VARIANTS
+    }
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     """Run the measurements; print the table; write the JSON."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks.bench_learner", description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=600, help="gradient steps per measurement")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/bench_learner.json"))
+    parser.add_argument("--rounds", type=int, default=3, help="rounds of the variants in turn (median reported)")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     parts = _parts(make_model(), args.steps)
-    variants: dict[str, Any] = {}
-    reference = None
-    for name, kwargs in (("for-loop (default)", None), ("foreach", {"foreach": True}), ("fused", {"fused": True})):
-        model = make_model(kwargs)
-        _train(model, 20)  # warm-up (same for every variant, so they stay comparable)
-        per_step = _train(model, args.steps)
-        params = th.cat([p.detach().flatten() for p in model.policy.parameters()])
-        reference = params if reference is None else reference
-        variants[name] = {"ms_per_step": 1e3 * per_step, "bit_identical": bool(th.equal(params, reference)),
-                          "max_abs_diff": float((params - reference).abs().max())}  # fmt: skip
-    base = variants["for-loop (default)"]["ms_per_step"]
-    print(f"TD3 gradient step, CPU state preset shapes, 1 thread, {args.steps} steps")
-    print("| part | ms / step | share |\n|---|---|---|")
-    step = sum(parts.values())
-    for key, value in parts.items():
-        print(f"| {key} | {1e3 * value:.2f} | {value / step:.0%} |")
-    print("\n| Adam | ms / step | speed-up | parameters after the steps |\n|---|---|---|---|")
+    variants = measure_variants(args.steps, args.rounds)
+    base = variants[VARIANTS[0][0]]["ms_per_step"]
+    print(f"TD3 gradient step, CPU state preset shapes, 1 thread, {args.steps} steps, median of {args.rounds} rounds")
+    print("| part | SB3 TD3 ms / step (median) | share | LeanTD3 ms / step |\n|---|---|---|---|")
+    step = sum(parts["SB3 TD3"].values())
+    for key, value in parts["SB3 TD3"].items():
+        print(f"| {key} | {1e3 * value:.2f} | {value / step:.0%} | {1e3 * parts['LeanTD3'][key]:.2f} |")
+    lean_step = sum(parts["LeanTD3"].values())
+    print(f"| whole step | {1e3 * step:.2f} | 100% | {1e3 * lean_step:.2f} ({step / lean_step:.2f}x) |")
+    print("\n| update | ms / step | speed-up | parameters after the steps |\n|---|---|---|---|")
     for name, v in variants.items():
         same = "bit-identical" if v["bit_identical"] else f"differ (max {v['max_abs_diff']:.2g})"
         print(f"| {name} | {v['ms_per_step']:.2f} | {base / v['ms_per_step']:.2f}x | {same} |")
@@ -165,7 +207,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if sbx is not None:
         label = f"SBX TD3 (JAX, its own Adam; {args.steps} steps in one compiled loop)"
         print(f"| {label} | {sbx:.2f} | {base / sbx:.2f}x | - |")
-    result = {"steps": args.steps, "parts_s_per_step": parts, "adam_variants": variants, "sbx_ms_per_step": sbx,
+    result = {"steps": args.steps, "rounds": args.rounds, "parts_s_per_step": parts, "update_variants": variants,
+              "sbx_ms_per_step": sbx,
               "torch": th.__version__, "created": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
     atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
     return result

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from stable_baselines3 import SAC, TD3
+from stable_baselines3 import SAC
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
@@ -32,6 +32,7 @@ from sb3_integration.drq import DrQSAC, DrQSACPolicy, DrQTD3, DrQTD3Policy
 from sb3_integration.frame_buffer import ADSFrameReplayBuffer
 from sb3_integration.hyperparams import cpu_state_preset, drq_hyperparams
 from sb3_integration.methods import Method
+from sb3_integration.td3_update import LeanTD3
 
 from .gym_envs import make_gym_env, parse_env_kwargs
 from .run_spec import PATHS_KEY, PATHS_RELATIVE_TO_RUN, RunSpec, TrainError, cost_features, relative_path
@@ -277,7 +278,7 @@ def algo(spec: RunSpec) -> tuple[type, Any]:
         return entry.algorithm, entry.policy
     if spec.obs == "pixels":
         return (DrQTD3, DrQTD3Policy) if spec.algo == "td3" else (DrQSAC, DrQSACPolicy)
-    return (TD3, "MlpPolicy") if spec.algo == "td3" else (SAC, "MlpPolicy")
+    return (LeanTD3, "MlpPolicy") if spec.algo == "td3" else (SAC, "MlpPolicy")
 
 
 def method_params(method: Method, params: dict[str, Any]) -> dict[str, Any]:

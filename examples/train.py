@@ -39,7 +39,8 @@ What a run does
   trained against the replay buffer, one step per gradient step; its logits are the rewards (buffer
   reward scale fixed to 1), the wrapper computes only the costs (reward source ``none``), so the
   logged proxy returns of GAIfO runs are 0.
-* **Learner** (``--algo``, ``--preset``): TD3 (the paper's DrQ-v2 learner is TD3-like) or SAC; for
+* **Learner** (``--algo``, ``--preset``): TD3 (the paper's DrQ-v2 learner is TD3-like; for state
+  :class:`sb3_integration.td3_update.LeanTD3`, SB3's update to the bit, about 5 % less time) or SAC; for
   pixels the DrQ-v2 policies of :mod:`sb3_integration.drq`. ``--preset paper`` is the paper's Table 1
   (:func:`sb3_integration.hyperparams.drq_hyperparams`), the default for pixels; ``--preset cpu`` is
   :func:`sb3_integration.hyperparams.cpu_state_preset` (256-wide networks, batch 256, lr 3e-4, 12k

@@ -8,6 +8,7 @@ else lives in its module (``sb3_integration.discount``, ``.evaluation``, ``.lear
 ``ADSReplayBuffer``         n-step replay buffer whose rewards are written when an episode ends
 ``ADSFrameReplayBuffer``    the same for frame stacks, each frame stored once
 ``DrQTD3``, ``DrQSAC``      DrQ(-v2) learners and policies on augmented pixels
+``LeanTD3``                 SB3's TD3 update to the bit, without the work whose result is thrown away
 ``GAIfOReward``, ``BCO``    the paper's ILfO baselines
 ``DivergenceGuard``         stops a run on non-finite losses or parameters
 ``save_run``, ``load_run``  data-only checkpoints (no unpickling)
@@ -37,6 +38,7 @@ _EXPORTS = {
     "BCO": "bco",
     "BCOPolicy": "bco",
     "InverseDynamicsModel": "bco",
+    "LeanTD3": "td3_update",
     "DivergedError": "guards",
     "DivergenceGuard": "guards",
     "DRQV2_DEFAULTS": "hyperparams",

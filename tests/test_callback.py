@@ -18,6 +18,7 @@ from ads_wrappers import ADSRewardWrapper
 from ads_wrappers.contract import MissingADSInfoError
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.callback import ADSCallback
+from sb3_integration.td3_update import LeanTD3
 from tests.envs import PointReach, expert_demos
 from tests.test_buffers import FakeADSEnv, FakeRecognizer, dummy, reference
 
@@ -63,10 +64,10 @@ def make_model(algo=TD3, env=None, n_steps=3, capture=None, **kw):
     return model
 
 
-@pytest.mark.parametrize("algo", [TD3, DDPG])
+@pytest.mark.parametrize("algo", [TD3, LeanTD3, DDPG])
 def test_next_target_uses_the_new_gamma(algo, monkeypatch):
-    """Recompute the critic target TD3/DDPG actually regress on, at every gradient step."""
-    extra = dict(target_policy_noise=0.0) if algo is TD3 else {}
+    """Recompute the critic target TD3/DDPG (and LeanTD3) actually regress on, at every gradient step."""
+    extra = dict(target_policy_noise=0.0) if algo is not DDPG else {}
     model = make_model(algo, n_steps=3, **extra)
     rec = FakeRecognizer(k=2, horizon=40)
     cb = ADSCallback(rec)

@@ -543,3 +543,31 @@ def test_partial_policy_kwargs_merge_over_the_presets():
     mine = dict(activation_fn=th.nn.Tanh)
     cpu_state_preset(action_dim=4, policy_kwargs=mine)
     assert mine == dict(activation_fn=th.nn.Tanh)  # the caller's dict is not modified
+
+
+@pytest.mark.parametrize(
+    ("algo_cls", "kwargs"),
+    [(DrQTD3, {}), (DrQTD3, {"drqv2_update": True}), (DrQTD3, {"policy_delay": 2}), (DrQSAC, {})],
+    ids=["td3", "td3-drqv2", "td3-delay2", "sac"],
+)
+def test_lean_update_learns_the_same_bits(algo_cls, kwargs, monkeypatch):
+    """The critic frozen in the actor step and the multi-tensor Polyak update change no bit: the same updates
+    with both undone (critic weight gradients computed, SB3's one-by-one Polyak update) give the same model."""
+    import contextlib
+
+    from stable_baselines3.common.utils import polyak_update
+
+    module = f"sb3_integration.drq.{'td3' if algo_cls is DrQTD3 else 'sac'}"
+
+    def trained() -> list[th.Tensor]:
+        model = filled_model(algo_cls, **kwargs)
+        th.manual_seed(4)
+        np.random.seed(4)
+        model.train(gradient_steps=6, batch_size=16)
+        return [p.detach().clone() for p in model.policy.parameters()]
+
+    lean = trained()
+    monkeypatch.setattr(f"{module}.no_grad_for", lambda params: contextlib.nullcontext())
+    monkeypatch.setattr(f"{module}.polyak_update_foreach", polyak_update)
+    plain = trained()
+    assert len(lean) == len(plain) and all(th.equal(a, b) for a, b in zip(lean, plain, strict=True))

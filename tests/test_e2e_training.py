@@ -22,7 +22,7 @@ from tests.test_callback import Capture
 __all__ = ["PointMass", "expert_demos", "make_td3"]  # shared with test_resume.py
 
 
-def make_td3(env, seed=0, **kw) -> TD3:
+def make_td3(env, seed=0, algo: type[TD3] = TD3, **kw) -> TD3:
     kwargs = dict(
         learning_starts=200,
         batch_size=64,
@@ -36,7 +36,7 @@ def make_td3(env, seed=0, **kw) -> TD3:
         device="cpu",
     )
     kwargs.update(kw)
-    return TD3("MlpPolicy", env, **kwargs)
+    return algo("MlpPolicy", env, **kwargs)
 
 
 def test_td3_point_mass_end_to_end():

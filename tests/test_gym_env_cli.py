@@ -52,7 +52,7 @@ def test_ot_and_ot_ads_run_and_resume_on_a_gymnasium_env(tmp_path, demo_file, me
     directory = train_main(_train_args(tmp_path, demo_file, method))
     assert directory == tmp_path / "runs" / ENV / method / "seed1"
     config = json.loads((directory / "config.json").read_text())
-    assert config["args"]["env"] == ENV and config["args"]["action_repeat"] == 1 and config["algo"] == "TD3"
+    assert config["args"]["env"] == ENV and config["args"]["action_repeat"] == 1 and config["algo"] == "LeanTD3"
     rows = read_eval_csv(directory / "eval.csv")
     assert [r["frames"] for r in rows] == [150, 300] and all(r["frames"] == r["agent_steps"] for r in rows)
     assert all(r["success_rate"] is None and np.isfinite(r["env_reward_mean"]) for r in rows)  # no success key

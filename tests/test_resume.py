@@ -24,6 +24,7 @@ from sb3_integration.persistence import (
     load_run,
     save_run,
 )
+from sb3_integration.td3_update import LeanTD3
 from tests.test_e2e_training import PointMass, expert_demos, make_td3
 
 
@@ -185,3 +186,18 @@ def test_gated_gradient_steps_are_saved_as_the_users_value(tmp_path, demos):
     assert json.loads((run / STATE_FILE).read_text())["model"]["gradient_steps"] == 2
     model2, _ = load_run(run, make_td3(make_venv(demos, 1), learning_starts=0, gradient_steps=2))
     assert model2.gradient_steps == 2
+
+
+def test_a_td3_checkpoint_resumes_into_lean_td3_with_the_same_next_updates(tmp_path, demos, monkeypatch):
+    """Runs saved by SB3's TD3 (the learner of earlier versions) resume into LeanTD3, which learns the same bits."""
+    model = make_td3(make_venv(demos), learning_starts=50)
+    cb = ADSCallback(recognizer_kwargs=dict(rule="paper"))
+    model.learn(310, callback=cb)
+    run = save_run(tmp_path / "run", model, cb)
+    td3, _ = load_run(run, make_td3(make_venv(demos), learning_starts=50))
+    lean, lean_cb = load_run(run, make_td3(make_venv(demos), learning_starts=50, algo=LeanTD3))
+    assert type(lean) is LeanTD3 and lean_cb.k == cb.k
+    targets, params = next_updates(td3, monkeypatch)
+    lean_targets, lean_params = next_updates(lean, monkeypatch)
+    assert all(th.equal(a, b) for a, b in zip(targets, lean_targets, strict=True)) and len(targets) == 4
+    assert all(th.equal(a, b) for a, b in zip(params, lean_params, strict=True))

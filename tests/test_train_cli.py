@@ -51,7 +51,7 @@ def test_state_smoke_writes_logs_checkpoint_and_eval_csv(state_run):
     config = json.loads((directory / "config.json").read_text())
     assert config["args"]["task"] == TASK and config["frames_per_agent_step"] == 2
     assert config["cost"] == {"encoder": "identity", "input": "observation", "metric": "euclidean"}
-    assert config["algo"] == "TD3" and config["hyperparameters"]["batch_size"] == 32
+    assert config["algo"] == "LeanTD3" and config["hyperparameters"]["batch_size"] == 32
     # no machine's absolute paths: they are relative to the run directory
     assert config["demos"]["path"] == f"../../../../demos/{TASK}-state.npz" and config["args"]["logdir"] == "../../.."
     assert config["paths_relative_to"] == "run"

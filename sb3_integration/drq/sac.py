@@ -14,6 +14,7 @@ from stable_baselines3.sac import SAC
 from sb3_integration.drq.common import _DrQAlgorithmMixin, _min_q, _optimizer_step
 from sb3_integration.drq.networks import DrQSACActor
 from sb3_integration.drq.policies import DrQSACPolicy
+from sb3_integration.td3_update import no_grad_for, own_parameters, polyak_update_foreach
 
 
 class DrQSAC(_DrQAlgorithmMixin, SAC):  # type: ignore[misc]  # DrQCritic is no ContinuousCritic
@@ -83,6 +84,7 @@ class DrQSAC(_DrQAlgorithmMixin, SAC):  # type: ignore[misc]  # DrQCritic is no 
 
         ent_coef_losses, ent_coefs = [], []
         actor_losses, critic_losses = [], []
+        critic_only = own_parameters(self.critic, self.actor)  # no weight gradients for them in the actor step
 
         for gradient_step in range(gradient_steps):
             replay_data = self._sample_batch(batch_size)
@@ -111,11 +113,12 @@ class DrQSAC(_DrQAlgorithmMixin, SAC):  # type: ignore[misc]  # DrQCritic is no 
             critic_loss = self._critic_loss(features, replay_data.actions, target_q_values)
             critic_losses.append(_optimizer_step(self.critic.optimizer, critic_loss))
 
-            actor_loss = self._actor_loss(features, actions_pi, log_prob, ent_coef)
-            actor_losses.append(_optimizer_step(self.actor.optimizer, actor_loss))
+            with no_grad_for(critic_only):
+                actor_loss = self._actor_loss(features, actions_pi, log_prob, ent_coef)
+                actor_losses.append(_optimizer_step(self.actor.optimizer, actor_loss))
 
             if gradient_step % self.target_update_interval == 0:
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update_foreach(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
 
         self._n_updates += gradient_steps

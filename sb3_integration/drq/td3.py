@@ -14,6 +14,7 @@ from stable_baselines3.td3 import TD3
 from sb3_integration.drq.common import _DrQAlgorithmMixin, _min_q, _optimizer_step
 from sb3_integration.drq.networks import DrQTD3Actor
 from sb3_integration.drq.policies import DrQTD3Policy
+from sb3_integration.td3_update import no_grad_for, own_parameters, polyak_update_foreach
 
 
 class DrQTD3(_DrQAlgorithmMixin, TD3):  # type: ignore[misc]  # DrQCritic is no ContinuousCritic
@@ -103,6 +104,7 @@ class DrQTD3(_DrQAlgorithmMixin, TD3):  # type: ignore[misc]  # DrQCritic is no 
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
 
+        critic_only = own_parameters(self.critic, self.actor)  # no weight gradients for them in the actor step
         actor_losses, critic_losses = [], []
         for _ in range(gradient_steps):
             self._n_updates += 1
@@ -116,12 +118,13 @@ class DrQTD3(_DrQAlgorithmMixin, TD3):  # type: ignore[misc]  # DrQCritic is no 
             critic_losses.append(_optimizer_step(self.critic.optimizer, critic_loss))
 
             if self._n_updates % self.policy_delay == 0:
-                actor_losses.append(_optimizer_step(self.actor.optimizer, self._actor_loss(features)))
+                with no_grad_for(critic_only):
+                    actor_losses.append(_optimizer_step(self.actor.optimizer, self._actor_loss(features)))
 
                 # critic -> critic_target covers encoder + trunk + heads; the actor's parameters
                 # exclude the (shared) encoder, so nothing is averaged twice.
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+                polyak_update_foreach(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update_foreach(self.actor.parameters(), self.actor_target.parameters(), self.tau)
                 polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
                 polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
 
