@@ -209,7 +209,7 @@ def test_video_refuses_a_garbage_model(saved_run, capsys):
     zip_path = str(saved_run / "checkpoint" / "model.zip")
     fails(video.main, [str(saved_run), "--model", zip_path], capsys, "unpickled", "--trust-checkpoint")
     fails(video.main, [str(saved_run), "--model", zip_path, "--trust-checkpoint"], capsys,
-          "model.zip is not a TD3 model saved by examples.train")  # fmt: skip
+          "model.zip is not a LeanTD3 model saved by examples.train")  # fmt: skip
     assert not (saved_run / video.FINAL_POLICY_FILE).exists()
 
 
