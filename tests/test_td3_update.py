@@ -15,18 +15,7 @@ from stable_baselines3.common.utils import polyak_update
 
 from sb3_integration.td3_update import LeanTD3, no_grad_for, own_parameters, polyak_update_foreach
 
-OBS, ACT = 5, 2
-
-
-class _Shapes(gym.Env):
-    observation_space = gym.spaces.Box(-1.0, 1.0, (OBS,), np.float32)
-    action_space = gym.spaces.Box(-1.0, 1.0, (ACT,), np.float32)
-
-    def reset(self, *, seed=None, options=None):
-        return np.zeros(OBS, np.float32), {}
-
-    def step(self, action):
-        return np.zeros(OBS, np.float32), 0.0, False, False, {}
+OBS = 3  # Pendulum-v1
 
 
 class _LinearExtractor(BaseFeaturesExtractor):
@@ -41,17 +30,15 @@ class _LinearExtractor(BaseFeaturesExtractor):
 
 
 def _model(algo: type, policy_delay: int, shared: bool, n_steps: int = 3) -> TD3:
+    """A TD3-like model whose buffer holds 400 Pendulum transitions, collected before any gradient step."""
     policy_kwargs: dict = {"net_arch": [32, 32], "optimizer_kwargs": {"foreach": True}}
     if shared:
         policy_kwargs |= {"features_extractor_class": _LinearExtractor, "share_features_extractor": True}
-    model = algo("MlpPolicy", _Shapes(), batch_size=32, learning_rate=1e-3, policy_kwargs=policy_kwargs,
-                 n_steps=n_steps, seed=0, policy_delay=policy_delay, buffer_size=400, learning_starts=0,
+    model = algo("MlpPolicy", gym.make("Pendulum-v1"), batch_size=32, learning_rate=1e-3, policy_kwargs=policy_kwargs,
+                 n_steps=n_steps, seed=0, policy_delay=policy_delay, buffer_size=400, learning_starts=1000,
                  device="cpu")  # fmt: skip
-    rng = np.random.default_rng(0)
-    for i in range(400):
-        obs, nxt = rng.standard_normal((2, 1, OBS)).astype(np.float32)
-        act = rng.uniform(-1, 1, (1, ACT)).astype(np.float32)
-        model.replay_buffer.add(obs, nxt, act, np.array([rng.standard_normal()]), np.array([i % 50 == 49]), [{}])
+    model.learn(400)
+    assert model._n_updates == 0
     model.set_logger(configure(None, []))
     return model
 
