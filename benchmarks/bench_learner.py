@@ -81,9 +81,9 @@ def _train(model: TD3, steps: int) -> float:
 PARTS = ("sample", "target", "critic", "actor", "polyak")
 
 
-def _step_parts(model: TD3, lean: bool) -> list[float]:
+def _step_parts(model: TD3, lean: bool, critic_only: list[th.nn.Parameter]) -> list[float]:
     """Seconds of each part of one TD3 update (as ``TD3.train`` does it, policy delay 1); ``lean``: the actor
-    step with the critic's weight gradients off and the multi-tensor Polyak update, as ``LeanTD3`` does."""
+    step with ``critic_only``'s weight gradients off and the multi-tensor Polyak update, as ``LeanTD3`` does."""
     polyak = polyak_update_foreach if lean else polyak_update
     t0 = time.perf_counter()
     data = model.replay_buffer.sample(256)
@@ -99,7 +99,7 @@ def _step_parts(model: TD3, lean: bool) -> list[float]:
     loss.backward()
     model.critic.optimizer.step()
     t3 = time.perf_counter()
-    with no_grad_for(own_parameters(model.critic, model.actor) if lean else []):
+    with no_grad_for(critic_only if lean else []):
         actor_loss = -model.critic.q1_forward(data.observations, model.actor(data.observations)).mean()
         model.actor.optimizer.zero_grad()
         actor_loss.backward()
@@ -115,9 +115,10 @@ def _parts(model: TD3, steps: int) -> dict[str, dict[str, float]]:
     """Median seconds per step of each part, SB3's way and LeanTD3's, alternating step by step on one model
     (so that a busy machine slows both alike)."""
     samples: dict[str, list[list[float]]] = {"SB3 TD3": [], "LeanTD3": []}
+    critic_only = own_parameters(model.critic, model.actor)  # once, as LeanTD3.train does
     for i in range(steps):
         for name in ("SB3 TD3", "LeanTD3")[:: 1 if i % 2 else -1]:
-            samples[name].append(_step_parts(model, lean=name == "LeanTD3"))
+            samples[name].append(_step_parts(model, name == "LeanTD3", critic_only))
     return {name: dict(zip(PARTS, np.median(np.array(s), axis=0).tolist(), strict=True)) for name, s in samples.items()}
 
 

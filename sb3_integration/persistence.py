@@ -421,15 +421,15 @@ def load_weights(path_dir: str | os.PathLike[str], model: BaseAlgorithm) -> dict
 _LEARNS_AS = {"LeanTD3": "TD3"}
 
 
-def _same_learner(value: Any) -> Any:
-    return _LEARNS_AS.get(value, value) if isinstance(value, str) else value
+def _comparable(key: str, value: Any) -> Any:
+    return _LEARNS_AS.get(value, value) if key == "class" else value
 
 
 def _load_weights(path: Path, model: BaseAlgorithm, state: dict[str, Any]) -> None:
     saved = state.get("model", {})
     mine = _model_counters(model)
     for key in ("class", "library", "n_envs", "observation_shape", "action_shape"):
-        if key in saved and _same_learner(saved[key]) != _same_learner(mine[key]):
+        if key in saved and _comparable(key, saved[key]) != _comparable(key, mine[key]):
             raise CheckpointError(
                 f"{path} was saved from a model with {key} {saved[key]!r}, the model given has {mine[key]!r}: "
                 "build the model with the run's settings (the same algorithm, env and number of envs)."
