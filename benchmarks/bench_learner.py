@@ -32,7 +32,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3 import TD3
-from stable_baselines3.common.logger import configure
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
@@ -66,7 +66,7 @@ def make_model(optimizer_kwargs: dict[str, Any] | None = None, transitions: int 
         obs, nxt = rng.standard_normal((2, 1, OBS)).astype(np.float32)
         act = rng.uniform(-1, 1, (1, ACT)).astype(np.float32)
         model.replay_buffer.add(obs, nxt, act, np.array([rng.standard_normal()]), np.array([i % 125 == 124]), [{}])
-    model.set_logger(configure(None, []))
+    model.set_logger(Logger(folder=None, output_formats=[]))
     return model
 
 
@@ -140,7 +140,7 @@ def sbx_ms_per_step(steps: int) -> float | None:
         obs, nxt = rng.standard_normal((2, 1, OBS)).astype(np.float32)
         act = rng.uniform(-1, 1, (1, ACT)).astype(np.float32)
         model.replay_buffer.add(obs, nxt, act, np.array([rng.standard_normal()]), np.array([i % 125 == 124]), [{}])
-    model.set_logger(configure(None, []))
+    model.set_logger(Logger(folder=None, output_formats=[]))
     model.train(gradient_steps=50, batch_size=256)  # compile
     times = []
     for _ in range(3):

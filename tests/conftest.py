@@ -13,6 +13,16 @@ settings.register_profile("dev", deadline=None)
 settings.load_profile("ci" if os.environ.get("CI") == "true" else "dev")
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _sb3_logs_in_basetemp(tmp_path_factory):
+    """SB3's ``learn`` without a custom logger makes an empty ``SB3-<date>`` folder in the system's temp
+    directory at every call: a few hundred per suite run, never removed. Point it into pytest's own
+    temporary tree, which pytest prunes."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("SB3_LOGDIR", str(tmp_path_factory.mktemp("sb3_logs")))
+        yield
+
+
 @pytest.fixture(autouse=True)
 def _one_torch_thread():
     """Tests use tiny networks and tensors: one intra-op thread is much faster for them, and immune

@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3.common.logger import configure
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv
 from torch.nn import functional as F
 
@@ -47,7 +47,7 @@ def next_updates(model, monkeypatch, seed=7, steps=2):
         return orig(current, target, *args, **kwargs)
 
     monkeypatch.setattr(F, "mse_loss", hook)
-    model.set_logger(configure(folder=None, format_strings=[]))
+    model.set_logger(Logger(folder=None, output_formats=[]))
     np.random.seed(seed)
     th.manual_seed(seed)
     model.train(gradient_steps=steps, batch_size=model.batch_size)

@@ -9,7 +9,7 @@ import torch as th
 from hypothesis import given
 from hypothesis import strategies as st
 from stable_baselines3 import TD3
-from stable_baselines3.common.logger import configure
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.utils import polyak_update
 
@@ -39,7 +39,7 @@ def _model(algo: type, policy_delay: int, shared: bool, n_steps: int = 3) -> TD3
                  device="cpu")  # fmt: skip
     model.learn(400)
     assert model._n_updates == 0
-    model.set_logger(configure(None, []))
+    model.set_logger(Logger(folder=None, output_formats=[]))
     return model
 
 
