@@ -6,6 +6,7 @@ import configparser
 import importlib
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -72,12 +73,30 @@ def test_pytest_prints_its_summary_and_collects_doctests():
     options = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]
     assert options["testpaths"] == ["tests", "ads_wrappers", "sb3_integration"]
     assert "--doctest-modules" in options["addopts"] and "-q" not in options["addopts"].split()
+    assert options["tmp_path_retention_policy"] == "failed"  # a run writes GBs; keep what failed only
     out = subprocess.run(
         [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "ads_wrappers/atomic.py"],
         cwd=REPO_ROOT, capture_output=True, text=True,
     )  # fmt: skip
     assert out.returncode == 0, out.stdout + out.stderr
     assert re.search(r"^1 passed\b", out.stdout, re.M), out.stdout  # the module's doctest, and the summary line
+
+
+def test_install_stops_before_the_venv_when_the_disk_is_too_small(tmp_path):
+    (tmp_path / "scripts").mkdir()
+    shutil.copy(REPO_ROOT / "scripts" / "install.sh", tmp_path / "scripts")
+    fake = tmp_path / "bin"
+    fake.mkdir()
+    (fake / "df").write_text("#!/bin/sh\necho 'Filesystem 1024-blocks Used Available Capacity Mounted'\n"
+                             "echo '/dev/x 100000000 99000000 1048576 99% /'\n")  # fmt: skip
+    (fake / "df").chmod(0o755)
+    out = subprocess.run(
+        ["bash", "scripts/install.sh"], cwd=tmp_path, capture_output=True, text=True,
+        env={**os.environ, "PATH": f"{fake}{os.pathsep}{os.environ['PATH']}"},
+    )  # fmt: skip
+    assert out.returncode == 1
+    assert "only 1024 MB free" in out.stderr and "Free some space" in out.stderr, out.stderr
+    assert not (tmp_path / ".venv").exists()
 
 
 def test_pot_is_not_a_core_dependency():
