@@ -9,8 +9,8 @@ if [ ! -d .venv ]; then
     # The environment takes about 3 GB (torch, MuJoCo, JAX); say so now rather than fail mid-install.
     free_mb=$(( $(df -Pk . | awk 'NR == 2 {print $4}') / 1024 ))
     if [ "$free_mb" -lt 4096 ]; then
-        echo "install.sh: only $free_mb MB free on this disk; .venv needs about 3 GB and a test run up to" \
-            "1 GB of temporary files more. Free some space (or clone onto a larger disk) and run it again." >&2
+        echo "install.sh: only $free_mb MB free on this disk; .venv needs about 3 GB and a test run about" \
+            "0.5 GB of temporary files more. Free some space (or clone onto a larger disk) and run it again." >&2
         exit 1
     fi
     "$PY" -m venv .venv
