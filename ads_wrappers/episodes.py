@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from ads_wrappers.contract import INFO_KEY, MissingADSInfoError, check_payload, missing_ads_message
+from ads_wrappers.subgoals import SubGoal, as_subgoals
 
 __all__ = ["DEFAULT_SUBGOAL_KEYS", "EpisodeAccumulator", "EpisodeRecord"]
 
@@ -38,8 +39,8 @@ DEFAULT_SUBGOAL_KEYS: tuple[str, ...] = ("near_object", "grasp_success")
 class EpisodeRecord:
     """One finished episode: its ``info["ads"]`` rewards and costs, env return, success and sub-goals.
 
-    ``success`` is ``None`` when the env reports no success flag. ``subgoals`` maps each sub-goal info
-    key the env reported to 1.0 if it was on at some step of the episode, else 0.0.
+    ``success`` is ``None`` when the env reports no success flag. ``subgoals`` maps the name of each sub-goal
+    whose info key the env reported to 1.0 if it was on at some step of the episode, else 0.0.
     """
 
     rewards: np.ndarray
@@ -57,7 +58,8 @@ class EpisodeAccumulator:
     :param success_key: info key of the env's success flag
     :param success_min_steps: an episode succeeds when the flag is on for more than this many steps
     :param where: prefixed to the error when an episode ends without the payload (e.g. ``"eval_env: "``)
-    :param subgoal_keys: info keys of sub-goal flags whose per-episode "ever on" is recorded
+    :param subgoal_keys: sub-goals (:class:`~ads_wrappers.subgoals.SubGoal`, or info keys of flags) whose
+        per-episode "ever on" is recorded, by name
     """
 
     def __init__(
@@ -67,13 +69,13 @@ class EpisodeAccumulator:
         success_key: str = "success",
         success_min_steps: int = 3,
         where: str = "",
-        subgoal_keys: Sequence[str] = (),
+        subgoal_keys: Sequence[SubGoal | str] = (),
     ) -> None:
         self.info_key, self.success_key, self.where = info_key, success_key, where
         self.success_min_steps = int(success_min_steps)
         self.success_steps = np.zeros(n_envs, dtype=np.int64)
         self.env_returns = np.zeros(n_envs, dtype=np.float64)
-        self.subgoal_keys = tuple(subgoal_keys)
+        self.subgoal_keys = as_subgoals(subgoal_keys)
         self.subgoals: list[dict[str, float]] = [{} for _ in range(n_envs)]
 
     def step(self, e: int, info: dict[str, Any], done: bool) -> EpisodeRecord | None:
@@ -84,10 +86,11 @@ class EpisodeAccumulator:
         if info.get(self.success_key):
             self.success_steps[e] += 1
         self.env_returns[e] += info.get("env_reward", 0.0)
-        for key in self.subgoal_keys:
-            if key in info:
+        for goal in self.subgoal_keys:
+            on = goal.reached(info)
+            if on is not None:
                 seen = self.subgoals[e]
-                seen[key] = max(seen.get(key, 0.0), float(bool(info[key])))
+                seen[goal.name] = max(seen.get(goal.name, 0.0), float(on))
         if not done:
             return None
         ads = info.get(self.info_key)

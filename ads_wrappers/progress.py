@@ -284,6 +284,27 @@ class ProgressRecognizer:
             else:
                 break
 
+    def matched_prefix(self, episode_costs: np.ndarray) -> int:
+        """The longest prefix ``q`` of the demos that one episode follows: the test passes at every length up
+        to ``q`` (scores over the episode's demos aggregated as the rule aggregates (episode, demo) pairs).
+
+        It reads the episode alone, with no cap on the growth per update and whatever ``k`` is now: how far
+        along the demos this episode got. ``matched_prefix(costs) / max_k`` is the episode's *matched-prefix
+        fraction* (0 when even the first test fails).
+
+        :param episode_costs: the ``(N, n, L)`` costs of the episode against every demo (``info["ads"]["costs"]``)
+        """
+        costs = np.asarray(episode_costs)
+        if costs.ndim != 3 or costs.shape[0] != self.num_demos:
+            raise ValueError(
+                f"Expected an ({self.num_demos}, n, L) cost matrix (one row block per demo), got shape {costs.shape}."
+            )
+        last = min(self.max_k, costs.shape[1], costs.shape[2])
+        prefixes = np.arange(1, last + 1)
+        scores = _aggregate(prefix_lis_table(costs[:, :last, :last], prefixes).astype(np.float64), self.rule.agent_aggregate)
+        passed = scores >= np.array([self.threshold(int(q)) for q in prefixes])
+        return int(last if passed.all() else np.argmin(passed))
+
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume with the same ``k`` (plain Python types, JSON-serialisable)."""
         return {

@@ -16,7 +16,9 @@ Sources here:
 * :class:`LISReward`: 1 for frames whose nearest-demo index is in the longest increasing
   subsequence, else 0 (App. C.3);
 * :class:`NoReward` (``"none"``): zeros, no Sinkhorn, for methods whose rewards the learner computes
-  (GAIfO, :mod:`sb3_integration.gaifo`): the wrapper still computes the costs the recognizer needs.
+  (GAIfO, :mod:`sb3_integration.gaifo`): the wrapper still computes the costs the recognizer needs;
+* :class:`EnvReward` (``"env"``): the environment's own rewards, the reference every method imitating
+  from observations is measured against (it needs the env's reward, which the demos do not have).
 
 A new source subclasses :class:`RewardSource`, implements :meth:`RewardSource.frame_rewards` (per
 demo), and is registered with :func:`register_reward` so that ``reward="<name>"`` finds it.
@@ -39,6 +41,7 @@ __all__ = [
     "REWARD_SOURCES",
     "GoalReward",
     "LISReward",
+    "EnvReward",
     "NoReward",
     "OTReward",
     "RewardResult",
@@ -91,6 +94,8 @@ class RewardSource(ABC):
 
     #: registry name (``reward="<name>"``)
     name: str = ""
+    #: the episode's rewards are the env's own (the wrapper passes them in place of :attr:`RewardResult.frame_rewards`)
+    uses_env_rewards: bool = False
 
     @abstractmethod
     def frame_rewards(self, costs: np.ndarray, demo_lengths: np.ndarray) -> np.ndarray:
@@ -245,6 +250,18 @@ class NoReward(RewardSource):
         return np.zeros(costs.shape[:2], dtype=np.float64)
 
 
+class EnvReward(NoReward):
+    """The environment's own rewards: the wrapper writes the episode's ``info["env_reward"]`` values into
+    ``info["ads"]["rewards"]``, so the learner trains on the task's reward through the same pipeline.
+
+    No demo enters the reward; the costs against the demos are still computed, for the progress
+    recognizer (which then measures how far along the demos the agent gets). Every demo scores 0.
+    """
+
+    name = "env"
+    uses_env_rewards = True
+
+
 #: reward sources by name (``ADSRewardWrapper(reward=name)``); a factory gets the wrapper's OT settings
 REWARD_SOURCES: dict[str, Callable[..., RewardSource]] = {}
 
@@ -262,12 +279,13 @@ register_reward("ot", OTReward)
 register_reward("goal", lambda **_: GoalReward())
 register_reward("lis", lambda **_: LISReward())
 register_reward("none", lambda **_: NoReward())
+register_reward("env", lambda **_: EnvReward())
 
 
 def make_reward_source(reward: str | RewardSource, **ot_kwargs: Any) -> RewardSource:
     """The reward source ``reward`` names (or ``reward`` itself).
 
-    :param reward: a registered name (``"ot"``, ``"goal"``, ``"lis"``, ``"none"``) or a :class:`RewardSource`
+    :param reward: a registered name (``"ot"``, ``"goal"``, ``"lis"``, ``"none"``, ``"env"``) or a :class:`RewardSource`
     :param ot_kwargs: ``epsilon``, ``n_iters``, ``device``, ``dtype`` for sources that use them
     """
     if isinstance(reward, RewardSource):

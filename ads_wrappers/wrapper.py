@@ -248,7 +248,8 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         consumer has read that episode's info by then): ``"warn"`` (once), ``"raise"``
         (:class:`UnclaimedRewardsError`) or ``"ignore"``
     :param reward: the reward source: ``"ot"`` (default; built with ``epsilon``, ``n_iters``, ``device``),
-        ``"goal"``, ``"lis"``, another name of :data:`ads_wrappers.rewards.REWARD_SOURCES`, or a
+        ``"goal"``, ``"lis"``, ``"env"`` (the env's own rewards: the reference no method imitating from
+        observations can pass), another name of :data:`ads_wrappers.rewards.REWARD_SOURCES`, or a
         :class:`~ads_wrappers.rewards.RewardSource` instance
     :param rewarder: the demo features and OT settings of another wrapper on the same demos, encoder
         and cost input (``other.rewarder``), shared instead of encoding the demos again: one copy of
@@ -321,6 +322,7 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.horizon: int | None = None  # agent-step limit of the episodes that start from now on
         self._episode_horizon: int | None = None  # the limit of the running episode
         self._frames: list[np.ndarray] = []
+        self._env_rewards: list[float] = []  # the episode's own rewards, for a source that uses them ("env")
         self._needs_reset = True
         #: wall-clock seconds spent relabelling ended episodes (encoding, costs, reward source), cumulative
         self.relabel_seconds = 0.0
@@ -390,16 +392,29 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         kwargs.setdefault("metric", self.metric)
         return ProgressRecognizer(self.demo_features, **kwargs)
 
-    def relabel(self, frames: Sequence[np.ndarray] | np.ndarray, horizon: int | None = None) -> ADSPayload:
+    def relabel(
+        self,
+        frames: Sequence[np.ndarray] | np.ndarray,
+        horizon: int | None = None,
+        env_rewards: Sequence[float] | np.ndarray | None = None,
+    ) -> ADSPayload:
         """The ``info["ads"]`` payload of a whole episode of ``T + 1`` frames (reset frame first).
 
         :param frames: the episode's frames
         :param horizon: reward against the demos truncated to their first ``horizon + 1`` frames
             (``None``: the full demos); the payload's ``costs`` are always against the full demos
+        :param env_rewards: the env's own ``T`` rewards, needed by a source that uses them (``"env"``)
         """
         frames = np.asarray(frames)
         if len(frames) < 2:
             raise ValueError("An episode needs at least one step (two frames) to be relabelled.")
+        if self.reward_source.uses_env_rewards:
+            env_rewards = np.asarray(env_rewards if env_rewards is not None else [], dtype=np.float64)
+            if env_rewards.shape != (len(frames) - 1,):
+                raise ValueError(
+                    f"The {type(self.reward_source).__name__} reward source needs the env's reward of each of the "
+                    f"{len(frames) - 1} steps, got shape {env_rewards.shape}: pass env_rewards=."
+                )
         costs = self.rewarder.costs(self._encode(frames, "Features of the episode"), pad_value=np.inf)
         costs = costs.cpu().numpy().astype(np.float64, copy=False)
         lengths = self.demo_lengths
@@ -407,8 +422,9 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             result = self.reward_source(costs, lengths)
         else:
             result = self.reward_source(costs[:, :, : horizon + 1], np.minimum(lengths, horizon + 1))
+        rewards = env_rewards if self.reward_source.uses_env_rewards else result.frame_rewards[1:]  # reset frame: none
         return make_payload(
-            rewards=result.frame_rewards[1:].astype(np.float32),  # the reset frame gets no reward
+            rewards=np.asarray(rewards, dtype=np.float32),
             demo_index=int(result.demo_index),
             demo_scores=result.demo_scores,
             costs=costs,
@@ -419,6 +435,7 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
         self._frames = []
+        self._env_rewards = []
         self._record(obs)
         self._needs_reset = False
         self._episode_horizon = self.horizon
@@ -438,14 +455,15 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs, env_reward, terminated, truncated, info = self.env.step(action)
         info = dict(info)
         info["env_reward"] = float(env_reward)
+        self._env_rewards.append(float(env_reward))
         self._record(obs)
         if self._episode_horizon is not None and len(self._frames) - 1 >= self._episode_horizon and not terminated:
             truncated = True  # the truncation curriculum's horizon
         if terminated or truncated:
             started = time.perf_counter()
-            info[self.info_key] = self.relabel(self._frames, self._episode_horizon)
+            info[self.info_key] = self.relabel(self._frames, self._episode_horizon, self._env_rewards)
             self.relabel_seconds += time.perf_counter() - started
-            self._frames = []
+            self._frames, self._env_rewards = [], []
             self._needs_reset = True
             if not self._checked_consumers:
                 self._offer_claim(info)

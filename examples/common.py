@@ -65,6 +65,10 @@ __all__ = [
 ]
 
 #: Columns of ``eval.csv``, in order. ``frames`` = agent steps * action repeat (summed over envs).
+#: ``near_object_rate`` / ``grasp_rate`` are Meta-World's own flags (on some tasks on by construction:
+#: ``ads_wrappers.envs.metaworld_subgoals.BY_CONSTRUCTION``); ``subgoal_<stage>_rate`` the task's real sub-goals;
+#: ``demo_progress`` the recognizer's k over the demo length, ``prefix_fraction`` the mean matched-prefix
+#: fraction of the evaluation's episodes (:meth:`ads_wrappers.progress.ProgressRecognizer.matched_prefix`).
 EVAL_FIELDS: tuple[str, ...] = (
     "frames",
     "agent_steps",
@@ -79,6 +83,11 @@ EVAL_FIELDS: tuple[str, ...] = (
     "horizon",
     "relabel_s",
     "recognizer_s",
+    "demo_progress",
+    "prefix_fraction",
+    "subgoal_reach_rate",
+    "subgoal_grasp_rate",
+    "subgoal_move_rate",
 )
 
 #: Columns every reader of ``eval.csv`` needs (a file without them is refused, naming the column).

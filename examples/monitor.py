@@ -248,11 +248,14 @@ class RunMonitor(BaseCallback):
             "horizon": self.ads.horizon,  # agent steps of training episodes (empty: the task's full horizon)
             "relabel_s": round(self.ads.relabel_seconds(), 4),  # cumulative, also logged as time/relabel_s
             "recognizer_s": round(self.ads.recognizer_seconds, 4),
+            "demo_progress": last.get("demo_progress"),
+            "prefix_fraction": last.get("prefix_fraction"),
+            **{key: last.get(key) for key in EVAL_FIELDS if key.startswith("subgoal_")},
         }
         self.rows.append(row)
         write_eval_csv(self.directory / EVAL_FILE, self.rows)
         timers = ("wall_time_s", "relabel_s", "recognizer_s")  # time/*, logged by the ADSCallback
-        for key in (k for k in EVAL_FIELDS[2:] if k not in timers):  # success_rate .. sub-goal rates, horizon
+        for key in (k for k in EVAL_FIELDS[2:] if k not in timers):  # success_rate .. sub-goals, demo progress
             if row[key] is not None:
                 self.logger.record(f"eval/{key}", row[key])
         self.logger.record("time/frames", self.frames)

@@ -45,7 +45,7 @@ from ads_wrappers.atomic import atomic_write, check_writable_file
 from .common import CliParser, EvalCsvError, RunInfo, atomic_write_text, int_arg
 from .runs import Groups, aggregate, group_runs, load_runs, method_order, seed_band
 
-__all__ = ["aggregate", "build_parser", "cli", "main", "method_colors", "plot_metric", "plot_run", "task_grid"]
+__all__ = ["CEILING_COLOR", "aggregate", "build_parser", "cli", "is_ceiling", "main", "method_colors", "plot_metric", "plot_run", "task_grid"]
 
 METRICS = {
     "success_rate": ("success.png", "success rate"),
@@ -85,10 +85,21 @@ def _warn_skipped(run: RunInfo, err: Exception) -> None:
         print(f"warning: skipped {run.path}: {err}", file=sys.stderr)
 
 
+#: the env-reward reference (the ceiling of every method imitating from observations): always black
+CEILING_COLOR: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+
+
 def method_colors(methods: Sequence[str]) -> dict[str, tuple]:
-    """A ``tab10`` colour per method, in order (the same method keeps its colour across a script's figures)."""
+    """A ``tab10`` colour per method, in order (the same method keeps its colour across a script's figures);
+    the env-reward methods (``env``, ``env-<schedule>``) are black, every other method keeps its place."""
     cmap = matplotlib.colormaps["tab10"]
-    return {m: cmap(i % 10) for i, m in enumerate(methods)}
+    others = [m for m in methods if not is_ceiling(m)]
+    return {m: CEILING_COLOR if is_ceiling(m) else cmap(others.index(m) % 10) for m in methods}
+
+
+def is_ceiling(method: str) -> bool:
+    """Whether ``method`` trains on the env's own reward (``env`` or ``env-<schedule>``, a labelled twin too)."""
+    return method == "env" or method.startswith(("env-", "env ", "env("))
 
 
 def task_grid(n_panels: int, panel: tuple[float, float]) -> tuple[Figure, np.ndarray]:

@@ -89,6 +89,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from ads_wrappers.contract import INFO_KEY
 from ads_wrappers.episodes import DEFAULT_SUBGOAL_KEYS, EpisodeAccumulator, EpisodeRecord
 from ads_wrappers.schedules import Schedule, TrainingProgress
+from ads_wrappers.subgoals import SubGoal, as_subgoals
 from sb3_integration.buffers import ADSReplayBuffer, check_gamma
 from sb3_integration.discount import RULE_UPDATE_MODES, UPDATE_MODES, DiscountController, update_mode_for_rule
 from sb3_integration.evaluation import ADSEvaluation
@@ -209,9 +210,11 @@ class ADSCallback(BaseCallback):
     :param info_key: key of the ADS payload in the final info of an episode
     :param success_key: info key of the env's success flag
     :param success_min_steps: an episode succeeds when the flag is on for more than this many steps
-    :param subgoal_keys: info keys of sub-goal flags (default Meta-World's ``near_object`` and
-        ``grasp_success``): each evaluation reports the fraction of episodes in which the flag was on at
-        some step as ``last_eval["<key>_rate"]`` (keys the env never reports are left out)
+    :param subgoal_keys: sub-goals (:class:`~ads_wrappers.subgoals.SubGoal`, e.g. a task's entries of
+        ``ads_wrappers.envs.metaworld_subgoals``) or info keys of flags (default Meta-World's ``near_object``
+        and ``grasp_success``, which on some tasks are on by construction): each evaluation reports the
+        fraction of episodes in which each was on at some step as ``last_eval[goal.column]``
+        (``"subgoal_<stage>_rate"``, or ``"<key>_rate"`` for a flag; keys the env never reports are left out)
     :param stats_window: training episodes averaged in the logged statistics
     :param eval_at_end: evaluate when ``learn`` ends unless the last evaluation was at that step (with
         ``eval_env``), so the final policy is always evaluated
@@ -236,7 +239,7 @@ class ADSCallback(BaseCallback):
         info_key: str = INFO_KEY,
         success_key: str = "success",
         success_min_steps: int = 3,
-        subgoal_keys: Sequence[str] = DEFAULT_SUBGOAL_KEYS,
+        subgoal_keys: Sequence[SubGoal | str] = DEFAULT_SUBGOAL_KEYS,
         stats_window: int = 100,
         learner_reward: Any = None,
         eval_at_end: bool = True,
@@ -415,9 +418,24 @@ class ADSCallback(BaseCallback):
         records = self.evaluation.run(self.model)
         if self.update_mode == "eval":
             self._update_recognizer([r.costs for r in records])
-        summary = self.evaluation.summarise(records, self.model.num_timesteps, self._proxy_return)
+        self.evaluation.summarise(records, self.model.num_timesteps, self._proxy_return)
+        self.evaluation.last_eval.update(self._demo_progress(records))
         self._record()
-        return summary
+        return dict(self.last_eval)
+
+    def _demo_progress(self, records: Sequence[EpisodeRecord]) -> dict[str, float]:
+        """How far along the demos the agent is: ``demo_progress`` (the recognizer's k over ``max_k``) and
+        ``prefix_fraction`` (the mean over the episodes of :meth:`ProgressRecognizer.matched_prefix` over
+        ``max_k``: each episode on its own, uncapped), for any method; ``{}`` for a recognizer without them."""
+        recognizer = self.recognizer
+        max_k = getattr(recognizer, "max_k", None)
+        if not max_k or self.k is None:
+            return {}
+        progress = {"demo_progress": float(self.k) / max_k}
+        if hasattr(recognizer, "matched_prefix") and records:
+            matched = [recognizer.matched_prefix(r.costs) for r in records]
+            progress["prefix_fraction"] = float(np.mean(matched)) / max_k
+        return progress
 
     # ------------------------------------------------------------------ logging
     def relabel_seconds(self) -> float:
@@ -458,6 +476,9 @@ class ADSCallback(BaseCallback):
             record("ads/eval_proxy_reward_mean", last["proxy_reward_mean"])
             if "env_success_rate" in last:
                 record("ads/env_success_rate", last["env_success_rate"])
+        for key in ("demo_progress", "prefix_fraction"):
+            if key in last:
+                record(f"ads/{key}", last[key])
 
     # ------------------------------------------------------------------ persistence
     def config(self) -> dict[str, Any]:
@@ -473,7 +494,7 @@ class ADSCallback(BaseCallback):
             "info_key": self.info_key,
             "success_key": self.success_key,
             "success_min_steps": self.success_min_steps,
-            "subgoal_keys": list(self.subgoal_keys),
+            "subgoal_keys": [goal.spec() for goal in as_subgoals(self.subgoal_keys)],
             "stats_window": self.stats_window,
             "eval_at_end": self.eval_at_end,
             "verbose": self.verbose,

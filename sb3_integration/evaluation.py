@@ -22,6 +22,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from ads_wrappers.contract import INFO_KEY
 from ads_wrappers.episodes import EpisodeAccumulator, EpisodeRecord
+from ads_wrappers.subgoals import SubGoal, as_subgoals
 
 __all__ = ["ADSEvaluation"]
 
@@ -35,7 +36,8 @@ class ADSEvaluation:
     :param info_key: key of the ADS payload in the final info of an episode
     :param success_key: info key of the env's success flag
     :param success_min_steps: an episode succeeds when the flag is on for more than this many steps
-    :param subgoal_keys: sub-goal info keys whose "ever on" rates are reported as ``"<key>_rate"``
+    :param subgoal_keys: sub-goals (:class:`~ads_wrappers.subgoals.SubGoal`, or info keys of flags) whose
+        "ever on" rates are reported under :attr:`~ads_wrappers.subgoals.SubGoal.column`
     """
 
     def __init__(
@@ -46,7 +48,7 @@ class ADSEvaluation:
         info_key: str = INFO_KEY,
         success_key: str = "success",
         success_min_steps: int = 3,
-        subgoal_keys: Sequence[str] = (),
+        subgoal_keys: Sequence[SubGoal | str] = (),
     ) -> None:
         if int(eval_freq) <= 0 or int(n_eval_episodes) <= 0:
             raise ValueError("eval_freq and n_eval_episodes must be positive")
@@ -122,8 +124,8 @@ class ADSEvaluation:
         successes = [r.success for r in records if r.success is not None]
         if successes:
             self.last_eval["env_success_rate"] = float(np.mean(successes))
-        for key in self.subgoal_keys:
-            reached = [r.subgoals[key] for r in records if key in r.subgoals]
+        for goal in as_subgoals(self.subgoal_keys):
+            reached = [r.subgoals[goal.name] for r in records if goal.name in r.subgoals]
             if reached:
-                self.last_eval[f"{key}_rate"] = float(np.mean(reached))
+                self.last_eval[goal.column] = float(np.mean(reached))
         return dict(self.last_eval)

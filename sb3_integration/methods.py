@@ -2,7 +2,8 @@
 
 A method name is ``<reward>`` or ``<reward>-<schedule>``:
 
-* rewards (:mod:`ads_wrappers.rewards`): ``ot``, ``goal``, ``lis``; and ``gaifo``, a *learner-side*
+* rewards (:mod:`ads_wrappers.rewards`): ``ot``, ``goal``, ``lis``; ``env``, the environment's own reward
+  (unscaled: buffer reward scale 1), the reference every other method is measured against; and ``gaifo``, a *learner-side*
   reward (:mod:`sb3_integration.gaifo`: a discriminator's logits, written by the replay buffer's
   reward override; its wrapper source is ``"none"``, zeros, and its buffer reward scale is fixed to 1);
 * schedules (:mod:`ads_wrappers.schedules`): none (gamma 0.99), ``ads``, ``ads-paper``, ``gamma<G>``,
@@ -303,6 +304,12 @@ register_reward(
     "Sec. 5.1, App. A.2; with a schedule: App. C.1", source="none", reward_scale=1.0, learner_reward=gaifo_reward,
 )  # fmt: skip
 
+register_reward(
+    "env",
+    "the environment's own reward (no demos in the reward: the ceiling of every method imitating from observations)",
+    "reference, not in the paper",
+    reward_scale=1.0,
+)
 register_learner(
     "bco", "BCO(alpha): inverse dynamics model + behavioural cloning (sb3_integration.bco)", "Sec. 5.1, App. A.2",
     algorithm=BCO, policy=BCOPolicy, preset=bco_preset, takes_demos=True,

@@ -36,11 +36,11 @@ DEMOS = expert_demos(3)
 
 def test_every_reward_combines_with_every_schedule():
     names = example_methods()
-    assert len(names) == 4 * 9 and len(set(names)) == len(names)
+    assert len(names) == 5 * 9 and len(set(names)) == len(names)  # ot, goal, lis, gaifo, env
     for name in ("ot", "ot-ads", "goal-ads", "lis-ads", "ot-ads-paper", "ot-gamma0.9", "ot-exp500k", "ot-exp1m",
                  "ot-trunc-linear1m", "ot-trunc-k", "ot-tiers250k", "ot-tiers-k", "lis-tiers-k"):  # fmt: skip
         assert parse_method(name).name == name
-    assert {parse_method(n).reward for n in names} == {"ot", "goal", "lis", "gaifo"}
+    assert {parse_method(n).reward for n in names} == {"ot", "goal", "lis", "gaifo", "env"}
 
 
 def test_parsed_schedules_and_update_modes():
@@ -73,7 +73,7 @@ def test_unknown_methods_name_close_matches_and_the_grammar():
         parse_method("ot-adss")
     with pytest.raises(UnknownMethodError, match=r"'goal-gamma1\.5' \(gamma<G> needs 0 < G < 1"):
         parse_method("goal-gamma1.5")
-    with pytest.raises(UnknownMethodError, match="rewards ot, goal, lis, gaifo; schedules ads, ads-paper"):
+    with pytest.raises(UnknownMethodError, match="rewards ot, goal, lis, gaifo, env; schedules ads, ads-paper"):
         parse_method("gail-ads")
     with pytest.raises(UnknownMethodError, match="Did you mean 'ot-exp500k'"):
         parse_method("ot-exp500q")

@@ -1,0 +1,194 @@
+"""How often a random policy and the scripted expert turn on the Meta-World sub-goals of the table.
+
+For each task of :data:`ads_wrappers.envs.metaworld_subgoals.METAWORLD_SUBGOALS`, with the library's own
+env factory (state observations, the task's episode length, action repeat 2) it runs
+
+* a uniform random policy (``env.action_space.sample()``, the action space seeded with the episode's
+  seed) for ``--episodes`` episodes reset with seeds ``0 .. episodes - 1``;
+* the scripted expert (:func:`ads_wrappers.envs.expert_policy` on ``info["state"]``) for as many
+  episodes, reset with the same seeds;
+
+and records, per episode, whether each sub-goal of the table was on at some agent step (the rule of
+:class:`ads_wrappers.subgoals.SubGoal`), whether each legacy flag (``near_object``, ``grasp_success``) was
+ever truthy (the rule of :class:`ads_wrappers.episodes.EpisodeAccumulator`) or ever ``>= 0.5`` (the rule of
+:func:`ads_wrappers.subgoals.as_subgoal`), whether it was already on at the first step, success, and
+the minimum and maximum of every numeric info key over the episode. It prints the rates and writes
+them (and the per-episode extremes) to ``--out`` atomically.
+
+Usage::
+
+    python -m benchmarks.measure_subgoals [--tasks assembly-v3 ...] [--episodes 10]
+        [--out benchmarks/results/subgoals.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ads_wrappers.envs.metaworld_subgoals import METAWORLD_SUBGOALS, subgoals_for
+from benchmarks.common import machine_info, print_table, recorded_settings, write_json_atomic
+
+DEFAULT_OUT = Path("benchmarks/results/subgoals.json")
+LEGACY: tuple[str, ...] = ("near_object", "grasp_success")
+POLICIES: tuple[str, ...] = ("random", "expert")
+
+
+def rollout(env: Any, act: Callable[[dict[str, Any]], np.ndarray], task: str, seed: int) -> dict[str, Any]:
+    """One episode reset with ``seed``; what each sub-goal, legacy flag and info key did in it.
+
+    :param env: a :func:`~ads_wrappers.envs.make_metaworld_env` environment
+    :param act: the policy, from the last ``info`` (``info["state"]`` is the state vector) to an action
+    :param task: the task (its sub-goals are :func:`subgoals_for` it)
+    :param seed: the reset seed
+    """
+    goals = subgoals_for(task)
+    _, info = env.reset(seed=seed)
+    first_on: dict[str, int | None] = dict.fromkeys((g.name for g in goals), None)
+    truthy = dict.fromkeys(LEGACY, False)
+    half = dict.fromkeys(LEGACY, False)
+    first: dict[str, bool] = {}
+    extremes: dict[str, list[float]] = {}
+    success, steps, done = False, 0, False
+    while not done:
+        _, _, terminated, truncated, info = env.step(act(info))
+        done, steps = bool(terminated or truncated), steps + 1
+        success = success or bool(info["success"])
+        for goal in goals:
+            if first_on[goal.name] is None and goal.reached(info):
+                first_on[goal.name] = steps
+        for key in LEGACY:
+            truthy[key] = truthy[key] or bool(info[key])
+            half[key] = half[key] or float(info[key]) >= 0.5
+            if steps == 1:
+                first[key] = bool(info[key])
+        for key, value in info.items():
+            if key != "state":
+                low, high = extremes.get(key, [float("inf"), float("-inf")])
+                extremes[key] = [min(low, float(value)), max(high, float(value))]
+    return {
+        "seed": seed,
+        "steps": steps,
+        "success": success,
+        "reached": {name: step is not None for name, step in first_on.items()},
+        "first_on": first_on,
+        "legacy_truthy": truthy,
+        "legacy_half": half,
+        "legacy_first_step": first,
+        "extremes": extremes,
+    }
+
+
+def measure_task(task: str, episodes: int) -> dict[str, Any]:
+    """Random-policy and expert episodes of ``task`` (see the module docstring), with their rates."""
+    from ads_wrappers.envs import expert_policy, make_metaworld_env
+
+    env = make_metaworld_env(task, "state", seed=0, render_cost_view=False)
+    expert = expert_policy(task)
+
+    def random_action(_: dict[str, Any]) -> np.ndarray:
+        return env.action_space.sample()
+
+    out: dict[str, Any] = {"episode_length": env.episode_length, "action_repeat": env.action_repeat}
+    try:
+        for policy in POLICIES:
+            runs = []
+            for seed in range(episodes):
+                env.action_space.seed(seed)
+                act = random_action if policy == "random" else (lambda info: expert(info["state"]))
+                runs.append(rollout(env, act, task, seed))
+            out[policy] = {"rates": _rates(runs), "episodes": runs}
+    finally:
+        env.close()
+    return out
+
+
+def _rates(runs: Sequence[dict[str, Any]]) -> dict[str, float]:
+    """Fraction of ``runs`` in which each sub-goal / legacy flag was on, and the success rate."""
+    n = len(runs)
+    rates = {"success": sum(r["success"] for r in runs) / n}
+    for name in runs[0]["reached"]:
+        rates[name] = sum(r["reached"][name] for r in runs) / n
+    for kind in ("legacy_truthy", "legacy_half", "legacy_first_step"):
+        for key in LEGACY:
+            rates[f"{key}:{kind.removeprefix('legacy_')}"] = sum(r[kind][key] for r in runs) / n
+    return rates
+
+
+def key_ranges(runs: Sequence[dict[str, Any]]) -> dict[str, tuple[float, float, float, float]]:
+    """Per info key: the smallest per-episode minimum, the median per-episode minimum and maximum, the
+    largest per-episode maximum."""
+    out = {}
+    for key in runs[0]["extremes"]:
+        lows = [r["extremes"][key][0] for r in runs]
+        highs = [r["extremes"][key][1] for r in runs]
+        out[key] = (min(lows), float(np.median(lows)), float(np.median(highs)), max(highs))
+    return out
+
+
+def print_tables(results: dict[str, Any]) -> None:
+    """The sub-goal rates, the legacy flags' rates and the info keys' ranges, as Markdown tables."""
+    rows = []
+    for task, res in results.items():
+        for goal in subgoals_for(task):
+            r, e = res["random"]["rates"][goal.name], res["expert"]["rates"][goal.name]
+            rows.append([task, goal.name, goal.describe(), r, e, "" if r <= 0.5 and e >= 0.5 else "FAILS"])
+    print_table(["task", "stage", "predicate", "random", "expert", "check"], rows)
+    print()
+    rows = []
+    for task, res in results.items():
+        rr, er = res["random"]["rates"], res["expert"]["rates"]
+        row = [task, rr["success"], er["success"]]
+        for key in LEGACY:
+            row += [f"{rr[key + ':truthy']:g} / {rr[key + ':half']:g} / {rr[key + ':first_step']:g}"]
+            row += [f"{er[key + ':truthy']:g} / {er[key + ':half']:g}"]
+        rows.append(row)
+    heads = ["task", "random success", "expert success"]
+    heads += ["near_object random (truthy / >=0.5 / step 1)", "near_object expert (truthy / >=0.5)"]
+    heads += ["grasp_success random (truthy / >=0.5 / step 1)", "grasp_success expert (truthy / >=0.5)"]
+    print_table(heads, rows)
+    print()
+    rows = []
+    for task, res in results.items():
+        for policy in POLICIES:
+            for key, (lo, mlo, mhi, hi) in key_ranges(res[policy]["episodes"]).items():
+                rows.append([task, policy, key, lo, mlo, mhi, hi])
+    print_table(["task", "policy", "info key", "min", "median ep. min", "median ep. max", "max"], rows)
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", nargs="+", default=list(METAWORLD_SUBGOALS), help="tasks (default: the table's)")
+    parser.add_argument("--episodes", type=int, default=10, help="episodes per policy (seeds 0 .. N - 1)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    args = parse_args(argv)
+    start = time.perf_counter()
+    results = {task: measure_task(task, args.episodes) for task in args.tasks}
+    print_tables(results)
+    table = {
+        task: [{"stage": g.name, "predicate": g.describe(), "reason": g.reason} for g in subgoals_for(task)]
+        for task in args.tasks
+    }
+    payload = {
+        "settings": recorded_settings(args),
+        "machine": machine_info(),
+        "seconds": time.perf_counter() - start,
+        "table": table,
+        "results": results,
+    }
+    write_json_atomic(args.out, payload)
+    print(f"\nwrote {args.out} ({payload['seconds']:.0f} s)")
+    return payload
+
+
+if __name__ == "__main__":
+    main()
