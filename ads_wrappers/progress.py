@@ -301,7 +301,9 @@ class ProgressRecognizer:
             )
         last = min(self.max_k, costs.shape[1], costs.shape[2])
         prefixes = np.arange(1, last + 1)
-        scores = _aggregate(prefix_lis_table(costs[:, :last, :last], prefixes).astype(np.float64), self.rule.agent_aggregate)
+        scores = _aggregate(
+            prefix_lis_table(costs[:, :last, :last], prefixes).astype(np.float64), self.rule.agent_aggregate
+        )
         passed = scores >= np.array([self.threshold(int(q)) for q in prefixes])
         return int(last if passed.all() else np.argmin(passed))
 

@@ -73,7 +73,6 @@ class SubGoal:
         """``"tcp_to_obj <= 0.05"``: the predicate, for tables."""
         return f"{self.key} {'>=' if self.above else '<='} {self.threshold:g}"
 
-
     def spec(self) -> str | dict[str, Any]:
         """JSON-ready: the info key for a plain flag, else the fields (:func:`as_subgoal` reads both back)."""
         return self.key if self == as_subgoal(self.key) else asdict(self)

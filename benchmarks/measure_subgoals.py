@@ -54,11 +54,13 @@ def rollout(env: Any, act: Callable[[dict[str, Any]], np.ndarray], task: str, se
     half = dict.fromkeys(LEGACY, False)
     first: dict[str, bool] = {}
     extremes: dict[str, list[float]] = {}
-    success, steps, done = False, 0, False
+    first_success: int | None = None
+    steps, done = 0, False
     while not done:
         _, _, terminated, truncated, info = env.step(act(info))
         done, steps = bool(terminated or truncated), steps + 1
-        success = success or bool(info["success"])
+        if first_success is None and info["success"]:
+            first_success = steps
         for goal in goals:
             if first_on[goal.name] is None and goal.reached(info):
                 first_on[goal.name] = steps
@@ -74,7 +76,8 @@ def rollout(env: Any, act: Callable[[dict[str, Any]], np.ndarray], task: str, se
     return {
         "seed": seed,
         "steps": steps,
-        "success": success,
+        "success": first_success is not None,
+        "first_success": first_success,
         "reached": {name: step is not None for name, step in first_on.items()},
         "first_on": first_on,
         "legacy_truthy": truthy,
@@ -131,14 +134,35 @@ def key_ranges(runs: Sequence[dict[str, Any]]) -> dict[str, tuple[float, float, 
     return out
 
 
+def _columns(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """``runs`` as columns (one list per field, one entry per episode; info extremes to 4 digits), for the JSON."""
+    out: dict[str, Any] = {field: [r[field] for r in runs] for field in ("seed", "steps", "success", "first_success")}
+    for field in ("first_on", "legacy_truthy", "legacy_half", "legacy_first_step"):
+        out[field] = {name: [r[field][name] for r in runs] for name in runs[0][field]}
+    for i, bound in enumerate(("min", "max")):
+        out[bound] = {key: [float(f"{r['extremes'][key][i]:.4g}") for r in runs] for key in runs[0]["extremes"]}
+    return out
+
+
+def _median_step(records: Sequence[dict[str, Any]], key: str) -> str:
+    """Median (over the records where it is not ``None``) of ``record[key]``, an agent step; ``-`` if none."""
+    steps = [r[key] for r in records if r[key] is not None]
+    return f"{np.median(steps):g}" if steps else "-"
+
+
 def print_tables(results: dict[str, Any]) -> None:
-    """The sub-goal rates, the legacy flags' rates and the info keys' ranges, as Markdown tables."""
+    """The sub-goal rates (and the expert's median first agent step with the sub-goal on, and with success),
+    the legacy flags' rates and the info keys' ranges, as Markdown tables."""
     rows = []
     for task, res in results.items():
+        success_step = _median_step(res["expert"]["episodes"], "first_success")
         for goal in subgoals_for(task):
             r, e = res["random"]["rates"][goal.name], res["expert"]["rates"][goal.name]
-            rows.append([task, goal.name, goal.describe(), r, e, "" if r <= 0.5 and e >= 0.5 else "FAILS"])
-    print_table(["task", "stage", "predicate", "random", "expert", "check"], rows)
+            step = _median_step([ep["first_on"] for ep in res["expert"]["episodes"]], goal.name)
+            check = "" if r <= 0.5 and e >= 0.5 else "FAILS"
+            rows.append([task, goal.name, goal.describe(), r, e, step, success_step, check])
+    heads = ["task", "stage", "predicate", "random", "expert", "expert step on", "expert step success", "check"]
+    print_table(heads, rows)
     print()
     rows = []
     for task, res in results.items():
@@ -183,7 +207,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "machine": machine_info(),
         "seconds": time.perf_counter() - start,
         "table": table,
-        "results": results,
+        "results": {
+            task: {
+                **{k: v for k, v in res.items() if k not in POLICIES},
+                **{
+                    policy: {
+                        "rates": res[policy]["rates"],
+                        "episodes": _columns(res[policy]["episodes"]),
+                    }
+                    for policy in POLICIES
+                },
+            }
+            for task, res in results.items()
+        },
     }
     write_json_atomic(args.out, payload)
     print(f"\nwrote {args.out} ({payload['seconds']:.0f} s)")

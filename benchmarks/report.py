@@ -11,21 +11,25 @@ It reads every ``DIR/TASK/METHOD/seedK/eval.csv`` (``DIR:LABEL`` names that dire
 * ``report.md`` -- per task and method: seeds; mean success over all evaluations (area under the
   curve); final success (mean of the last three evaluations); median frames to reach ``--threshold``
   success (runs that never reach it count as infinite, so the median is infinite when fewer than half
-  do); the sub-goal rates Meta-World reports (``near_object``, ``grasp_success``) when the runs logged
-  them; wall-clock per 100k frames; each with a 95 % stratified-bootstrap interval over seeds. Then the
+  do); the task's real sub-goal rates (``subgoal_<stage>_rate``, from
+  ``ads_wrappers.envs.metaworld_subgoals``) and Meta-World's own ``near_object`` / ``grasp_success`` flags
+  where they are not on by construction; the demo progress (the recognizer's k over the demo length, and
+  the evaluation episodes' matched-prefix fraction); wall-clock per 100k frames; each with a 95 %
+  stratified-bootstrap interval over seeds. Where a task has runs of the env-reward method ``env``, every
+  other method as a fraction of that ceiling (:mod:`benchmarks.ceiling`). Then the
   probability that ``--reference`` (OT+ADS) beats every other method on a seed (by mean success, over
-  all tasks and per task; per task also by each sub-goal rate; each further reference, e.g. ``gaifo-ads``,
-  against the methods not compared yet), the interquartile mean over all tasks, and
-  every seed's numbers; the runs that diverged (``failed.json``: counted with the evaluations they reached,
+  all tasks and per task; per task also by each sub-goal rate and the demo progress; each further
+  reference, e.g. ``gaifo-ads``, against the methods not compared yet), the interquartile mean over all
+  tasks, and every seed's numbers; the runs that diverged (``failed.json``: counted with the evaluations they reached,
   flagged in the table and listed); where the runs logged the cost timers
   (``eval.csv`` columns ``relabel_s`` / ``recognizer_s``), the share of the wall-clock spent in reward
   relabelling and in the recognizer; and each run's ``last_eval.gif`` (the final evaluation's first
   episode beside its matched demo) and ``gamma_k.png``, embedded when present;
 * ``report.json`` -- the same numbers;
 * ``curves_success.png`` (mean over seeds with a 95 % bootstrap band), ``curves_gamma.png``,
-  ``curves_k.png``, ``curves_return.png`` (the env's return) and, when logged, ``curves_grasp.png`` /
-  ``curves_near.png``: one panel per task, one
-  line per method (a grid of panels);
+  ``curves_k.png``, ``curves_progress.png`` (k / T), ``curves_return.png`` (the env's return) and, when
+  logged, ``curves_prefix.png``, ``curves_subgoal_<stage>.png``, ``curves_grasp.png`` / ``curves_near.png``:
+  one panel per task, one line per method (a grid of panels; the ceiling ``env`` in black);
 * ``performance_profile.png``: per method, the fraction of runs whose mean success exceeds each level
   (all tasks, equal weight per task), with a stratified-bootstrap band.
 
@@ -50,6 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from ads_wrappers.atomic import atomic_write, atomic_write_text, check_writable_file
+from benchmarks.ceiling import ceiling_fractions, ceiling_markdown
 from benchmarks.placement import placement, placement_markdown
 from benchmarks.stats import (
     final_success,
@@ -68,14 +73,30 @@ __all__ = [
     "summarise",
 ]  # fmt: skip
 
-SUBGOALS = {"near_object_rate": "near object", "grasp_rate": "grasp"}
-RATES = ("success_rate", *SUBGOALS)  # fractions of evaluation episodes, drawn on [0, 1]
+#: sub-goal rates: the task's real stages (``ads_wrappers.envs.metaworld_subgoals``), then Meta-World's own
+#: flags (blank on the tasks where they are on by construction: :func:`examples.runs.meaningful_rows`)
+SUBGOALS = {
+    "subgoal_reach_rate": "reach",
+    "subgoal_grasp_rate": "grasp",
+    "subgoal_move_rate": "move",
+    "near_object_rate": "near_object flag",
+    "grasp_rate": "grasp_success flag",
+}
+#: how far along the demos the agent gets: the recognizer's k over T, and the episodes' matched prefix
+PROGRESS = {"demo_progress": "demo progress k/T", "prefix_fraction": "matched-prefix fraction"}
+SCORE_LABELS = {**SUBGOALS, **PROGRESS}
+RATES = ("success_rate", *SCORE_LABELS)  # fractions, drawn on [0, 1]
 CURVES = {
     "success_rate": ("curves_success.png", "success rate"),
     "gamma": ("curves_gamma.png", "discount $\\gamma$"),
     "k": ("curves_k.png", "progress k"),
-    "grasp_rate": ("curves_grasp.png", "grasp rate"),
-    "near_object_rate": ("curves_near.png", "near-object rate"),
+    "demo_progress": ("curves_progress.png", "demo progress k / T"),
+    "prefix_fraction": ("curves_prefix.png", "matched-prefix fraction"),
+    "subgoal_reach_rate": ("curves_subgoal_reach.png", "reach rate"),
+    "subgoal_grasp_rate": ("curves_subgoal_grasp.png", "grasp-stage rate"),
+    "subgoal_move_rate": ("curves_subgoal_move.png", "move-stage rate"),
+    "grasp_rate": ("curves_grasp.png", "grasp_success flag rate"),
+    "near_object_rate": ("curves_near.png", "near_object flag rate"),
     "env_reward_mean": ("curves_return.png", "env return per episode"),
 }
 
@@ -213,7 +234,7 @@ def _per_seed(runs: dict, seeds: list[int], threshold: float, key: str) -> dict[
             "final_return": np.array([final_success(runs[s], key=key) for s in seeds]),
         }
     per_seed["wall_per_100k_frames_s"] = np.array([_wall_per_100k(runs[s]) for s in seeds])
-    for sub in SUBGOALS:
+    for sub in SCORE_LABELS:
         if all(any(r.get(sub) is not None for r in runs[s]) for s in seeds):
             per_seed[sub] = np.array([mean_success(runs[s], sub) for s in seeds])
     return per_seed
@@ -293,10 +314,10 @@ def summarise(data: dict, reference: str | Sequence[str] = "ot-ads", threshold: 
     per_task_improvement = _per_task_improvement(by_task, reference, reps)
     subgoal_improvement = [
         {"score": sub, **cell}
-        for sub in SUBGOALS
+        for sub in SCORE_LABELS
         for cell in _per_task_improvement(scores.get(sub, {}), reference, reps)
     ]
-    subgoal_improvement.sort(key=lambda c: c["task"])  # stable: each task's sub-goals in SUBGOALS order
+    subgoal_improvement.sort(key=lambda c: c["task"])  # stable: each task's scores in SCORE_LABELS order
     iqm = {}
     for method, per_task in auc.items():
         est, low, high = stratified_bootstrap_ci(per_task, interquartile_mean, reps=reps)
@@ -310,6 +331,7 @@ def summarise(data: dict, reference: str | Sequence[str] = "ot-ads", threshold: 
         "per_task_improvement": per_task_improvement,
         "subgoal_improvement": subgoal_improvement,
         "iqm": iqm,
+        "ceiling": ceiling_fractions(data, reps),
         "cost_shares": cost_shares(data),
     }
 
@@ -338,17 +360,19 @@ def _score_tables(summary: dict) -> list[str]:
     """The per-task table of success (and, for tasks without a success flag, of return)."""
     thr, diverged = summary["threshold"], _diverged(summary)
     lines = []
+    extra = [key for key in SCORE_LABELS if any(key in e for e in summary["table"])]  # logged by some run
     if any("mean_success" in e for e in summary["table"]):
         lines = [
             "| task | method | seeds | mean success over evals [95% CI] | final success (last 3) | "
-            f"median frames to {thr:.0%} (k frames) | grasp rate | near-object rate | wall s / 100k frames |",
-            "|---|---|---|---|---|---|---|---|---|",
+            f"median frames to {thr:.0%} (k frames) | {''.join(SCORE_LABELS[k] + ' | ' for k in extra)}"
+            "wall s / 100k frames |",
+            "|---|---|---|---|---|---|" + "---|" * len(extra) + "---|",
         ]
     for e in (e for e in summary["table"] if "mean_success" in e):
-        sub = [(_fmt(e[key]) if key in e else "-") for key in ("grasp_rate", "near_object_rate")]
+        sub = "".join((_fmt(e[key]) if key in e else "-") + " | " for key in extra)
         lines.append(
             f"| {e['task']} | {e['method']} | {_seeds(e, diverged)} | {_fmt(e['mean_success'])} | "
-            f"{_fmt(e['final_success'])} | {_fmt(e['frames_to_threshold'], 0, 1000.0)} | {sub[0]} | {sub[1]} | "
+            f"{_fmt(e['final_success'])} | {_fmt(e['frames_to_threshold'], 0, 1000.0)} | {sub}"
             f"{_fmt(e['wall_per_100k_frames_s'], 0)} |"
         )
     returns = [e for e in summary["table"] if "mean_return" in e]
@@ -384,10 +408,11 @@ def _improvement_tables(summary: dict) -> list[str]:
         for c in summary["per_task_improvement"]:
             lines.append(f"| {c['task']} | {c['reference']} | {c['other']} | {_fmt(c)} |")
     if summary.get("subgoal_improvement"):
-        lines += ["", "Per task, the same on the sub-goal rates (mean over evaluations of each seed):", ""]
-        lines += ["| task | sub-goal | reference | other method | P(improvement) [95% CI] |", "|---|---|---|---|---|"]
+        title = "Per task, the same on the sub-goal rates and the demo progress (mean over evaluations of each seed):"
+        lines += ["", title, ""]
+        lines += ["| task | score | reference | other method | P(improvement) [95% CI] |", "|---|---|---|---|---|"]
         for c in summary["subgoal_improvement"]:
-            lines.append(f"| {c['task']} | {SUBGOALS[c['score']]} | {c['reference']} | {c['other']} | {_fmt(c)} |")
+            lines.append(f"| {c['task']} | {SCORE_LABELS[c['score']]} | {c['reference']} | {c['other']} | {_fmt(c)} |")
     if summary["iqm"]:
         lines += ["", "Interquartile mean of the mean success over all runs of all tasks:", ""]
         lines += ["| method | tasks | IQM [95% CI] |", "|---|---|---|"]
@@ -425,7 +450,8 @@ def _run_lists(summary: dict) -> list[str]:
 
 def to_markdown(summary: dict) -> str:
     """The report as Markdown: scores, probabilities of improvement, per-seed lists, media."""
-    lines = _score_tables(summary) + _improvement_tables(summary) + _run_lists(summary)
+    lines = _score_tables(summary) + ceiling_markdown(summary.get("ceiling", []))
+    lines += _improvement_tables(summary) + _run_lists(summary)
     if summary.get("media"):
         lines += _media_markdown(summary["media"])
     return "\n".join(lines) + "\n"
@@ -476,6 +502,8 @@ def plot_profile(data: dict, out: Path, reps: int = 1000, dpi: int = 110) -> Pat
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from examples.plot import method_colors
+
     scores: dict[str, dict[str, np.ndarray]] = {}
     for task, methods in ((t, m) for t, m in data.items() if score_key(m) == "success_rate"):
         for method, runs in methods.items():
@@ -484,9 +512,10 @@ def plot_profile(data: dict, out: Path, reps: int = 1000, dpi: int = 110) -> Pat
         return None
     taus = np.linspace(0.0, 1.0, 101)
     fig, ax = plt.subplots(figsize=(5.0, 3.6))
-    for i, (method, per_task) in enumerate(sorted(scores.items())):
+    colors = method_colors(sorted(scores))
+    for method, per_task in sorted(scores.items()):
         profile, low, high = performance_profile(per_task, taus, reps=reps)
-        color = matplotlib.colormaps["tab10"](i % 10)
+        color = colors[method]
         ax.plot(taus, profile, color=color, label=f"{method} ({len(per_task)} tasks)")
         ax.fill_between(taus, low, high, color=color, alpha=0.2, linewidth=0)
     ax.set_xlabel(r"mean success over evaluations $\tau$")

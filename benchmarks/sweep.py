@@ -75,13 +75,16 @@ class RunSpec:
 
 
 def run_state(spec: RunSpec) -> tuple[str, int]:
-    """``("done" | "failed" | "resume" | "new" | "restart", frames reached)`` of a run directory."""
+    """``("done" | "failed" | "resume" | "new" | "restart", frames reached)`` of a run directory (``done``: it
+    reached ``--frames``, or stopped at ``--stop-at-success``)."""
     state_file = spec.directory / "checkpoint" / "train_state.json"
     if (spec.directory / FAILED_FILE).is_file():  # diverged: reported as failed, never resumed or rerun
         return "failed", int(json.loads((spec.directory / FAILED_FILE).read_text()).get("frames", 0))
     if state_file.is_file():
-        frames = int(json.loads(state_file.read_text()).get("frames", 0))
-        return ("done" if frames >= spec.frames else "resume"), frames
+        state = json.loads(state_file.read_text())
+        frames = int(state.get("frames", 0))
+        stopped = state.get("stopped_at_success") is not None  # --stop-at-success reached: done before --frames
+        return ("done" if frames >= spec.frames or stopped else "resume"), frames
     if (spec.directory / "config.json").exists() or (spec.directory / "eval.csv").exists():
         return "restart", 0
     return "new", 0

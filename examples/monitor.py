@@ -184,6 +184,8 @@ class RunMonitor(BaseCallback):
         self.next_checkpoint: int | None = None
         self.last_checkpoint_frames: int | None = None
         self.last_checkpoint_evals: int | None = None  # ADS evaluations the last checkpoint holds
+        #: frames of the evaluation whose success reached ``--stop-at-success`` (``None``: not stopped)
+        self.stopped_at: int | None = None
 
     @property
     def frames(self) -> int:
@@ -230,6 +232,15 @@ class RunMonitor(BaseCallback):
             if self.video is not None and self.video.armed:
                 self.video.finish()
             self._arm_video()
+            return not self._reached_stop_level()
+        return True
+
+    def _reached_stop_level(self) -> bool:
+        """Whether the evaluation just logged reached ``--stop-at-success`` (then training stops here)."""
+        level, success = self.spec.stop_at_success, self.rows[-1]["success_rate"]
+        if level is None or success is None or success < level:
+            return False
+        self.stopped_at = self.frames
         return True
 
     def _log_eval(self) -> None:
@@ -285,6 +296,7 @@ class RunMonitor(BaseCallback):
             "wall_time_s": self.wall_time(),
             "eval_rows": len(self.rows),
             "time": time.strftime("%Y-%m-%d %H:%M:%S"),
+            **({"stopped_at_success": self.spec.stop_at_success} if self.stopped_at is not None else {}),
         }
         path = save_checkpoint(self.directory, self.model, self.ads, self.spec.save_buffer, state)
         self.last_checkpoint_frames = self.frames

@@ -45,7 +45,18 @@ from ads_wrappers.atomic import atomic_write, check_writable_file
 from .common import CliParser, EvalCsvError, RunInfo, atomic_write_text, int_arg
 from .runs import Groups, aggregate, group_runs, load_runs, method_order, seed_band
 
-__all__ = ["CEILING_COLOR", "aggregate", "build_parser", "cli", "is_ceiling", "main", "method_colors", "plot_metric", "plot_run", "task_grid"]
+__all__ = [
+    "CEILING_COLOR",
+    "aggregate",
+    "build_parser",
+    "cli",
+    "is_ceiling",
+    "main",
+    "method_colors",
+    "plot_metric",
+    "plot_run",
+    "task_grid",
+]
 
 METRICS = {
     "success_rate": ("success.png", "success rate"),

@@ -34,6 +34,7 @@ RESUME_EXEMPT = frozenset(
         "trust_checkpoint",
         "device",
         "checkpoint_freq",
+        "stop_at_success",
         "torch_threads",
         "progress",
         "demos",

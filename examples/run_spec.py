@@ -22,7 +22,10 @@ from pathlib import Path
 from typing import Any
 
 from ads_wrappers.envs.metaworld import MetaWorldSettings
+from ads_wrappers.envs.metaworld_subgoals import subgoals_for
 from ads_wrappers.envs.metaworld_tasks import task_spec
+from ads_wrappers.episodes import DEFAULT_SUBGOAL_KEYS
+from ads_wrappers.subgoals import SubGoal
 from sb3_integration.methods import Method, UnknownMethodError
 from sb3_integration.methods import parse_method as _registry_parse_method
 
@@ -207,6 +210,7 @@ class RunSpec:
     # evaluation and checkpoints
     eval_freq: int
     eval_episodes: int
+    stop_at_success: float | None
     checkpoint_freq: int
     save_buffer: bool
     # environment
@@ -232,6 +236,13 @@ class RunSpec:
     def method_spec(self) -> Method:
         """The method's registry entry (reward source, schedule, learner)."""
         return parse_method(self.method)
+
+    @property
+    def subgoals(self) -> tuple[SubGoal | str, ...]:
+        """What each evaluation reports reaching: Meta-World's own flags (``eval.csv``'s ``near_object_rate``,
+        ``grasp_rate``; an env without them reports none), then a ``--task``'s real stages
+        (:data:`ads_wrappers.envs.metaworld_subgoals.METAWORLD_SUBGOALS`, ``subgoal_<stage>_rate``)."""
+        return (*DEFAULT_SUBGOAL_KEYS, *(subgoals_for(self.task) if self.env is None else ()))
 
     @property
     def uses_cost_view(self) -> bool:
@@ -322,6 +333,7 @@ def relative_path(path: Path, start: Path) -> str:
 
 #: flags newer than some saved runs, with the value that reproduces those runs
 _ADDED_LATER: dict[str, Any] = {
+    "stop_at_success": None,
     "cost_features": None,
     "env": None,
     "env_kwargs": None,

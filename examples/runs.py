@@ -36,8 +36,10 @@ __all__ = [
     "aggregate",
     "any_logged",
     "group_runs",
+    "LEGACY_FLAG_COLUMNS",
     "load_run",
     "load_runs",
+    "meaningful_rows",
     "method_order",
     "seed_band",
     "seed_rows",
@@ -83,16 +85,41 @@ def _read_config(directory: Path) -> dict[str, Any] | None:
     return config if isinstance(config, dict) else None
 
 
+#: ``eval.csv``'s columns of Meta-World's own flags, by info key
+LEGACY_FLAG_COLUMNS: dict[str, str] = {"near_object": "near_object_rate", "grasp_success": "grasp_rate"}
+
+
+def meaningful_rows(task: str, rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any] | None) -> Rows:
+    """``rows`` as a reader should see them: Meta-World's flags blanked on the tasks where they are on by
+    construction (``ads_wrappers.envs.metaworld_subgoals.BY_CONSTRUCTION``), and ``demo_progress`` (k over the
+    shortest demo's length) filled in from ``k`` and ``config.json``'s demo lengths where a run predates it."""
+    from ads_wrappers.envs.metaworld_subgoals import BY_CONSTRUCTION  # plain data: no simulator imported
+
+    blank = [LEGACY_FLAG_COLUMNS[key] for key in BY_CONSTRUCTION.get(task, ())]
+    lengths = ((config or {}).get("demos") or {}).get("lengths") or []
+    max_k = min(lengths) if lengths and all(isinstance(n, int) and n > 0 for n in lengths) else None
+    out = []
+    for row in rows:
+        row = {**row, **dict.fromkeys(blank)}
+        if row.get("demo_progress") is None and row.get("k") is not None and max_k is not None:
+            row["demo_progress"] = float(row["k"]) / max_k
+        out.append(row)
+    return tuple(out)
+
+
 def load_run(info: RunInfo, method: str | None = None) -> Run:
     """Read the run ``info`` found (:func:`examples.common.find_runs`); ``method`` renames its method.
+
+    Its rows are :func:`meaningful_rows`: flags that are on by construction are blank, demo progress is filled in.
 
     :raises OSError: when its ``eval.csv`` cannot be opened
     :raises EvalCsvError: when its ``eval.csv`` is damaged (the message starts with the path)
     """
     directory = info.path.parent
-    rows = tuple(read_eval_csv(info.path))
+    config = _read_config(directory)
+    rows = meaningful_rows(info.task, read_eval_csv(info.path), config)
     failed = (directory / FAILED_FILE).is_file()
-    return Run(info.task, method or info.method, info.seed, directory, rows, _read_config(directory), failed)
+    return Run(info.task, method or info.method, info.seed, directory, rows, config, failed)
 
 
 def load_runs(

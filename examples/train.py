@@ -109,6 +109,7 @@ from .common import (
     EvalCsvError,
     RunDirLocked,
     die_with_parent,
+    fraction_arg,
     frames_arg,
     int_arg,
     lock_run_dir,
@@ -337,6 +338,14 @@ def _evaluation_args(parser: CliParser) -> None:
         help="frames between checkpoints (0: only at the end)",
     )
     evaluation.add_argument(
+        "--stop-at-success",
+        type=fraction_arg("a success rate"),
+        default=None,
+        metavar="RATE",
+        help="stop at the first evaluation whose success rate reaches RATE (a budget pilot: frames to a "
+        "level); the checkpoint records it, and benchmarks.sweep counts the run as done",
+    )
+    evaluation.add_argument(
         "--no-save-buffer",
         dest="save_buffer",
         action="store_false",
@@ -437,7 +446,8 @@ def _train(spec: RunSpec, device: str, directory: Path, saved_config: dict | Non
         last = rows[-1] if rows else {}
         print(
             f"{directory}: {model.num_timesteps * spec.action_repeat} frames; last evaluation: success "
-            f"{last.get('success_rate')}, gamma {last.get('gamma', float('nan')):.4f}, k {last.get('k')}",
+            f"{last.get('success_rate')}, gamma {last.get('gamma', float('nan')):.4f}, k {last.get('k')}"
+            + (f" (stopped: success reached --stop-at-success {spec.stop_at_success})" if monitor.stopped_at else ""),
             file=sys.stderr,
         )
     return directory
@@ -467,6 +477,7 @@ def _new_run(spec: RunSpec, method: Method, directory: Path, eval_env: Any, extr
         n_eval_episodes=spec.eval_episodes,
         frames_per_step=spec.action_repeat,
         recognizer_kwargs={"lam": spec.ads_lambda, "alpha": spec.ads_alpha},
+        subgoal_keys=spec.subgoals,
         learner_reward=extra_reward,
         **method.callback_kwargs(),
     )

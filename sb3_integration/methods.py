@@ -3,8 +3,8 @@
 A method name is ``<reward>`` or ``<reward>-<schedule>``:
 
 * rewards (:mod:`ads_wrappers.rewards`): ``ot``, ``goal``, ``lis``; ``env``, the environment's own reward
-  (unscaled: buffer reward scale 1), the reference every other method is measured against; and ``gaifo``, a *learner-side*
-  reward (:mod:`sb3_integration.gaifo`: a discriminator's logits, written by the replay buffer's
+  (unscaled: buffer reward scale 1), the reference every other method is measured against; and ``gaifo``,
+  a *learner-side* reward (:mod:`sb3_integration.gaifo`: a discriminator's logits, written by the replay buffer's
   reward override; its wrapper source is ``"none"``, zeros, and its buffer reward scale is fixed to 1);
 * schedules (:mod:`ads_wrappers.schedules`): none (gamma 0.99), ``ads``, ``ads-paper``, ``gamma<G>``,
   ``exp<N>``, ``trunc-linear<N>``, ``trunc-k``, ``tiers<N>``, ``tiers-k``; ``<N>`` counts environment

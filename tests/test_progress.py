@@ -280,3 +280,49 @@ def test_nan_costs_raise_and_leave_k_alone(rule):
     padded = np.full((3, 12, 14), np.inf)  # inf beyond the demos' length is legal
     padded[:, :, :12] = np.abs(np.arange(12)[:, None] - np.arange(12)[None, :])  # an expert: frame i nearest i
     assert rec.update([padded]) > k
+
+
+def naive_matched_prefix(demos, episode, rule, lam=0.9):
+    """Literal: the first prefix length q (1, 2, ...) at which the episode alone fails the rule's test, minus 1."""
+    naive = NaiveRecognizer(demos, rule, lam)
+    last = min(naive.horizon, len(episode))
+    for q in range(1, last + 1):
+        s = [score(euclid(episode, d), q) for d in demos]
+        if rule == "reference":
+            passed = np.percentile(s, 90) >= int(lam * naive.ref[q - 1])
+        else:
+            passed = max(s) >= lam * naive.ref[q - 1]
+        if not passed:
+            return q - 1
+    return last
+
+
+@settings(max_examples=25)
+@given(
+    rule=st.sampled_from(["reference", "paper"]),
+    seed=st.integers(0, 10_000),
+    noise=st.sampled_from([0.0, 0.05, 0.5, 3.0]),
+    length=st.integers(2, 14),
+)
+def test_matched_prefix_matches_naive(rule, seed, noise, length):
+    rng = np.random.default_rng(seed)
+    demos = make_demos(rng, n=3, t=12)
+    longer = np.concatenate([demos[0], demos[0][-1:].repeat(2, axis=0)])  # up to 2 frames past the demos
+    episode = longer[:length] + noise * rng.normal(size=(length, 3))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # unrejectable prefixes: irrelevant here
+        rec = ProgressRecognizer(demos, rule=rule)
+    k_before = rec.k
+    assert rec.matched_prefix(episode_costs(demos, episode)) == naive_matched_prefix(demos, episode, rule)
+    assert rec.k == k_before  # it measures, never updates
+
+
+def test_matched_prefix_tells_an_expert_from_noise():
+    rng = np.random.default_rng(4)
+    demos = make_demos(rng, n=5, t=30, noise=0.1)
+    rec = ProgressRecognizer(demos)
+    expert = rec.matched_prefix(episode_costs(demos, demos[2] + 0.02 * rng.normal(size=demos[2].shape)))
+    noise = rec.matched_prefix(episode_costs(demos, rng.normal(size=(31, 3)) * 100))
+    assert expert == rec.max_k and noise < 0.3 * rec.max_k
+    with pytest.raises(ValueError, match="cost matrix"):
+        rec.matched_prefix(np.zeros((2, 5, 5)))

@@ -286,3 +286,25 @@ def test_metric_defaults_agree_and_auto_is_visible(demos):
     assert resolve_metric("auto", 1, None) == "euclidean" and resolve_metric("auto", 3, None) == "cosine"
     with pytest.raises(ValueError, match="Unknown metric"):
         resolve_metric("manhattan", 1, None)
+
+
+def test_env_reward_source_passes_the_envs_own_rewards(demos):
+    """``reward="env"``: the payload's rewards are the env's own, step by step; the costs are the OT ones."""
+    env = ADSRewardWrapper(PointReach(horizon=20), demos, reward="env", on_unclaimed="ignore")
+    ot = ADSRewardWrapper(PointReach(horizon=20), demos, on_unclaimed="ignore")
+    obs, _ = env.reset(seed=3)
+    ot.reset(seed=3)
+    env_rewards, done = [], False
+    while not done:
+        action = expert(obs)
+        obs, placeholder, term, trunc, info = env.step(action)
+        ot_info = ot.step(action)[4]
+        assert placeholder == 0.0
+        env_rewards.append(info["env_reward"])
+        done = term or trunc
+    ads = check_payload(info[INFO_KEY])
+    np.testing.assert_array_equal(ads["rewards"], np.asarray(env_rewards, dtype=np.float32))
+    assert np.ptp(env_rewards) > 0  # a real signal, not a constant
+    np.testing.assert_array_equal(ads["costs"], ot_info[INFO_KEY]["costs"])  # the recognizer sees the same costs
+    with pytest.raises(ValueError, match="needs the env's reward of each of the 3 steps"):
+        env.relabel(np.zeros((4, 2), dtype=np.float32))

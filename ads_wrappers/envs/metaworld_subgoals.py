@@ -6,23 +6,23 @@ fingers are apart, which they always are) on door-lock, door-unlock, button-pres
 and drawer-open, ``1.0`` on reach and ``action[3] >= 0`` (the gripper *command*) on door-open;
 ``near_object`` is the wrench's / hammer's orientation reward (about 0.93-1.0 from the first step) on
 assembly and hammer, a distance on reach, a continuous reward on door-open (both truthy at every step), and
-on door-lock the hand starts within its 0.05 radius. :data:`BY_CONSTRUCTION` lists those flags;
+on door-lock the hand starts within its 0.05 radius in most episodes. :data:`BY_CONSTRUCTION` lists those flags;
 :data:`METAWORLD_SUBGOALS` gives each task the stages its info can express honestly, earliest first:
 
 * ``reach``: the hand at the object;
 * ``grasp``: the object held, lifted or its handle engaged;
 * ``move``: the object moved part of the way to its goal. Where ``in_place_reward`` is a long-tail
-  ``tolerance(dist, bounds=(0, r), margin=m)`` with ``m`` the initial distance (or the travel), its value
-  is ``1 / (9 d^2 + 1)`` with ``d = (dist - r) / m``, so ``in_place_reward >= 0.3`` means ``d <= 0.51``: the
+  ``tolerance(dist, bounds=(0, r), margin=m)`` with ``m`` the initial distance (less ``r`` on stick-push), its
+  value is ``1 / (9 d^2 + 1)`` with ``d = (dist - r) / m``, so ``in_place_reward >= 0.3`` means ``d <= 0.51``: the
   distance beyond the goal radius about halved. Elsewhere the threshold is an absolute distance between the
   initial value and the success radius (both measured, see ``docs/subgoals.md``).
 
 Each :class:`~ads_wrappers.subgoals.SubGoal` is on at a step when its info key passes the threshold; its
-``reason`` quotes the source (``metaworld/envs/sawyer_*_v3.py`` of Meta-World 3.0, line numbers of the
-installed file). Every sub-goal was checked (``tests/test_metaworld_subgoals.py``,
-``benchmarks/measure_subgoals.py``): a seeded uniform random policy turns it on in at most half of 10
-episodes and the scripted expert reaches it in at least half of its episodes. Plain data: importing this
-module imports neither Meta-World nor MuJoCo.
+``reason`` quotes the source: ``metaworld/envs/sawyer_*_v3.py`` of Meta-World 3.1.2 (line numbers of the
+installed files; ``sawyer_xyz_env.py`` is ``metaworld/sawyer_xyz_env.py``). Every sub-goal is checked
+(``tests/test_metaworld_subgoals.py``, ``benchmarks/measure_subgoals.py``): a seeded uniform random policy
+turns it on in at most half of 10 episodes and the scripted expert reaches it in at least half of its
+episodes. Plain data: importing this module imports neither Meta-World nor MuJoCo.
 
 >>> [g.name for g in subgoals_for("basketball-v3")]
 ['reach', 'grasp', 'move']
@@ -57,11 +57,11 @@ def _grasp_flag(file: str, line: int, lift: float) -> SubGoal:
     return SubGoal("grasp", _GRASP, 0.5, reason=reason)
 
 
-def _halfway(file: str, line: int, what: str) -> SubGoal:
-    """``in_place_reward >= 0.3``: a long-tail tolerance of ``what`` with the initial distance as margin."""
+def _halfway(file: str, line: int, what: str, margin: str = "the initial distance") -> SubGoal:
+    """``in_place_reward >= 0.3``: a long-tail tolerance of ``what`` whose margin is ``margin``."""
     reason = (
-        f"{file}:L{line} compute_reward: in_place_reward = tolerance({what}, long_tail, margin = initial "
-        "distance), >= 0.3 when the distance beyond the goal radius is at most 0.51 of that margin"
+        f"{file}:L{line} compute_reward: in_place_reward = tolerance({what}, long_tail, margin = {margin}), "
+        ">= 0.3 when the distance beyond the goal radius is at most 0.51 of that margin"
     )
     return SubGoal("move", "in_place_reward", 0.3, reason=reason)
 
@@ -172,7 +172,7 @@ METAWORLD_SUBGOALS: dict[str, tuple[SubGoal, ...]] = {
             reason="sawyer_stick_push_v3.py:L84-88 evaluate_state: grasp_success = the pads touch the stick, "
             "tcp_open > 0 and the stick more than 0.01 m above its initial height",
         ),
-        _halfway("sawyer_stick_push_v3.py", 299, "stick to target, bounds 0.12"),
+        _halfway("sawyer_stick_push_v3.py", 299, "stick to target, bounds 0.12", "initial distance - 0.12"),
     ),
     "door-lock-v3": (
         SubGoal(
@@ -273,7 +273,7 @@ METAWORLD_SUBGOALS: dict[str, tuple[SubGoal, ...]] = {
 """Task -> its sub-goals, earliest stage first (none for a stage its info cannot express honestly)."""
 
 BY_CONSTRUCTION: dict[str, tuple[str, ...]] = {
-    "assembly-v3": (_NEAR,),  # near_object = the wrench's orientation reward, ~1.0 lying flat (L78, L230-236)
+    "assembly-v3": (_NEAR,),  # near_object = the wrench's orientation reward, ~1.0 lying flat (L83, L230-236)
     "hammer-v3": (_NEAR,),  # near_object = the hammer's orientation reward, ~0.93 at rest (L78, L208-214)
     "door-unlock-v3": (_GRASP,),  # grasp_success = float(obs[3] > 0) (L78, L167)
     "door-lock-v3": (_NEAR, _GRASP),  # the hand starts within near_object's radius (L79); grasp as above (L80)
