@@ -3,8 +3,9 @@
 A :class:`SubGoal` is on at a step when ``info[key]`` passes ``threshold`` (``>=`` by default, ``<=``
 with ``above=False``, e.g. a distance). An episode *reached* a sub-goal when it was on at some step;
 an evaluation reports the fraction of its episodes that reached it (``eval.csv``:
-``subgoal_<stage>_rate``). A plain info key (a string) stands for ``SubGoal(key, key, 0.5)``: a flag that
-is on when truthy, as Meta-World's ``near_object`` and ``grasp_success``.
+``subgoal_<stage>_rate``). A plain info key (a string) stands for ``SubGoal(key, key)`` without a
+threshold: a flag that is on when truthy (non-zero), as Meta-World's ``near_object`` and ``grasp_success``
+have always been counted.
 
 Stages have fixed names, so that reports can line tasks up: ``reach`` (the hand at the object),
 ``grasp`` (the object held, lifted or engaged), ``move`` (the object moved part of the way to its goal).
@@ -14,8 +15,8 @@ Stages have fixed names, so that reports can line tasks up: ``reach`` (the hand 
 (True, False, None)
 >>> goal.column, as_subgoal("near_object").column
 ('subgoal_reach_rate', 'near_object_rate')
->>> as_subgoal("near_object").reached({"near_object": 1.0})
-True
+>>> as_subgoal("near_object").reached({"near_object": 0.2}), as_subgoal("near_object").describe()
+(True, 'near_object != 0')
 >>> as_subgoal(goal.spec()) == goal, as_subgoal("near_object").spec()
 (True, 'near_object')
 """
@@ -39,27 +40,29 @@ class SubGoal:
 
     :param name: the stage (one of :data:`STAGES`) or, for a plain flag, the info key itself
     :param key: the info key read at every step
-    :param threshold: the value it must reach
+    :param threshold: the value it must reach (``None``: a flag, on when ``info[key]`` is truthy)
     :param above: on at or above ``threshold`` (``False``: at or below, for distances)
     :param reason: why this marks the stage, from the env's source (reports and docs quote it)
     """
 
     name: str
     key: str
-    threshold: float
+    threshold: float | None = None
     above: bool = True
     reason: str = ""
 
     def __post_init__(self) -> None:
         if not self.name or not self.key:
             raise ValueError(f"A SubGoal needs a name and an info key, got name={self.name!r}, key={self.key!r}.")
-        if not math.isfinite(float(self.threshold)):
+        if self.threshold is not None and not math.isfinite(float(self.threshold)):
             raise ValueError(f"SubGoal {self.name!r}: the threshold must be finite, got {self.threshold!r}.")
 
     def reached(self, info: Mapping[str, Any]) -> bool | None:
         """Whether the sub-goal is on at this step (``None``: the info does not carry ``key``)."""
         if self.key not in info:
             return None
+        if self.threshold is None:
+            return bool(info[self.key])
         value = float(info[self.key])
         return value >= self.threshold if self.above else value <= self.threshold
 
@@ -70,7 +73,9 @@ class SubGoal:
         return f"subgoal_{self.name}_rate" if self.name in STAGES else f"{self.name}_rate"
 
     def describe(self) -> str:
-        """``"tcp_to_obj <= 0.05"``: the predicate, for tables."""
+        """``"tcp_to_obj <= 0.05"``: the predicate, for tables (``"near_object != 0"`` for a flag)."""
+        if self.threshold is None:
+            return f"{self.key} != 0"
         return f"{self.key} {'>=' if self.above else '<='} {self.threshold:g}"
 
     def spec(self) -> str | dict[str, Any]:
@@ -79,11 +84,11 @@ class SubGoal:
 
 
 def as_subgoal(goal: SubGoal | str | Mapping[str, Any]) -> SubGoal:
-    """``goal`` itself, a plain info key as a truthy flag (``SubGoal(key, key, 0.5)``), or a :meth:`SubGoal.spec`."""
+    """``goal`` itself, a plain info key as a truthy flag (``SubGoal(key, key)``), or a :meth:`SubGoal.spec`."""
     if isinstance(goal, SubGoal):
         return goal
     if isinstance(goal, str) and goal:
-        return SubGoal(goal, goal, 0.5)
+        return SubGoal(goal, goal)
     if isinstance(goal, Mapping):
         return SubGoal(**goal)
     raise TypeError(f"A sub-goal is a SubGoal, an info key (a non-empty string) or its spec, got {goal!r}.")

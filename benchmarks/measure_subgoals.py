@@ -10,8 +10,8 @@ env factory (state observations, the task's episode length, action repeat 2) it 
 
 and records, per episode, whether each sub-goal of the table was on at some agent step (the rule of
 :class:`ads_wrappers.subgoals.SubGoal`), whether each legacy flag (``near_object``, ``grasp_success``) was
-ever truthy (the rule of :class:`ads_wrappers.episodes.EpisodeAccumulator`) or ever ``>= 0.5`` (the rule of
-:func:`ads_wrappers.subgoals.as_subgoal`), whether it was already on at the first step, success, and
+ever truthy (the rule the library counts them by: :func:`ads_wrappers.subgoals.as_subgoal`) or ever
+``>= 0.5`` (the rule of the table's stages on 0/1 flags), whether it was already on at the first step, success, and
 the minimum and maximum of every numeric info key over the episode. It prints the rates and writes
 them (and the per-episode extremes) to ``--out`` atomically.
 
@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from ads_wrappers.envs import expert_policy, make_metaworld_env
 from ads_wrappers.envs.metaworld_subgoals import METAWORLD_SUBGOALS, subgoals_for
 from benchmarks.common import machine_info, print_table, recorded_settings, write_json_atomic
 
@@ -89,8 +90,6 @@ def rollout(env: Any, act: Callable[[dict[str, Any]], np.ndarray], task: str, se
 
 def measure_task(task: str, episodes: int) -> dict[str, Any]:
     """Random-policy and expert episodes of ``task`` (see the module docstring), with their rates."""
-    from ads_wrappers.envs import expert_policy, make_metaworld_env
-
     env = make_metaworld_env(task, "state", seed=0, render_cost_view=False)
     expert = expert_policy(task)
 

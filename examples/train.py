@@ -56,6 +56,10 @@ steps (calls to ``env.step``; SB3's ``num_timesteps``). Evaluation frames are no
 TensorBoard / ``progress.csv`` x axis is SB3's ``num_timesteps`` (agent steps); ``time/frames``
 and ``eval.csv`` give frames.
 
+``--stop-at-success RATE`` ends a run at its first evaluation whose success rate reaches RATE (a budget
+pilot: the frames at which the env's own reward, ``--method env``, reaches a level); the checkpoint's
+``train_state.json`` records it and ``benchmarks.sweep`` counts the run as done.
+
 Evaluation: every ``--eval-freq`` frames, ``--eval-episodes`` deterministic episodes on a separate
 environment (``ADSCallback(update_mode="eval")``); an episode is a success when the environment's
 success flag is on for more than 3 of its steps, as the reference. ADS's progress recognizer is
@@ -74,8 +78,8 @@ resumed from, when the run starts or resumes), ``last_eval.gif`` (the final eval
 beside its matched demo, :mod:`examples.video`; ``--no-video``: none) and ``gamma_k.png`` (gamma and k
 at each evaluation). ``--resume`` reloads ``checkpoint/`` and continues to
 ``--frames`` with the same gamma, k, reward scale, replay buffer and frame counter; it refuses when the settings in
-``config.json`` differ (only ``--frames``, ``--device``, ``--checkpoint-freq``, ``--torch-threads``,
-the progress bar, ``--no-video`` and the path spelling of ``--demos`` / ``--logdir`` may change).
+``config.json`` differ (only ``--frames``, ``--stop-at-success``, ``--device``, ``--checkpoint-freq``,
+``--torch-threads``, the progress bar, ``--no-video`` and the path spelling of ``--demos`` / ``--logdir`` may change).
 
 This file reads top to bottom: the arguments, then :func:`train` (run directory, demos, environment,
 learner, loop). Setup and validation are in :mod:`examples.run_setup`; the progress bar, ``eval.csv``,

@@ -122,7 +122,7 @@ def test_report_compares_sub_goals_flags_diverged_runs_and_refuses_duplicate_see
     assert cells["near_object_rate"]["estimate"] == pytest.approx(0.5)  # all ties
     assert summary["failed"] == [{"task": "lever-v3", "method": "ot", "seed": 3, "last_frames": 2000}]
     text = (tmp_path / "a" / "report.md").read_text()
-    assert "| lever-v3 | ot | 3 (1 diverged) |" in text and "| lever-v3 | grasp | ot-ads | ot |" in text
+    assert "| lever-v3 | ot | 3 (1 diverged) |" in text and "| lever-v3 | grasp_success flag | ot-ads | ot |" in text
     assert "lever-v3 ot seed 3: last evaluation at 2000 frames" in text
     write_eval_csv(run_dir(tmp_path / "b", "lever-v3", "ot", 2) / "eval.csv", _rows([1.0, 1.0]))
     with pytest.raises(report.ReportError, match="two runs of lever-v3 ot seed 2.*DIR:LABEL"):

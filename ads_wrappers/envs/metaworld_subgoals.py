@@ -141,7 +141,7 @@ METAWORLD_SUBGOALS: dict[str, tuple[SubGoal, ...]] = {
             "obj_to_target",
             0.06,
             above=False,
-            reason="sawyer_door_unlock_v3.py:L154 compute_reward: obj_to_target = |target x - lock x|, 0.11 at "
+            reason="sawyer_door_unlock_v3.py:L154 compute_reward: obj_to_target = abs(target x - lock x), 0.11 at "
             "rest, success at <= 0.02 (L76): the lock pushed about half way",
         ),
     ),
@@ -159,7 +159,7 @@ METAWORLD_SUBGOALS: dict[str, tuple[SubGoal, ...]] = {
             "in_place_reward",
             0.3,
             reason="sawyer_lever_pull_v3.py:L96, L173-178: in_place_reward = lever_engagement = "
-            "tolerance(|lever angle - 90 deg|, bounds pi/48, margin 75 deg), >= 0.3 once the lever is raised "
+            "tolerance(abs(lever angle - 90 deg), bounds pi/48, margin 75 deg), >= 0.3 once the lever is raised "
             "48 deg",
         ),
     ),
@@ -180,7 +180,7 @@ METAWORLD_SUBGOALS: dict[str, tuple[SubGoal, ...]] = {
             "obj_to_target",
             0.05,
             above=False,
-            reason="sawyer_door_lock_v3.py:L138 compute_reward: obj_to_target = |target z - lock z|, 0.11 at "
+            reason="sawyer_door_lock_v3.py:L138 compute_reward: obj_to_target = abs(target z - lock z), 0.11 at "
             "rest, success at <= 0.02 (L78): the lock pressed more than half way",
         ),
     ),
@@ -218,7 +218,7 @@ METAWORLD_SUBGOALS: dict[str, tuple[SubGoal, ...]] = {
             "obj_to_target",
             0.05,
             above=False,
-            reason="sawyer_button_press_v3.py:L139 compute_reward: obj_to_target = |target y - button y|, 0.094 "
+            reason="sawyer_button_press_v3.py:L139 compute_reward: obj_to_target = abs(target y - button y), 0.094 "
             "at rest, success at <= 0.02 (L74): the button pressed about half way",
         ),
     ),
@@ -229,8 +229,8 @@ METAWORLD_SUBGOALS: dict[str, tuple[SubGoal, ...]] = {
             "obj_to_target",
             0.05,
             above=False,
-            reason="sawyer_button_press_topdown_v3.py:L135 compute_reward: obj_to_target = |target z - button "
-            "z|, 0.093 at rest, success at <= 0.024 (L74): the button pressed about half way",
+            reason="sawyer_button_press_topdown_v3.py:L135 compute_reward: obj_to_target = abs(target z - "
+            "button z), 0.093 at rest, success at <= 0.024 (L74): the button pressed about half way",
         ),
     ),
     "reach-v3": (
@@ -259,7 +259,7 @@ METAWORLD_SUBGOALS: dict[str, tuple[SubGoal, ...]] = {
         _halfway("sawyer_pick_place_v3.py", 265, "obj to target, bounds 0.05"),
     ),
     "drawer-open-v3": (
-        _reach_flag("sawyer_drawer_open_v3.py", 80, 0.03, "|handle - hand|"),
+        _reach_flag("sawyer_drawer_open_v3.py", 80, 0.03, "norm(handle - hand)"),
         SubGoal(
             "move",
             "obj_to_target",
