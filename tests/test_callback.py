@@ -463,3 +463,33 @@ def test_the_callback_makes_the_buffer_gamma_the_models():
     callback = ADSCallback(FakeRecognizer(), fixed_gamma=0.95)
     model.learn(4, callback=callback)
     assert model.gamma == model.replay_buffer.gamma == callback.gamma == 0.95
+
+
+def test_evaluations_report_demo_progress(point_demos, monkeypatch):
+    """``demo_progress`` is k over max_k after the evaluation's update; ``prefix_fraction`` the mean of each
+    evaluation episode's matched prefix over max_k; both logged; none for a recognizer without ``max_k``."""
+    env = DummyVecEnv([lambda: ADSRewardWrapper(PointReach(horizon=10), point_demos)])
+    eval_env = ADSRewardWrapper(PointReach(horizon=10), point_demos)
+    cap = Capture()
+    model = make_model(TD3, env=env, capture=cap)
+    cb = ADSCallback(eval_env=eval_env, eval_freq=20, n_eval_episodes=2)
+    seen = []
+    original = type(cb).evaluate
+
+    def evaluate(self):
+        records = self.evaluation.run(self.model)
+        monkeypatch.setattr(self.evaluation, "run", lambda model: records)  # the same episodes, once more
+        seen[:] = [self.recognizer.matched_prefix(r.costs) for r in records]
+        return original(self)
+
+    monkeypatch.setattr(type(cb), "evaluate", evaluate)
+    model.learn(40, callback=cb, log_interval=1)
+    rec, last = cb.recognizer, cb.last_eval
+    assert last["demo_progress"] == pytest.approx(rec.k / rec.max_k)
+    assert last["prefix_fraction"] == pytest.approx(np.mean(seen) / rec.max_k) and len(seen) == 2
+    assert cap.series("ads/demo_progress")[-1][1] == pytest.approx(rec.k / rec.max_k)
+    monkeypatch.undo()
+    eval_env = FakeADSEnv(horizons=(6,), success_from=2, tag=9)
+    fake = ADSCallback(FakeRecognizer(k=2), update_mode="eval", eval_env=eval_env, eval_freq=25, n_eval_episodes=1)
+    make_model(TD3, env=dummy(horizons=(10,))).learn(30, callback=fake)
+    assert "demo_progress" not in fake.last_eval and "prefix_fraction" not in fake.last_eval

@@ -341,3 +341,30 @@ def test_pixel_gaifo_runs_through_the_frame_buffer(tmp_path, method):
     assert config["algo"] == "DrQTD3" and config["method"]["reward"] == "gaifo"
     rows = read_eval_csv(directory / "eval.csv")
     assert [r["frames"] for r in rows] == [252, 256] and all(0 < r["gamma"] < 1 for r in rows)
+
+
+def test_env_method_trains_on_the_envs_reward_and_logs_demo_progress(state_run):
+    """``--method env``: the ceiling's learner sees the env's own return; every row has the demo progress and the
+    task's real sub-goals; ``--stop-at-success 0`` ends it at its first evaluation, which the sweep counts done."""
+    from benchmarks.sweep import RunSpec as SweepRun
+    from benchmarks.sweep import run_state
+
+    tmp, _ = state_run
+    argv = _state_args(tmp, "--stop-at-success", "0")
+    argv[argv.index("--method") + 1] = "env"
+    directory = train_main(argv)
+    rows = read_eval_csv(directory / "eval.csv")
+    assert [r["frames"] for r in rows] == [126]  # stopped at its first evaluation
+    (row,) = rows
+    assert row["proxy_reward_mean"] == pytest.approx(row["env_reward_mean"], rel=1e-6)  # reward scale 1
+    assert row["gamma"] == pytest.approx(0.99)
+    config = json.loads((directory / "config.json").read_text())
+    lengths = config["demos"]["lengths"]
+    assert row["demo_progress"] == pytest.approx(row["k"] / min(lengths))
+    assert 0.0 <= row["prefix_fraction"] <= 1.0
+    assert row["subgoal_reach_rate"] is not None and row["subgoal_move_rate"] is not None  # door-unlock's stages
+    assert config["method"]["reward"] == "env" and config["method"]["reward_scale"] == 1.0
+    state = json.loads((directory / "checkpoint" / "train_state.json").read_text())
+    assert state["frames"] == 126 and state["stopped_at_success"] == 0.0
+    sweep_run = SweepRun(TASK, "env", 1, 256, "state", tmp / "runs", ())
+    assert run_state(sweep_run) == ("done", 126)
