@@ -24,12 +24,28 @@ from typing import Any
 
 from ads_wrappers.atomic import check_writable_file
 from ads_wrappers.demos import AttemptsExhaustedError, DemoCollectionError, DemoSet
-from ads_wrappers.envs.metaworld import OBS_TYPES, MetaWorldSettings, make_metaworld_env, metaworld_cost_view
+from ads_wrappers.envs.metaworld import (
+    OBS_TYPES,
+    MetaWorldSettings,
+    make_metaworld_env,
+    metaworld_cost_view,
+    metaworld_state_view,
+)
 from ads_wrappers.envs.metaworld_tasks import expert_policy, list_tasks, task_spec
 
 from .common import CliParser, int_arg, seed_arg
 
-__all__ = ["build_parser", "check_demo_file", "cli", "default_fast_render", "demo_path", "generate_demos", "main"]
+__all__ = [
+    "build_parser",
+    "check_demo_file",
+    "cli",
+    "cost_view_kind",
+    "default_fast_render",
+    "demo_cost_view_kind",
+    "demo_path",
+    "generate_demos",
+    "main",
+]
 
 
 def generate_demos(
@@ -39,7 +55,7 @@ def generate_demos(
     seed: int | None = 0,
     *,
     settings: MetaWorldSettings | None = None,
-    cost_views: bool | None = None,
+    cost_views: bool | str | None = None,
     max_attempts: int | None = None,
     progress: bool = True,
     **overrides: Any,
@@ -52,7 +68,8 @@ def generate_demos(
     :param seed: episode ``a`` (kept or not) resets with ``seed + a``; ``None``: unseeded
     :param settings: the environment settings (:class:`MetaWorldSettings`: action repeat, episode
         length, camera, frame sizes, frame stack, fast rendering; the agent must use the same)
-    :param cost_views: record cost views (default: for pixel observations only)
+    :param cost_views: record 224 px cost views (default: for pixel observations only); ``"state"``: record the
+        simulator's state of every frame as the cost view instead (for ``--cost-encoder state``)
     :param max_attempts: episodes to try at most (default ``5 * num_demos``)
     :param progress: show a progress bar
     :param overrides: fields of :class:`MetaWorldSettings` to replace, e.g. ``fast_render=True``
@@ -62,9 +79,9 @@ def generate_demos(
     task_spec(task)
     if obs_type not in OBS_TYPES:
         raise ValueError(f"Unknown obs_type {obs_type!r}; expected one of {list(OBS_TYPES)}.")
-    record_views = obs_type == "pixels" if cost_views is None else cost_views
+    kind = cost_view_kind(obs_type, cost_views)
     settings = dataclasses.replace(settings or MetaWorldSettings(), **overrides).for_task(task)
-    env = make_metaworld_env(task, obs_type, seed=seed, settings=settings, render_cost_view=record_views)
+    env = make_metaworld_env(task, obs_type, seed=seed, settings=settings, render_cost_view=kind == "render")
     try:
         demos = DemoSet.from_policy(
             env,
@@ -72,23 +89,43 @@ def generate_demos(
             num_demos,
             max_attempts=max_attempts,
             policy_obs_key="state",
-            cost_view=metaworld_cost_view if record_views else None,
+            cost_view={"render": metaworld_cost_view, "state": metaworld_state_view, None: None}[kind],
             seed=seed,
             progress=progress,
-            metadata=_metadata(task, obs_type, env.max_agent_steps, record_views, settings),
+            metadata=_metadata(task, obs_type, env.max_agent_steps, kind, settings),
         )
     finally:
         env.close()
     return demos
 
 
-def _metadata(task: str, obs_type: str, horizon: int, cost_views: bool, settings: MetaWorldSettings) -> dict:
+def cost_view_kind(obs_type: str, cost_views: bool | str | None) -> str | None:
+    """What demos record as cost views: ``"render"`` (224 px images), ``"state"`` (the simulator's states) or
+    ``None``; ``cost_views=None`` is ``"render"`` for pixel observations, else ``None``."""
+    if cost_views == "state":
+        return "state"
+    if cost_views is None:
+        return "render" if obs_type == "pixels" else None
+    if isinstance(cost_views, bool):
+        return "render" if cost_views else None
+    raise ValueError(f"cost_views is True, False, None or 'state', got {cost_views!r}.")
+
+
+def demo_cost_view_kind(metadata: dict) -> str | None:
+    """The kind of cost views a demo file holds, from its metadata (files before ``"cost_view_kind"``: renders)."""
+    if "cost_view_kind" in metadata:
+        return metadata["cost_view_kind"]
+    return "render" if metadata.get("cost_views") else None
+
+
+def _metadata(task: str, obs_type: str, horizon: int, kind: str | None, settings: MetaWorldSettings) -> dict:
     """Metadata stored with the demos (what is needed to rebuild the same environment)."""
     return {
         "task": task,
         "obs_type": obs_type,
         "horizon": horizon,
-        "cost_views": cost_views,
+        "cost_views": kind is not None,
+        "cost_view_kind": kind,
         "policy": "metaworld.policies.ENV_POLICY_MAP",
         "suite": "metaworld-v3",
         **settings.as_dict(),
@@ -166,6 +203,12 @@ def build_parser(prog: str = "python -m examples.generate_demos") -> CliParser:
         default=None,
         help="record 224 px cost views (default: with --obs pixels only)",
     )
+    parser.add_argument(
+        "--state-views",
+        action="store_true",
+        help="record the simulator's state of every frame as the cost view, for pixel runs with "
+        "--cost-encoder state (instead of 224 px renders)",
+    )
     parser.add_argument("--compress", action="store_true", help="write a compressed .npz")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser
@@ -182,6 +225,8 @@ def attempts_summary(err: AttemptsExhaustedError) -> str:
 
 def _record(args: argparse.Namespace, parser: CliParser) -> DemoSet:
     """The demos the parsed ``args`` ask for; bad settings and too few successes exit with a one-line error."""
+    if args.state_views and args.cost_views:
+        parser.fail("--state-views records states as the cost views, --cost-views 224 px renders: give one")
     try:
         return generate_demos(
             args.task,
@@ -191,7 +236,7 @@ def _record(args: argparse.Namespace, parser: CliParser) -> DemoSet:
             fast_render=default_fast_render() if args.fast_render is None else args.fast_render,
             episode_length=args.episode_length,
             camera=args.camera,
-            cost_views=args.cost_views,
+            cost_views="state" if args.state_views else args.cost_views,
             max_attempts=args.max_attempts,
             progress=not args.no_progress,
         )

@@ -15,7 +15,7 @@ from ads_wrappers.demo_checks import DemoValidationError
 from ads_wrappers.demos import AttemptsExhaustedError, DemoSet
 from ads_wrappers.envs.metaworld import MetaWorldSettings
 
-from .generate_demos import attempts_summary, generate_demos
+from .generate_demos import attempts_summary, demo_cost_view_kind, generate_demos
 from .generate_demos import demo_path as checked_demo_path
 from .run_spec import RunSpec, TrainError, demo_file
 
@@ -39,6 +39,8 @@ def record_command(spec: RunSpec, path: Path) -> str | None:
         command += f" --camera {spec.camera} {'--fast-render' if spec.fast_render else '--no-fast-render'}"
     if view and not pixels:
         command += " --cost-views"
+    if spec.cost_view_kind == "state":
+        command += " --state-views"
     return f"{command} --out {path}"
 
 
@@ -71,8 +73,13 @@ def check_demo_metadata(demos: DemoSet, path: Path, spec: RunSpec) -> None:
         keys += ["img_size", "frame_stack", "camera", "fast_render"]
     if spec.uses_cost_view:
         keys += ["cost_view_size", "camera", "fast_render"]
-        if demos.cost_views is None:
+        if demos.cost_views is None or demo_cost_view_kind(meta) == "state":
             raise TrainError(f"Demos {path} hold no cost views, which the {spec.cost_encoder} cost needs. {hint}")
+    if spec.cost_view_kind == "state" and (demos.cost_views is None or demo_cost_view_kind(meta) != "state"):
+        raise TrainError(
+            f"Demos {path} hold no simulator states (cost views of kind 'state'), which --cost-encoder state "
+            f"compares. {hint}"
+        )
     diffs = [
         f"{key}={meta[key]!r} (run: {settings[key]!r})"
         for key in dict.fromkeys(keys)
@@ -125,7 +132,7 @@ def _record_demos(spec: RunSpec, path: Path) -> DemoSet:
             spec.obs,
             spec.demo_seed,
             settings=spec.env_settings,
-            cost_views=spec.uses_cost_view,
+            cost_views="state" if spec.cost_view_kind == "state" else spec.uses_cost_view,
             progress=spec.progress,
         )
         demos.save(path)

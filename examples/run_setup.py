@@ -26,7 +26,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 from ads_wrappers import ADSRewardWrapper
 from ads_wrappers.demos import DemoSet
 from ads_wrappers.encoders import IdentityEncoder, R3MEncoder, ResNet50Encoder, WeightsUnavailableError
-from ads_wrappers.envs.metaworld import make_metaworld_env, metaworld_cost_view
+from ads_wrappers.envs.metaworld import make_metaworld_env, metaworld_cost_view, metaworld_state_view
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.drq import DrQSAC, DrQSACPolicy, DrQTD3, DrQTD3Policy
 from sb3_integration.frame_buffer import ADSFrameReplayBuffer
@@ -116,6 +116,8 @@ def make_encoder(spec: RunSpec, device: str) -> ResNet50Encoder | IdentityEncode
     state vectors; pixels with ``identity``: the newest frame of the stack)."""
     if spec.cost_features is not None:  # --env state runs (RunSpec checks it)
         return cost_features(spec.cost_features)
+    if spec.cost_encoder == "state":  # the simulator's states (the cost view), compared as they are
+        return None
     if spec.cost_encoder == "identity":
         return IdentityEncoder(last_channels=3) if spec.obs == "pixels" else None
     cls = R3MEncoder if spec.cost_encoder == "r3m" else ResNet50Encoder
@@ -126,6 +128,13 @@ def make_encoder(spec: RunSpec, device: str) -> ResNet50Encoder | IdentityEncode
             f"--resnet-weights {spec.resnet_weights}: {err} (or pass --cost-encoder identity to smoke-test "
             "without weights)"
         ) from None
+
+
+def _cost_input(spec: RunSpec) -> str:
+    """``config.json``'s ``cost.input``: what the cost compares."""
+    if spec.cost_view_kind is not None:
+        return {"render": "cost_view", "state": "simulator_state"}[spec.cost_view_kind]
+    return "newest_frame" if spec.obs == "pixels" else "observation"
 
 
 #: ``env_seed`` index of the evaluation env (training envs are 0 .. n_envs - 1)
@@ -151,7 +160,7 @@ def make_env(spec: RunSpec, demos: DemoSet, encoder: Any, seed: int, **wrapper_k
         Monitor(env),
         demos,
         encoder=encoder,
-        cost_view=metaworld_cost_view if view else None,
+        cost_view={"render": metaworld_cost_view, "state": metaworld_state_view, None: None}[spec.cost_view_kind],
         metric=spec.cost_metric,
         **wrapper_kwargs,
     )
@@ -336,7 +345,6 @@ def run_config(
 ) -> dict[str, Any]:
     """The run's ``config.json``: arguments, method, environment, cost, demos, learner, versions; its paths
     relative to the run ``directory``."""
-    view = spec.uses_cost_view
     return {
         PATHS_KEY: PATHS_RELATIVE_TO_RUN,
         "args": spec.as_dict(relative_to=directory),
@@ -347,7 +355,7 @@ def run_config(
         "cost": {
             "encoder": spec.cost_encoder,
             **({"features": spec.cost_features} if spec.cost_features is not None else {}),
-            "input": "cost_view" if view else ("newest_frame" if spec.obs == "pixels" else "observation"),
+            "input": _cost_input(spec),
             "metric": spec.cost_metric,
         },
         "demos": {

@@ -93,6 +93,11 @@ def _resolve_metaworld_args(args: argparse.Namespace) -> None:
         raise TrainError(str(err)) from None
     if args.cost_encoder is None:
         args.cost_encoder = "resnet50" if args.obs == "pixels" else "identity"
+    if args.cost_encoder == "state" and args.obs != "pixels":
+        raise TrainError(
+            "--cost-encoder state compares the simulator's states while the policy sees pixels: it goes with "
+            "--obs pixels (a state run compares its states already, with --cost-encoder identity)"
+        )
     if args.cost_encoder == "r3m" and str(args.resnet_weights).lower() == "imagenet":
         raise TrainError("--cost-encoder r3m needs --resnet-weights /path/to/model.pt (R3M's ResNet-50 checkpoint)")
     if args.env_kwargs is not None:
@@ -157,8 +162,9 @@ def demo_file(args: argparse.Namespace | RunSpec) -> Path:
 
     :raises TrainError: for a ``--demos`` folder or a name that does not end in ``.npz``
     """
-    if args.demos is None:
-        return args.demo_dir / f"{args.task}-{args.obs}.npz"
+    if args.demos is None:  # pixel demos with states as cost views have a file of their own
+        suffix = "-state-cost" if args.cost_encoder == "state" else ""
+        return args.demo_dir / f"{args.task}-{args.obs}{suffix}.npz"
     try:
         return check_demo_file(args.demos)
     except ValueError as err:
@@ -249,13 +255,22 @@ class RunSpec:
         """Whether the cost needs the separately rendered cost view (``--cost-view-size``, 224 px).
 
         Only an image encoder does; the identity cost compares the agent's own observations (states, or
-        the newest 84 px frame of a pixel stack), so nothing more is rendered for it.
+        the newest 84 px frame of a pixel stack), and the state cost the simulator's states, so nothing
+        more is rendered for them.
         """
-        return self.cost_encoder != "identity"
+        return self.cost_encoder not in ("identity", "state")
+
+    @property
+    def cost_view_kind(self) -> str | None:
+        """What the cost compares besides the observation: ``"render"`` (the 224 px cost view), ``"state"``
+        (the simulator's state, ``--cost-encoder state``: a pixel policy, a state cost) or ``None``."""
+        return "render" if self.uses_cost_view else ("state" if self.cost_encoder == "state" else None)
 
     @property
     def cost_metric(self) -> str:
         """Cosine between image features or raw pixels, Euclidean between states (as the reference code)."""
+        if self.cost_encoder == "state":
+            return "euclidean"
         return "cosine" if self.uses_cost_view or self.obs == "pixels" else "euclidean"
 
     @cached_property

@@ -26,7 +26,10 @@ What a run does
   84 px frame instead, so no cost view is rendered; use it to smoke-test pixel runs without weights).
   ``--resnet-weights`` takes a local file instead of the ImageNet weights, e.g. one fine-tuned on the
   demos by ``examples.finetune_encoder`` (BYOL); ``--cost-encoder r3m --resnet-weights model.pt``
-  uses R3M's pooled ResNet-50 features.
+  uses R3M's pooled ResNet-50 features. ``--cost-encoder state`` (pixels) computes the OT cost and the
+  recognizer's on the simulator's 39-d state (Euclidean) while the policy sees only pixels: the pixel learner
+  measured apart from the cost encoder's weights (its demos, ``TASK-pixels-state-cost.npz``, hold the states
+  as cost views; demos without them are refused).
 * **Methods** (``--method``, the registry :mod:`sb3_integration.methods`; ``--help`` lists them with
   their paper sections): a reward source (``ot``, ``goal``, ``lis``) times a schedule, e.g. ``ot`` --
   OT rewards, fixed discount 0.99 (the paper's OT baseline); ``ot-ads`` -- OT rewards with Automatic
@@ -261,12 +264,13 @@ def _cost_args(parser: CliParser) -> None:
     cost = parser.add_argument_group("reward and schedule")
     cost.add_argument(
         "--cost-encoder",
-        choices=("identity", "resnet50", "r3m"),
+        choices=("identity", "resnet50", "r3m", "state"),
         default=None,
         help="cost features (default: identity for state, resnet50 for pixels); resnet50 encodes the "
         "224 px cost view (layer4); r3m: R3M's ResNet-50 (2048-d pooled), --resnet-weights = its model.pt; "
         "identity on pixels compares the raw pixels of the agent's newest 84 px frame (no cost view is "
-        "rendered, no weights needed)",
+        "rendered, no weights needed); state (pixels only): the OT cost and the recognizer compare the "
+        "simulator's states while the policy sees only pixels (demos record the states; no weights needed)",
     )
     cost.add_argument(
         "--resnet-weights",

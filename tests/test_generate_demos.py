@@ -162,3 +162,14 @@ def test_metadata_keys_are_unchanged():
     settings_keys = {"action_repeat", "episode_length", "camera", "img_size", "frame_stack", "cost_view_size"}
     assert settings_keys | {"fast_render", "task", "obs_type", "horizon", "cost_views", "policy", "suite"} <= set(meta)
     assert meta["episode_length"] == 40 and meta["camera"] == "corner" and meta["fast_render"] is False
+
+
+def test_state_views_record_the_simulators_states_and_exclude_cost_views(tmp_path, capsys):
+    out = tmp_path / "d.npz"
+    main(["--task", "door-unlock-v3", "--num-demos", "1", "--state-views", "--no-progress", "--out", str(out)])
+    demos = DemoSet.load(out)
+    assert demos.cost_views[0].shape == (len(demos.observations[0]), 39) and demos.metadata["cost_view_kind"] == "state"
+    np.testing.assert_array_equal(demos.cost_views[0], demos.observations[0])  # state runs: the states themselves
+    with pytest.raises(SystemExit) as info:
+        main(["--task", "door-unlock-v3", "--state-views", "--cost-views", "--out", str(out)])
+    assert info.value.code == 2 and "give one" in capsys.readouterr().err

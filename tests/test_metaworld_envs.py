@@ -25,6 +25,7 @@ from ads_wrappers.envs import (  # noqa: E402
     make_metaworld_env,
     metaworld_cost_view,
     metaworld_env_fn,
+    metaworld_state_view,
     task_spec,
 )
 from ads_wrappers.envs import metaworld as mw  # noqa: E402
@@ -394,6 +395,20 @@ def test_cost_view_of_state_env_and_disabled():
     with pytest.raises(AttributeError, match="MetaWorldWrapper"):
         metaworld_cost_view(gym.make("CartPole-v1"))
     off.close()
+
+
+def test_state_view_is_the_simulators_state_under_pixels():
+    env = make_metaworld_env("hammer-v3", "pixels", seed=0, img_size=32, render_cost_view=False, fast_render=True)
+    with pytest.raises(RuntimeError, match="reset"):
+        metaworld_state_view(env)
+    obs, info = env.reset()
+    assert obs.shape == (9, 32, 32) and np.array_equal(metaworld_state_view(env), info["state"])
+    _, _, _, _, info = env.step(env.action_space.sample())
+    view = metaworld_state_view(env)
+    assert view.shape == (39,) and view.dtype == np.float32 and np.array_equal(view, info["state"])
+    view[:] = 0  # a copy: the env's state is untouched
+    assert np.array_equal(metaworld_state_view(env), info["state"])
+    env.close()
 
 
 def test_fast_render_changes_settings_not_shapes():

@@ -125,6 +125,30 @@ def test_pixel_smoke_identity_cost_encoder(tmp_path):
     assert (tmp_path / "demos" / f"{TASK}-pixels.npz").is_file()
 
 
+def test_pixel_policy_with_the_state_cost(tmp_path, capsys):
+    """``--cost-encoder state``: the policy sees pixels, the OT cost and the recognizer the simulator's states
+    (recorded in the demos as their cost views); demos without the states are refused."""
+    args = [
+        *TINY, "--obs", "pixels", "--method", "ot-ads", "--cost-encoder", "state", "--img-size", "32",
+        "--fast-render", "--frames", "128", "--eval-freq", "126", "--buffer-size", "500", "--batch-size", "16",
+        "--demo-dir", str(tmp_path / "demos"), "--logdir", str(tmp_path / "runs"),
+    ]  # fmt: skip
+    directory = train_main(args)
+    config = json.loads((directory / "config.json").read_text())
+    assert config["cost"] == {"encoder": "state", "input": "simulator_state", "metric": "euclidean"}
+    demos = DemoSet.load(tmp_path / "demos" / f"{TASK}-pixels-state-cost.npz")
+    assert demos.observations[0].shape[1:] == (9, 32, 32) and demos.cost_views[0].shape[1:] == (39,)
+    assert demos.metadata["cost_view_kind"] == "state"
+    rows = read_eval_csv(directory / "eval.csv")
+    assert rows[-1]["demo_progress"] is not None and rows[-1]["proxy_reward_mean"] < 0
+    identity = [*args[: args.index("state")], "identity", *args[args.index("state") + 1 :]]
+    train_main(identity + ["--logdir", str(tmp_path / "runs2")])  # records TASK-pixels.npz: no states in it
+    err = _error(capsys, [*args, "--demos", str(tmp_path / "demos" / f"{TASK}-pixels.npz"), "--overwrite"])
+    assert "hold no simulator states" in err and "omit --demos" in err  # the expert then records the states
+    err = _error(capsys, _state_args(tmp_path, "--cost-encoder", "state"))
+    assert "--cost-encoder state" in err and "--obs pixels" in err
+
+
 def test_unknown_task_names_close_matches(tmp_path, capsys):
     err = _error(capsys, _state_args(tmp_path, "--task", "door-unlok-v3"))
     assert "Unknown Meta-World task 'door-unlok-v3'" in err and "door-unlock-v3" in err

@@ -26,6 +26,7 @@ _EXPORTS: dict[str, str] = {
     "make_metaworld_env": "metaworld",
     "metaworld_cost_view": "metaworld",
     "metaworld_env_fn": "metaworld",
+    "metaworld_state_view": "metaworld",
 }
 
 __all__ = sorted(_EXPORTS)

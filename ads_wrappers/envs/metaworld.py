@@ -176,6 +176,7 @@ class MetaWorldWrapper(gym.Wrapper):
         self._cost_renderer = CameraRenderer(base.model, self.camera, self.cost_view_size, self.fast_render)
         self._frames: deque[np.ndarray] = deque(maxlen=self.frame_stack)
         self._cost_view: np.ndarray | None = None
+        self._state: np.ndarray | None = None  # the simulator's state after the last reset / step
         self._env_steps = 0
         self._agent_steps = 0
         self._needs_reset = True
@@ -224,6 +225,7 @@ class MetaWorldWrapper(gym.Wrapper):
         self._needs_reset = False
         self._cost_view = None
         state = np.asarray(raw_obs, dtype=np.float32)
+        self._state = state.copy()
         info = dict(info)
         info["success"] = False
         info["state"] = state.copy()
@@ -252,6 +254,7 @@ class MetaWorldWrapper(gym.Wrapper):
         self._needs_reset = bool(terminated or truncated)
         self._cost_view = None
         state = np.asarray(raw_obs, dtype=np.float32)
+        self._state = state.copy()
         info = dict(info)
         info["success"] = success
         info["state"] = state.copy()
@@ -278,6 +281,16 @@ class MetaWorldWrapper(gym.Wrapper):
             image.flags.writeable = False
             self._cost_view = image
         return self._cost_view
+
+    def state_view(self) -> np.ndarray:
+        """The simulator's float32 ``(39,)`` state after the last ``reset()`` / ``step()``, whatever the agent
+        observes: the cost input of ``--cost-encoder state`` (a pixel policy, an OT cost on states).
+
+        :raises RuntimeError: before the first reset
+        """
+        if self._state is None:
+            raise RuntimeError("Call reset() before state_view().")
+        return self._state.copy()
 
     @property
     def render_mode(self) -> str | None:
@@ -390,6 +403,16 @@ def metaworld_cost_view(env: gym.Env) -> np.ndarray:
     :raises AttributeError: when no wrapper in the chain is a :class:`MetaWorldWrapper`
     """
     return find_metaworld_wrapper(env).cost_view()
+
+
+def metaworld_state_view(env: gym.Env) -> np.ndarray:
+    """The simulator's state of a (possibly further wrapped) :class:`MetaWorldWrapper` environment, as a cost
+    view (``cost_view=`` of the reward wrapper or ``DemoSet.from_policy``): the OT cost and the recognizer then
+    compare states while the policy sees pixels. A module-level function, so it pickles.
+
+    :raises AttributeError: when no wrapper in the chain is a :class:`MetaWorldWrapper`
+    """
+    return find_metaworld_wrapper(env).state_view()
 
 
 def find_metaworld_wrapper(env: gym.Env) -> MetaWorldWrapper:
