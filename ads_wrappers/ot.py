@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from ads_wrappers.costs import Metric, check_metric, pairwise_costs, torch_pairwise_costs
-from ads_wrappers.sinkhorn import sinkhorn_stabilized
+from ads_wrappers.rewards import OTReward
 
 
 def pad_demos(features: Sequence[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -140,20 +140,16 @@ class OTRewarder:
 
     @torch.no_grad()
     def compute(self, features: np.ndarray | torch.Tensor) -> OTResult:
-        """OT rewards of an episode's frames against the closest demo.
+        """OT rewards of an episode's frames against the closest demo: the pipeline training runs
+        (:meth:`costs` against every demo, then the :class:`~ads_wrappers.rewards.OTReward` source, as
+        :meth:`ADSRewardWrapper.relabel <ads_wrappers.wrapper.ADSRewardWrapper.relabel>` does).
 
         :param features: ``(n, d)`` features of the episode's frames (n >= 1)
         :return: :class:`OTResult` with unscaled rewards
         """
         if len(features) < 1:
             raise ValueError("An episode needs at least one frame to be rewarded.")
-        c = self.costs(features, pad_value=0.0)  # Sinkhorn masks padded columns by the demo lengths
-        plan = sinkhorn_stabilized(c, self.epsilon, self.n_iters, self.demo_lengths)
-        c, plan = c.cpu().numpy(), plan.cpu().numpy()
-        per_frame = -np.einsum("bij,bij->bi", c, plan)  # (N, n): one fused pass
-        scores = per_frame.sum(-1)
-        best = int(np.argmax(scores))
-        costs = c.astype(np.float64)
-        if self._pad is not None:
-            np.copyto(costs, np.inf, where=np.broadcast_to(self._pad, costs.shape))
-        return OTResult(frame_rewards=per_frame[best], demo_index=best, demo_scores=scores, costs=costs)
+        costs = self.costs(features, pad_value=np.inf).cpu().numpy().astype(np.float64, copy=False)
+        source = OTReward(self.epsilon, self.n_iters, self.device, self.dtype)
+        result = source(costs, self.demo_lengths.cpu().numpy())
+        return OTResult(result.frame_rewards, result.demo_index, result.demo_scores, costs)

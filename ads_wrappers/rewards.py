@@ -127,10 +127,9 @@ class RewardSource(ABC):
 class OTReward(RewardSource):
     r"""Optimal-transport rewards: :math:`r_i = -\sum_j C_{ij} P_{ij}` with the entropic plan ``P``.
 
-    The same batched, stabilised Sinkhorn (:func:`~ads_wrappers.sinkhorn.sinkhorn_stabilized`) as
-    :class:`~ads_wrappers.ot.OTRewarder` (uniform marginals
-    over the episode's frames and each demo's valid columns), run on ``device`` in ``dtype``: the
-    numbers are identical to ``OTRewarder.compute`` on the same episode.
+    The batched, stabilised Sinkhorn (:func:`~ads_wrappers.sinkhorn.sinkhorn_stabilized`; uniform
+    marginals over the episode's frames and each demo's valid columns), run on ``device`` in ``dtype``.
+    :meth:`OTRewarder.compute <ads_wrappers.ot.OTRewarder.compute>` is this source on its costs: one pipeline.
 
     :param epsilon: entropic regularisation (reference 0.01)
     :param n_iters: Sinkhorn iterations (reference 100)

@@ -4,8 +4,9 @@ Rows (identical inputs for both sides, results checked to agree; the slow refere
 ``benchmarks/naive.py``):
 
 * relabel one episode (89 frames, 10 demos of 89 frames) at feature dims 39 (state, Euclidean),
-  2048 and 100352 (ResNet-50 layer4 at 224 px, cosine): ``OTRewarder.compute`` (one batched cost
-  product, one batched stabilised Sinkhorn) vs one POT ``ot.sinkhorn`` call per demo on per-demo
+  2048 and 100352 (ResNet-50 layer4 at 224 px, cosine): ``OTRewarder.compute``, the pipeline training
+  runs (one batched cost product, then the ``OTReward`` source's one batched stabilised Sinkhorn, as
+  ``ADSRewardWrapper.relabel``) vs one POT ``ot.sinkhorn`` call per demo on per-demo
   float64 cost matrices, and (d = 39, 2048) vs POT's own batched solver
   ``ot.batch.solve_batch(..., method="log_sinkhorn", max_iter=100, tol=0)`` on NumPy arrays and on
   torch tensors (float64, solved on the transposed costs so that its iteration order is ours);
