@@ -23,6 +23,7 @@ import errno
 import json
 import os
 import shutil
+import stat
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -40,6 +41,7 @@ __all__ = [
     "atomic_write_text",
     "check_writable_file",
     "fsync_dir",
+    "open_no_follow",
     "remove_stale_temporaries",
 ]
 
@@ -60,8 +62,8 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], Any]
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if mode is None:
-        mode = path.stat().st_mode & 0o777 if path.exists() else 0o644
+    if mode is None:  # a link's target's mode is not copied: the link itself is replaced, never followed
+        mode = path.stat().st_mode & 0o777 if path.exists() and not path.is_symlink() else 0o644
     remove_stale_temporaries(path)
     fd = _open_unnamed(path.parent)
     if fd is None:
@@ -223,6 +225,31 @@ def atomic_write_json(path: str | os.PathLike[str], payload: Any, **dump_kwargs:
     """:func:`atomic_write` of a JSON document (``indent=2`` unless given)."""
     dump_kwargs.setdefault("indent", 2)
     return atomic_write_text(path, json.dumps(payload, **dump_kwargs))
+
+
+def open_no_follow(path: str | os.PathLike[str], truncate: bool = False) -> IO[str]:
+    """Open (or create) the regular file ``path`` for reading and writing text, never through a symbolic link.
+
+    For files written in place (a lock, a log appended to): a link planted at ``path`` would make the
+    writer change its target, wherever it is.
+
+    :param truncate: empty the file (``"w+"``); else keep its contents (``"r+"``, position at the start)
+    :raises OSError: ``ELOOP`` when ``path`` is a symbolic link, ``EINVAL`` when it is not a regular file
+        (a FIFO, a device)
+    """
+    flags = os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+    fd = os.open(path, flags | getattr(os, "O_NONBLOCK", 0), 0o644)  # O_NONBLOCK: a FIFO never blocks the open
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise OSError(errno.EINVAL, "not a regular file", str(path))
+        if hasattr(os, "set_blocking"):
+            os.set_blocking(fd, True)
+        if truncate:
+            os.ftruncate(fd, 0)
+        return os.fdopen(fd, "r+")
+    except BaseException:
+        os.close(fd)
+        raise
 
 
 def fsync_dir(directory: str | os.PathLike[str]) -> None:

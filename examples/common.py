@@ -34,7 +34,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, NoReturn
 
-from ads_wrappers.atomic import atomic_write_bytes, atomic_write_text
+from ads_wrappers.atomic import atomic_write_bytes, atomic_write_text, open_no_follow
 from ads_wrappers.schedules import parse_frames
 
 __all__ = [
@@ -43,6 +43,7 @@ __all__ = [
     "FAILED_FILE",
     "LOCK_FILE",
     "RunDirLocked",
+    "UnsafeRunDir",
     "MAX_SEED",
     "REQUIRED_EVAL_FIELDS",
     "CliParser",
@@ -51,6 +52,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "die_with_parent",
+    "find_links",
     "find_runs",
     "lock_run_dir",
     "positive_float",
@@ -58,6 +60,7 @@ __all__ = [
     "fraction_arg",
     "int_arg",
     "read_eval_csv",
+    "refuse_links",
     "seed_arg",
     "run_dir",
     "write_eval_csv",
@@ -312,22 +315,67 @@ class RunDirLocked(RuntimeError):
     """Another process is writing the run directory."""
 
 
+class UnsafeRunDir(ValueError):
+    """A run directory holding a symbolic link (or a special file) where the library writes: refused."""
+
+
+def _link_message(path: Path, directory: Path) -> str:
+    try:
+        target = f" (to {os.readlink(path)})"
+    except OSError:
+        target = ""
+    return (
+        f"{path} is a symbolic link{target}: a run directory must hold no links, since writing the run "
+        f"would change their targets outside {directory}; remove it (rm {path}) or choose another --logdir/--seed."
+    )
+
+
+def find_links(directory: str | os.PathLike[str]) -> list[Path]:
+    """The symbolic links inside ``directory`` (at any depth, links to folders not followed), sorted."""
+    links = []
+    for root, dirs, files in os.walk(directory, followlinks=False):
+        for name in dirs + files:
+            if os.path.islink(os.path.join(root, name)):
+                links.append(Path(root) / name)
+    return sorted(links)
+
+
+def refuse_links(directory: str | os.PathLike[str]) -> None:
+    """Refuse a run directory holding a symbolic link (the library writes files, logs and checkpoints there).
+
+    :raises UnsafeRunDir: naming the first link, its target and the fix
+    """
+    links = find_links(directory)
+    if links:
+        raise UnsafeRunDir(_link_message(links[0], Path(directory)))
+
+
 @contextmanager
 def lock_run_dir(directory: str | os.PathLike[str]) -> Iterator[Path]:
     """Hold an exclusive lock on ``directory`` (created if needed) while the block runs.
 
     The lock is ``flock`` on ``directory/.lock``: the kernel releases it when its holder dies, however
-    it dies, so a killed run never leaves a stale lock behind.
+    it dies, so a killed run never leaves a stale lock behind. The lock file is never opened through a
+    symbolic link (a planted one would have its target truncated).
 
     :raises RunDirLocked: when another process holds it (its PID is in the message)
+    :raises UnsafeRunDir: when ``.lock`` is a symbolic link or not a regular file
     """
     path = Path(directory)
     path.mkdir(parents=True, exist_ok=True)
-    with open(path / LOCK_FILE, "a+") as f:
+    lock = path / LOCK_FILE
+    try:
+        f = open_no_follow(lock)
+    except OSError:
+        if lock.is_symlink():
+            raise UnsafeRunDir(_link_message(lock, path)) from None
+        if lock.exists() and not lock.is_file():
+            raise UnsafeRunDir(f"{lock} is not a regular file: remove it (rm {lock}) and start again.") from None
+        raise
+    with f:
         try:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            f.seek(0)
             holder = f.read().strip() or "unknown"
             raise RunDirLocked(
                 f"{path} is being written by another process (PID {holder}): wait for it to end, or stop it; "

@@ -27,8 +27,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
 from tqdm.auto import tqdm
 
+from ads_wrappers.atomic import open_no_follow
 from sb3_integration.callback import ADSCallback
-from sb3_integration.persistence import save_run
+from sb3_integration.persistence import CheckpointError, save_run
 
 from .common import EVAL_FIELDS, atomic_write_text, write_eval_csv, write_json
 from .run_spec import RunSpec
@@ -37,6 +38,7 @@ from .video import FinalEvalVideo
 __all__ = [
     "CHECKPOINT_DIR",
     "EVAL_FILE",
+    "NoFollowCSVOutputFormat",
     "TRAIN_STATE_FILE",
     "ResumableCSVOutputFormat",
     "RunMonitor",
@@ -58,12 +60,22 @@ OLD_CHECKPOINT = ".checkpoint.old"
 # --------------------------------------------------------------------------------------------------
 # progress.csv and TensorBoard
 # --------------------------------------------------------------------------------------------------
+class NoFollowCSVOutputFormat(CSVOutputFormat):
+    """SB3's CSV writer, opening its file without following a symbolic link (a planted one is refused)."""
+
+    def __init__(self, filename: str) -> None:  # not super().__init__(): SB3's open() follows links
+        self.file = open_no_follow(filename, truncate=True)
+        self.keys: list[str] = []
+        self.separator = ","
+        self.quotechar = '"'
+
+
 class ResumableCSVOutputFormat(CSVOutputFormat):
     """SB3's CSV writer continuing an existing file (rows past ``max_step`` agent steps are dropped)."""
 
     def __init__(self, filename: str, max_step: int) -> None:
-        # Not super().__init__(): SB3's opens the file with "w" (truncating it).
-        with open(filename, newline="") as f:
+        # Not super().__init__(): SB3's opens the file with "w" (truncating it), following links.
+        with open_no_follow(filename) as f:
             lines = f.read().splitlines(keepends=True)
         header = next(csv.reader(lines[:1]), [])
         kept = lines[:1]
@@ -78,7 +90,7 @@ class ResumableCSVOutputFormat(CSVOutputFormat):
                 if step <= max_step:
                     kept.append(line)
         atomic_write_text(filename, "".join(kept))
-        self.file = open(filename, "r+")  # noqa: SIM115 -- closed by Logger.close()
+        self.file = open_no_follow(filename)  # closed by Logger.close()
         self.file.seek(0, os.SEEK_END)
         self.keys = list(header)
         self.separator = ","
@@ -86,12 +98,16 @@ class ResumableCSVOutputFormat(CSVOutputFormat):
 
 
 def make_logger(directory: Path, resume_step: int | None) -> Logger:
-    """SB3 logger writing ``progress.csv`` (continued on resume) and TensorBoard; nothing on stdout."""
+    """SB3 logger writing ``progress.csv`` (continued on resume) and TensorBoard; nothing on stdout.
+
+    ``progress.csv`` is never opened through a symbolic link (``OSError`` ``ELOOP``); ``examples.train``
+    refuses a run directory holding links before it gets here.
+    """
     csv_path = directory / "progress.csv"
-    if resume_step is not None and csv_path.is_file() and csv_path.stat().st_size > 0:
+    if resume_step is not None and csv_path.is_file() and csv_path.lstat().st_size > 0:
         csv_format: CSVOutputFormat = ResumableCSVOutputFormat(str(csv_path), resume_step)
     else:
-        csv_format = CSVOutputFormat(str(csv_path))
+        csv_format = NoFollowCSVOutputFormat(str(csv_path))
     return Logger(folder=str(directory), output_formats=[csv_format, TensorBoardOutputFormat(str(directory))])
 
 
@@ -109,8 +125,26 @@ def find_checkpoint(directory: Path) -> Path | None:
 
 
 def read_train_state(checkpoint: Path | None) -> dict[str, Any]:
-    """The ``train_state.json`` of ``checkpoint`` (frames, agent steps, wall time, ...); ``{}`` for none."""
-    return json.loads((checkpoint / TRAIN_STATE_FILE).read_text()) if checkpoint is not None else {}
+    """The ``train_state.json`` of ``checkpoint`` (frames, agent steps, wall time, ...); ``{}`` for none.
+
+    :raises CheckpointError: naming the file, for one that cannot be read or is not a JSON object whose
+        ``frames`` / ``agent_steps`` / ``wall_time_s`` are finite numbers >= 0
+    """
+    if checkpoint is None:
+        return {}
+    path = checkpoint / TRAIN_STATE_FILE
+    try:
+        state = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(state, dict):
+            raise ValueError(f"a JSON {type(state).__name__}, not an object")
+        for key in ("frames", "agent_steps", "wall_time_s"):
+            value = state.get(key, 0)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < 1e15:
+                raise ValueError(f"{key} is {str(value)[:40]!r}, not a number of this run")
+    except (OSError, ValueError, RecursionError) as err:  # JSONDecodeError, UnicodeDecodeError are ValueErrors
+        reason = "nested too deeply" if isinstance(err, RecursionError) else " ".join(str(err).split())[:120]
+        raise CheckpointError(f"{path} cannot be read ({reason}): the checkpoint is damaged") from None
+    return state
 
 
 def clean_stale_checkpoints(directory: Path) -> list[Path]:
@@ -122,9 +156,9 @@ def clean_stale_checkpoints(directory: Path) -> list[Path]:
     stale = [directory / TMP_CHECKPOINT]
     if (directory / CHECKPOINT_DIR / TRAIN_STATE_FILE).is_file():
         stale.append(directory / OLD_CHECKPOINT)
-    removed = [path for path in stale if path.exists()]
+    removed = [path for path in stale if path.exists() or path.is_symlink()]
     for path in removed:
-        shutil.rmtree(path, ignore_errors=True)
+        _remove(path)
     return removed
 
 
@@ -133,15 +167,23 @@ def save_checkpoint(
 ) -> Path:
     """``save_run`` into a temporary directory, then swap it in (the previous checkpoint stays until then)."""
     final, tmp, old = directory / CHECKPOINT_DIR, directory / TMP_CHECKPOINT, directory / OLD_CHECKPOINT
-    shutil.rmtree(tmp, ignore_errors=True)
+    _remove(tmp)  # a link planted at its name is removed, never written through
     save_run(tmp, model, ads_callback, save_replay_buffer=save_buffer)
     write_json(tmp / TRAIN_STATE_FILE, state)
-    if final.exists():
-        shutil.rmtree(old, ignore_errors=True)
+    if final.exists() or final.is_symlink():
+        _remove(old)
         os.replace(final, old)
     os.replace(tmp, final)
-    shutil.rmtree(old, ignore_errors=True)
+    _remove(old)
     return final
+
+
+def _remove(path: Path) -> None:
+    """Remove a folder (a link itself, never what it points to); nothing when there is none."""
+    if path.is_symlink() or path.is_file():
+        path.unlink()
+    else:
+        shutil.rmtree(path, ignore_errors=True)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -15,11 +15,19 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from .common import run_dir, write_json
+from .common import FAILED_FILE, run_dir, write_json
 from .monitor import EVAL_FILE, find_checkpoint
 from .run_spec import PATHS_KEY, PATHS_RELATIVE_TO_RUN, RunSpec, TrainError, relative_path
 
-__all__ = ["CONFIG_FILE", "RESUME_EXEMPT", "check_writable", "file_digest", "prepare_run_dir", "shareable_config"]
+__all__ = [
+    "CONFIG_FILE",
+    "RESUME_EXEMPT",
+    "check_writable",
+    "file_digest",
+    "prepare_run_dir",
+    "read_config",
+    "shareable_config",
+]
 
 
 CONFIG_FILE = "config.json"
@@ -61,6 +69,24 @@ def check_writable(directory: Path) -> None:
         ) from None
 
 
+def read_config(path: Path, flag: str = "--resume: ") -> dict[str, Any]:
+    """A run's ``config.json``, a JSON object with an ``args`` object.
+
+    :raises TrainError: naming the file and the fix, for one that is not that
+    """
+    try:
+        config = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(config, dict) or not isinstance(config.get("args", {}), dict):
+            raise ValueError(f"a JSON {type(config).__name__} without an 'args' object, not a run's settings")
+    except (OSError, ValueError, RecursionError) as err:  # JSONDecodeError, UnicodeDecodeError are ValueErrors
+        reason = " ".join(str(err).split())[:120] if not isinstance(err, RecursionError) else "nested too deeply"
+        raise TrainError(
+            f"{flag}{path} is not a config.json written by examples.train ({reason}): restore it from a copy "
+            "of the run, or start the run again with --overwrite."
+        ) from None
+    return config
+
+
 def _comparable(args: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in args.items() if k not in RESUME_EXEMPT}
 
@@ -72,7 +98,7 @@ def prepare_run_dir(spec: RunSpec, directory: Path) -> dict[str, Any] | None:
     if spec.resume:
         if not config_path.is_file():
             raise TrainError(f"--resume: {directory} holds no run ({CONFIG_FILE} missing); start it without --resume.")
-        saved = json.loads(config_path.read_text())
+        saved = read_config(config_path)
         old, new = _comparable(saved.get("args", {})), _comparable(spec.as_dict())
         diffs = [
             f"--{key.replace('_', '-')}: saved {old.get(key)!r}, now {new.get(key)!r}"
@@ -85,6 +111,11 @@ def prepare_run_dir(spec: RunSpec, directory: Path) -> dict[str, Any] | None:
                 + "; ".join(diffs)
                 + ". Resume with the same settings, or start a new run (another --logdir/--seed, or --overwrite)."
             )
+        if (directory / FAILED_FILE).is_file():  # before "no checkpoint": a run may diverge before its first
+            raise TrainError(
+                f"--resume: {directory} stopped because training diverged ({FAILED_FILE}); a resume would "
+                "diverge again: start it again with --overwrite (e.g. with a lower --lr)."
+            )
         if find_checkpoint(directory) is None:
             raise TrainError(
                 f"--resume: {directory} has no checkpoint yet (the run stopped before its first one); "
@@ -95,7 +126,7 @@ def prepare_run_dir(spec: RunSpec, directory: Path) -> dict[str, Any] | None:
         if not spec.overwrite:
             hint = ""
             if config_path.is_file():
-                saved_obs = json.loads(config_path.read_text()).get("args", {}).get("obs")
+                saved_obs = read_config(config_path, "").get("args", {}).get("obs")
                 if saved_obs not in (None, spec.obs):
                     hint = f" (it is a {saved_obs} run: runs of another --obs need another --logdir)"
             raise TrainError(

@@ -89,54 +89,45 @@ learner, loop). Setup and validation are in :mod:`examples.run_setup`; the progr
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import shutil
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from stable_baselines3.common.callbacks import CallbackList
-
-from ads_wrappers.wrapper import NonFiniteActionError
 from sb3_integration.callback import ADSCallback
-from sb3_integration.guards import DivergedError, DivergenceGuard
 from sb3_integration.methods import Method, methods_help
-from sb3_integration.persistence import CheckpointError, load_run
 
 from .common import (
     DIE_WITH_PARENT_ENV,
-    FAILED_FILE,
-    LOCK_FILE,
     CliParser,
-    EvalCsvError,
     RunDirLocked,
+    UnsafeRunDir,
     die_with_parent,
     fraction_arg,
     frames_arg,
     int_arg,
     lock_run_dir,
     positive_float,
-    read_eval_csv,
+    refuse_links,
     run_dir,
     seed_arg,
-    write_eval_csv,
     write_json,
 )
-from .monitor import (
-    EVAL_FILE,
-    RunMonitor,
-    clean_stale_checkpoints,
-    find_checkpoint,
-    make_logger,
-    read_train_state,
-)
+from .monitor import RunMonitor
 from .run_demos import check_same_demos, load_demos
 from .run_dir import CONFIG_FILE, check_writable, file_digest, prepare_run_dir
+from .run_learn import (
+    RunFailed,
+    RunInterrupted,
+    build_model,
+    checkpoint_to_resume,
+    clear_run_dir,
+    learn_run,
+    resumed_run,
+)
 from .run_setup import (
     algo,
-    env_seed,
     hyperparams,
     learner_reward,
     make_encoder,
@@ -399,15 +390,12 @@ def train(args: argparse.Namespace) -> Path:
     check_writable(spec.logdir)
     try:
         with lock_run_dir(directory):  # one writer per run directory
+            if not spec.overwrite:  # --overwrite removes every link (never its target) before writing
+                refuse_links(directory)
             saved_config = prepare_run_dir(spec, directory)
-            if spec.resume and (directory / FAILED_FILE).is_file():
-                raise TrainError(
-                    f"--resume: {directory} stopped because training diverged ({FAILED_FILE}); a resume would "
-                    "diverge again: start it again with --overwrite (e.g. with a lower --lr)."
-                )
             with torch_threads(spec):
                 return _train(spec, device, directory, saved_config)
-    except RunDirLocked as err:
+    except (RunDirLocked, UnsafeRunDir) as err:
         raise TrainError(str(err)) from None
 
 
@@ -417,20 +405,20 @@ def _train(spec: RunSpec, device: str, directory: Path, saved_config: dict | Non
     demos, demo_path = load_demos(spec)
     digest = file_digest(demo_path)
     check_same_demos(saved_config, demo_path, digest, directory)
-    checkpoint, start_state = _checkpoint(spec, directory)
+    checkpoint, start_state = checkpoint_to_resume(spec, directory)
     start_steps = int(start_state.get("agent_steps", 0))
     venv, eval_env = make_envs(spec, demos, demo_path, encoder, device, start_steps)  # reseeded when resuming
     algo_class, policy = algo(spec)
     params = method_params(method, hyperparams(spec, venv))  # GAIfO: buffer reward scale fixed to 1
     extra_reward = learner_reward(method, demos, params)  # GAIfO's discriminator, else None
-    model = algo_class(policy, venv, seed=spec.seed, device=device, verbose=0, **params)
+    model = build_model(algo_class, policy, venv, spec, device, params)
     if checkpoint is None:
         ads_callback = _new_run(spec, method, directory, eval_env, extra_reward)
         config = run_config(spec, method, device, demos, demo_path, digest, algo_class, params, directory)
         write_json(directory / CONFIG_FILE, config)
         rows: list[dict] = []
     else:  # the model above, built with the run's settings, takes the saved weights, counters and buffer
-        model, ads_callback, rows = _resumed_run(spec, checkpoint, model, eval_env, extra_reward, start_steps)
+        model, ads_callback, rows = resumed_run(spec, checkpoint, model, eval_env, extra_reward, start_steps)
     learner = spec.method_spec.learner_entry
     if learner is not None and learner.takes_demos:  # e.g. BCO clones the demos (not saved with the model)
         model.set_demos(demos.observations)
@@ -443,7 +431,7 @@ def _train(spec: RunSpec, device: str, directory: Path, saved_config: dict | Non
     video = FinalEvalVideo(eval_env, demos, directory / VIDEO_FILE) if spec.video else None
     wall_s = start_state.get("wall_time_s", 0.0)
     monitor = RunMonitor(ads_callback, directory, spec, total_steps * spec.action_repeat, rows, wall_s, video)
-    _learn(spec, model, ads_callback, monitor, total_steps, resumed=checkpoint is not None)
+    learn_run(spec, model, ads_callback, monitor, total_steps, resumed=checkpoint is not None)
     venv.close()
     eval_env.close()
     if spec.progress:
@@ -455,19 +443,6 @@ def _train(spec: RunSpec, device: str, directory: Path, saved_config: dict | Non
             file=sys.stderr,
         )
     return directory
-
-
-def _checkpoint(spec: RunSpec, directory: Path) -> tuple[Path | None, dict]:
-    """The checkpoint to resume from (``None`` for a new run) and its ``train_state.json``."""
-    clean_stale_checkpoints(directory)  # a killed save's .checkpoint.tmp/ is never resumed from
-    checkpoint = find_checkpoint(directory) if spec.resume else None
-    try:
-        return checkpoint, read_train_state(checkpoint)
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise TrainError(
-            f"--resume: {checkpoint}/train_state.json cannot be read ({err}): the checkpoint is damaged; "
-            "start the run again with --overwrite."
-        ) from None
 
 
 def _new_run(spec: RunSpec, method: Method, directory: Path, eval_env: Any, extra_reward: Any) -> ADSCallback:
@@ -487,81 +462,6 @@ def _new_run(spec: RunSpec, method: Method, directory: Path, eval_env: Any, extr
     )
 
 
-def _resumed_run(
-    spec: RunSpec, checkpoint: Path, model: Any, eval_env: Any, extra_reward: Any, start_steps: int
-) -> tuple[Any, ADSCallback, list[dict]]:
-    """The model and callback loaded from ``checkpoint``, and the evaluations logged up to it."""
-    try:
-        model, ads_callback = load_run(
-            checkpoint, model, eval_env=eval_env, trust=spec.trust_checkpoint,
-            callback_kwargs=None if extra_reward is None else {"learner_reward": extra_reward},
-        )  # fmt: skip
-    except CheckpointError as err:
-        raise TrainError(f"--resume: cannot load the checkpoint {checkpoint}: {err}") from None
-    model.set_random_seed(env_seed(spec.seed, 1, start_steps))
-    frames_done = int(model.num_timesteps) * spec.action_repeat
-    eval_path = checkpoint.parent / EVAL_FILE
-    rows = [r for r in _read_rows(eval_path) if r["frames"] <= frames_done]
-    write_eval_csv(eval_path, rows)
-    return model, ads_callback, rows
-
-
-def _learn(spec: RunSpec, model: Any, ads: ADSCallback, monitor: RunMonitor, total_steps: int, resumed: bool) -> None:
-    """SB3's ``learn()`` with ADS (gamma, k, evaluations) and the monitor (eval.csv, checkpoints); a diverged
-    run is marked failed (``failed.json``)."""
-    directory = monitor.directory
-    model.set_logger(make_logger(directory, int(model.num_timesteps) if resumed else None))
-    try:
-        model.learn(
-            total_steps - int(model.num_timesteps),
-            callback=CallbackList([DivergenceGuard(), ads, monitor]),  # the guard first: before an eval
-            reset_num_timesteps=not resumed,
-            progress_bar=False,
-        )
-    except (DivergedError, NonFiniteActionError) as err:
-        monitor.close_progress_bar()
-        frames = int(model.num_timesteps) * spec.action_repeat
-        write_json(directory / FAILED_FILE, {"reason": str(err), "frames": frames})
-        raise RunFailed(f"{directory}: {err}") from None
-    except KeyboardInterrupt:
-        monitor.close_progress_bar()
-        last = find_checkpoint(directory)
-        where = read_train_state(last)["frames"] if last else None
-        hint = f"continue from {where} frames with --resume" if where else "no checkpoint yet"
-        print(f"\ninterrupted; {hint}", file=sys.stderr)
-        raise
-    finally:
-        model.logger.close()
-    if monitor.checkpoint_is_stale:  # the final evaluation comes after the last periodic checkpoint
-        monitor.checkpoint()
-
-
-def clear_run_dir(directory: Path) -> None:
-    """Delete everything in ``directory`` but the writer's lock (``--overwrite``)."""
-    for child in directory.iterdir() if directory.is_dir() else ():
-        if child.name == LOCK_FILE:
-            continue
-        if child.is_dir() and not child.is_symlink():
-            shutil.rmtree(child)
-        else:
-            child.unlink()
-
-
-class RunFailed(RuntimeError):
-    """The run started but could not give a result (training diverged)."""
-
-
-def _read_rows(eval_path: Path) -> list[dict]:
-    """The evaluations a resumed run has logged (none without ``eval.csv``).
-
-    :raises TrainError: for a damaged ``eval.csv``
-    """
-    try:
-        return read_eval_csv(eval_path) if eval_path.is_file() else []
-    except EvalCsvError as err:
-        raise TrainError(f"--resume: {err}: restore the file, or start the run again with --overwrite.") from None
-
-
 def main(argv: Sequence[str] | None = None, prog: str = "python -m examples.train") -> Path:
     """Command-line entry point; returns the run directory. Bad input exits with status 2 and a message."""
     parser = build_parser(prog)
@@ -574,7 +474,10 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m examples.trai
         parser.fail(err)
     except RunFailed as err:  # the run is marked failed (failed.json): exit 1, no traceback
         parser.exit(1, f"{parser.prog}: run failed: {' '.join(str(err).split())}\n")
-        raise AssertionError("unreachable") from err
+    except (RunInterrupted, KeyboardInterrupt) as err:  # Ctrl-C: 130, as a shell reports SIGINT
+        hint = " ".join(str(err).split()) or "nothing was saved after the last checkpoint"
+        parser.exit(130, f"{parser.prog}: interrupted; {hint}\n")
+    raise AssertionError("unreachable")
 
 
 def cli() -> None:

@@ -192,3 +192,95 @@ def test_a_trusted_older_format_directory_resumes_into_a_built_model(saved_run, 
     assert resumed.replay_buffer.n_ready == model.replay_buffer.n_ready
     for a, b in zip(resumed.policy.parameters(), model.policy.parameters(), strict=True):
         assert th.equal(a, b)
+
+
+# ---------------------------------------------------------------------- links planted in a run directory
+def _cli_error(capsys, argv: list[str], code: int = 2) -> str:
+    from examples.train import main as train_main
+
+    with pytest.raises(SystemExit) as info:
+        train_main(argv)
+    err = capsys.readouterr().err
+    assert info.value.code == code and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    return err
+
+
+@pytest.fixture(scope="module")
+def cli_run(tmp_path_factory):
+    """A tiny finished state run of examples.train (its checkpoint at 256 frames)."""
+    pytest.importorskip("metaworld")
+    from examples.train import main as train_main
+    from tests.test_train_cli import _state_args
+
+    tmp = tmp_path_factory.mktemp("cli_run")
+    return tmp, train_main(_state_args(tmp, frames=256))
+
+
+@pytest.mark.parametrize("name", [".lock", "progress.csv", "checkpoint/weights.pt", ".checkpoint.tmp"])
+@pytest.mark.parametrize("resume", [False, True])
+def test_a_planted_link_never_makes_a_run_write_outside_its_directory(cli_run, tmp_path, capsys, name, resume):
+    import shutil
+
+    from tests.test_train_cli import _state_args
+
+    source_tmp, source = cli_run
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious\n")
+    logdir = tmp_path / "runs"
+    run = logdir / source.relative_to(source_tmp / "runs")
+    if resume:
+        shutil.copytree(source, run)
+    argv = _state_args(source_tmp, *(["--resume"] if resume else []), frames=384)
+    argv[argv.index("--logdir") + 1] = str(logdir)
+    (run / name).parent.mkdir(parents=True, exist_ok=True)
+    (run / name).unlink(missing_ok=True)
+    (run / name).symlink_to(victim)
+    err = _cli_error(capsys, argv)
+    assert f"{run / name} is a symbolic link (to {victim})" in err and f"rm {run / name}" in err
+    assert victim.read_text() == "precious\n" and (run / name).is_symlink()
+
+
+def test_writers_in_a_run_directory_never_follow_links(tmp_path):
+    from ads_wrappers.atomic import atomic_write_text, open_no_follow
+    from examples.common import UnsafeRunDir, lock_run_dir
+    from examples.monitor import ResumableCSVOutputFormat, make_logger
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious\n")
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "progress.csv").symlink_to(victim)
+    for resume in (None, 10):  # SB3's CSV writer (fresh) and the resuming one
+        with pytest.raises(OSError):
+            make_logger(run, resume)
+    with pytest.raises(OSError):
+        ResumableCSVOutputFormat(str(run / "progress.csv"), 10)
+    with pytest.raises(OSError):
+        open_no_follow(run / "progress.csv", truncate=True)
+    (run / ".lock").symlink_to(victim)
+    with pytest.raises(UnsafeRunDir, match="is a symbolic link"), lock_run_dir(run):
+        pass
+    os.mkfifo(run / "fifo")
+    with pytest.raises(OSError, match="not a regular file"):
+        open_no_follow(run / "fifo")
+    # the atomic writer replaces a link planted at its destination: the target stays as it was
+    atomic_write_text(run / "progress.csv", "new\n")
+    assert victim.read_text() == "precious\n" and (run / "progress.csv").read_text() == "new\n"
+    assert not (run / "progress.csv").is_symlink()
+
+
+def test_a_checkpoint_save_removes_planted_links_instead_of_following_them(tmp_path):
+    from examples.monitor import OLD_CHECKPOINT, TMP_CHECKPOINT, clean_stale_checkpoints
+
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "keep.txt").write_text("precious\n")
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / TMP_CHECKPOINT).symlink_to(outside, target_is_directory=True)
+    (run / OLD_CHECKPOINT).symlink_to(outside, target_is_directory=True)
+    (run / "checkpoint").mkdir()
+    (run / "checkpoint" / "train_state.json").write_text("{}")
+    assert len(clean_stale_checkpoints(run)) == 2
+    assert not (run / TMP_CHECKPOINT).exists() and not (run / OLD_CHECKPOINT).is_symlink()
+    assert sorted(p.name for p in outside.iterdir()) == ["keep.txt"]
