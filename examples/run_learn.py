@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,7 @@ from stable_baselines3.common.callbacks import CallbackList
 from ads_wrappers.wrapper import NonFiniteActionError
 from sb3_integration.callback import ADSCallback
 from sb3_integration.guards import DivergedError, DivergenceGuard, first_non_finite
-from sb3_integration.persistence import CheckpointError, load_run
+from sb3_integration.persistence import STATE_FILE, CheckpointError, load_run
 
 from .common import FAILED_FILE, LOCK_FILE, EvalCsvError, read_eval_csv, write_eval_csv, write_json
 from .monitor import EVAL_FILE, RunMonitor, clean_stale_checkpoints, find_checkpoint, make_logger, read_train_state
@@ -30,6 +31,8 @@ __all__ = [
     "RunFailed",
     "RunInterrupted",
     "build_model",
+    "callback_settings",
+    "check_same_ads_settings",
     "checkpoint_to_resume",
     "clear_run_dir",
     "learn_run",
@@ -61,6 +64,42 @@ def build_model(algo_class: type, policy: Any, venv: Any, spec: RunSpec, device:
         ) from None
 
 
+def callback_settings(spec: RunSpec) -> dict[str, Any]:
+    """The :class:`~sb3_integration.callback.ADSCallback` arguments a run's settings give (envs and the
+    learner-side reward aside)."""
+    return {
+        "eval_freq": spec.eval_freq_steps,
+        "n_eval_episodes": spec.eval_episodes,
+        "frames_per_step": spec.action_repeat,
+        "recognizer_kwargs": {"lam": spec.ads_lambda, "alpha": spec.ads_alpha},
+        "subgoal_keys": spec.subgoals,
+        **spec.method_spec.callback_kwargs(),
+    }
+
+
+#: ADS settings a checkpoint's ``ads_state.json`` must share with the run's ``config.json``
+_COMPARED = ("update_mode", "fixed_gamma", "schedule", "frames_per_step", "recognizer_kwargs")
+
+
+def check_same_ads_settings(spec: RunSpec, checkpoint: Path, callback: ADSCallback, eval_env: Any) -> None:
+    """Refuse a loaded callback whose schedule, update mode or recognizer differ from the run's settings
+    (an edited ``ads_state.json``: the run would go on with other settings than its ``config.json`` says).
+
+    :raises TrainError: naming the setting, both values and the fix
+    """
+    expected, loaded = ADSCallback(eval_env=eval_env, **callback_settings(spec)), callback
+    pairs = [(f"config.{key}", expected.config()[key], loaded.config()[key]) for key in _COMPARED]
+    mine, theirs = {"lam": float(spec.ads_lambda), "alpha": float(spec.ads_alpha)}, loaded.discount.recognizer_state()
+    pairs += [(f"recognizer.{key}", mine[key], (theirs or {})[key]) for key in mine if key in (theirs or {})]
+    for name, want, got in pairs:
+        if json.dumps(want, sort_keys=True, default=str) != json.dumps(got, sort_keys=True, default=str):
+            raise TrainError(
+                f"--resume: {checkpoint / STATE_FILE} holds {name} {str(got)[:80]}, but the run's config.json "
+                f"gives {str(want)[:80]}: the checkpoint was edited or comes from another run; restore it from a "
+                "copy of the run, or start the run again with --overwrite."
+            )
+
+
 def checkpoint_to_resume(spec: RunSpec, directory: Path) -> tuple[Path | None, dict]:
     """The checkpoint to resume from (``None`` for a new run) and its ``train_state.json``."""
     clean_stale_checkpoints(directory)  # a killed save's .checkpoint.tmp/ is never resumed from
@@ -82,6 +121,7 @@ def resumed_run(
         )  # fmt: skip
     except CheckpointError as err:
         raise TrainError(f"--resume: cannot load the checkpoint {checkpoint}: {err}") from None
+    check_same_ads_settings(spec, checkpoint, ads_callback, eval_env)
     model.set_random_seed(env_seed(spec.seed, 1, start_steps))
     frames_done = int(model.num_timesteps) * spec.action_repeat
     eval_path = checkpoint.parent / EVAL_FILE

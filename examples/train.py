@@ -121,6 +121,7 @@ from .run_learn import (
     RunFailed,
     RunInterrupted,
     build_model,
+    callback_settings,
     checkpoint_to_resume,
     clear_run_dir,
     learn_run,
@@ -450,16 +451,7 @@ def _new_run(spec: RunSpec, method: Method, directory: Path, eval_env: Any, extr
     if spec.overwrite:
         clear_run_dir(directory)
     check_writable(directory)
-    return ADSCallback(
-        eval_env=eval_env,
-        eval_freq=spec.eval_freq_steps,
-        n_eval_episodes=spec.eval_episodes,
-        frames_per_step=spec.action_repeat,
-        recognizer_kwargs={"lam": spec.ads_lambda, "alpha": spec.ads_alpha},
-        subgoal_keys=spec.subgoals,
-        learner_reward=extra_reward,
-        **method.callback_kwargs(),
-    )
+    return ADSCallback(eval_env=eval_env, learner_reward=extra_reward, **callback_settings(spec))
 
 
 def main(argv: Sequence[str] | None = None, prog: str = "python -m examples.train") -> Path:

@@ -309,7 +309,13 @@ def load_run(
         callback = ADSCallback.from_state_dict(
             state, recognizer=recognizer, eval_env=eval_env, **(callback_kwargs or {})
         )
-    except (KeyError, TypeError, ValueError) as err:  # a state this version does not read
+    except (
+        KeyError,
+        TypeError,
+        ValueError,
+        AttributeError,
+        OverflowError,
+    ) as err:  # a state this version does not read
         raise CheckpointError(f"{path / STATE_FILE}: not an ADS callback state this version reads ({err})") from None
     callback.attach(model)
     return model, callback
@@ -343,14 +349,19 @@ def _read_state(path: Path, trust: bool) -> tuple[dict[str, Any], bool]:
     if (path / STATE_FILE).is_file():
         try:
             state = json.loads((path / STATE_FILE).read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
             raise _damaged(path / STATE_FILE, err) from None
-        if not isinstance(state, dict) or int(state.get("format", _FORMAT)) > _FORMAT:
-            found = state.get("format") if isinstance(state, dict) else type(state).__name__
+        found = state.get("format", _FORMAT) if isinstance(state, dict) else type(state).__name__
+        if not isinstance(found, int) or isinstance(found, bool) or found > _FORMAT:
             raise CheckpointError(
-                f"{path / STATE_FILE} has format {found}, this library reads up to {_FORMAT}: it was written "
-                "by a newer version (upgrade the library) or is not an ADS state."
+                f"{path / STATE_FILE} has format {str(found)[:40]}, this library reads up to {_FORMAT}: it was "
+                "written by a newer version (upgrade the library) or is not an ADS state (then start the run again; "
+                "examples.train: --overwrite)."
             )
+        try:
+            _check_state(state)
+        except (TypeError, ValueError) as err:
+            raise _damaged(path / STATE_FILE, err) from None
         return state, False
     if (path / LEGACY_STATE_FILE).is_file():
         if not trust:
@@ -367,6 +378,57 @@ def _read_state(path: Path, trust: bool) -> tuple[dict[str, Any], bool]:
             "directory, or start the run again (examples.train: --overwrite)."
         )
     raise CheckpointError(f"{path} holds no ADS run (no {STATE_FILE}): save one with save_run first.")
+
+
+#: ADS state entries and what they must hold: whole numbers >= 0, or objects
+_STATE_COUNTERS = ("num_timesteps", "k", "n_updates", "n_train_episodes", "n_evals", "n_learner_reward_steps")
+_STATE_OBJECTS = ("config", "recognizer", "model", "reward_scale", "last_eval")
+_MAX_COUNT = 2**62
+
+
+def _whole(value: Any, optional: bool = False) -> bool:
+    if optional and value is None:
+        return True
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < _MAX_COUNT
+
+
+def _check_state(state: dict[str, Any]) -> None:
+    """Refuse an ADS state whose counters, gamma or sections do not have the types ``save_run`` writes."""
+    for key in _STATE_COUNTERS:
+        if key in state and not _whole(state[key]):
+            raise ValueError(f"{key} is {str(state[key])[:40]!r}, not a whole number >= 0")
+    for key in ("next_eval_step", "last_eval_step"):
+        if not _whole(state.get(key), optional=True):
+            raise ValueError(f"{key} is {str(state[key])[:40]!r}, not a whole number >= 0 or null")
+    for key in _STATE_OBJECTS:
+        if key in state and not isinstance(state[key], dict | None):
+            raise TypeError(f"{key} is a JSON {type(state[key]).__name__}, not an object")
+    gamma = state.get("gamma", 0.5)
+    if isinstance(gamma, bool) or not isinstance(gamma, int | float) or not 0.0 <= gamma <= 1.0:
+        raise ValueError(f"gamma is {str(gamma)[:40]!r}, not a discount in [0, 1]")
+    recognizer = state.get("recognizer") or {}
+    for key in ("k", "num_updates", "max_k"):
+        if key in recognizer and not _whole(recognizer[key]):
+            raise ValueError(f"recognizer {key} is {str(recognizer[key])[:40]!r}, not a whole number >= 0")
+    for key in ("lam", "alpha"):
+        value = recognizer.get(key, 0.5)
+        if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
+            raise ValueError(f"recognizer {key} is {str(value)[:40]!r}, not a number in [0, 1]")
+    _check_recognizer_config(state)
+
+
+def _check_recognizer_config(state: dict[str, Any]) -> None:
+    """Refuse a recognizer state whose lam / alpha differ from those its own config asks for."""
+    recognizer, config = state.get("recognizer") or {}, state.get("config") or {}
+    wanted = config.get("recognizer_kwargs") or {}
+    if not isinstance(wanted, dict):
+        raise TypeError("config.recognizer_kwargs is not an object")
+    for key in ("lam", "alpha"):
+        if key in wanted and key in recognizer and wanted[key] != recognizer[key]:
+            raise ValueError(
+                f"the recognizer's {key} is {recognizer[key]!r} but its config asks for {wanted[key]!r} "
+                "(the state was edited)"
+            )
 
 
 def _load_sb3_zip(path: Path, algo_class: type, env, device: str, trust: bool, kwargs: dict) -> BaseAlgorithm:
@@ -478,7 +540,11 @@ def _read_buffer(file: Path, buffer: Any) -> None:
             f"{file} holds a {header.get('class')}, the model's replay buffer is a {type(buffer).__name__}: "
             "build the model with the run's replay_buffer_class."
         )
-    saved = _decode(header["state"], arrays)
+    try:
+        saved = _decode(header["state"], arrays)
+        _check_buffer_state(buffer, saved)
+    except (KeyError, TypeError, ValueError, AttributeError, RecursionError) as err:
+        raise _damaged(file, err) from None
     for name in ("observations", "next_observations", "actions"):
         mine, theirs = getattr(buffer, name, None), saved.get(name)
         if isinstance(mine, np.ndarray) and isinstance(theirs, np.ndarray):
@@ -490,6 +556,32 @@ def _read_buffer(file: Path, buffer: Any) -> None:
     state = {k: v for k, v in buffer.__dict__.items() if k in _STRUCTURE}
     state.update(saved)
     buffer.__setstate__(state)
+
+
+def _check_buffer_state(buffer: Any, saved: Any) -> None:
+    """Refuse a decoded buffer state whose values do not have the types of the freshly built ``buffer``'s
+    own, or whose position and counters lie outside its arrays (``ValueError`` / ``TypeError`` naming it)."""
+    if not isinstance(saved, dict):
+        raise TypeError(f"the buffer state is a {type(saved).__name__}, not an object")
+    for key, value in saved.items():
+        mine = getattr(buffer, key, None)
+        if isinstance(mine, bool | np.bool_) and not isinstance(value, bool):
+            raise TypeError(f"{key} is {str(value)[:40]!r}, not true or false")
+        if (
+            isinstance(mine, int)
+            and not isinstance(mine, bool)
+            and (isinstance(value, bool) or not isinstance(value, int))
+        ):
+            raise TypeError(f"{key} is {str(value)[:40]!r}, not a whole number")
+        if isinstance(mine, np.ndarray) and not (isinstance(value, np.ndarray) and value.ndim == mine.ndim):
+            raise TypeError(f"{key} is not an array of {mine.ndim} dimensions")
+    size = saved.get("buffer_size")
+    for name in ("observations", "actions", "rewards", "dones"):
+        if isinstance(saved.get(name), np.ndarray) and saved[name].shape[0] != size:
+            raise ValueError(f"{name} hold {saved[name].shape[0]} rows, the header says buffer_size {size}")
+    for key in ("pos", "n_ready"):
+        if key in saved and not 0 <= saved[key] <= size * max(int(saved.get("n_envs", 1)), 1):
+            raise ValueError(f"{key} {saved[key]} lies outside the buffer's {size} rows")
 
 
 def _restore_scale(buffer: Any, saved: Any) -> None:

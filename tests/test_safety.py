@@ -284,3 +284,121 @@ def test_a_checkpoint_save_removes_planted_links_instead_of_following_them(tmp_p
     assert len(clean_stale_checkpoints(run)) == 2
     assert not (run / TMP_CHECKPOINT).exists() and not (run / OLD_CHECKPOINT).is_symlink()
     assert sorted(p.name for p in outside.iterdir()) == ["keep.txt"]
+
+
+# ---------------------------------------------------------------------- damaged values, through load_run
+def _deep(levels: int) -> str:
+    return "[" * levels + "]" * levels
+
+
+DAMAGED_STATES = {
+    "k_text": lambda s: {**s, "k": "abc"},
+    "steps_inf": lambda s: json.dumps({**s, "num_timesteps": 1}).replace(
+        '"num_timesteps": 1', '"num_timesteps": 1e400'
+    ),
+    "nested": lambda s: json.dumps({**s, "k": "@"}).replace('"@"', _deep(300_000)),
+    "format_text": lambda s: {**s, "format": "three"},
+    "a_list": lambda s: [s],
+    "gamma_text": lambda s: {**s, "gamma": "high"},
+    "config_list": lambda s: {**s, "config": [1, 2]},
+    "alpha_edited": lambda s: {
+        **s,
+        "config": {**s["config"], "recognizer_kwargs": {**s["config"]["recognizer_kwargs"], "alpha": 0.2}},
+        "recognizer": {**s["recognizer"], "alpha": 0.999},
+    },
+}
+
+
+@pytest.mark.parametrize("case", sorted(DAMAGED_STATES))
+def test_a_damaged_ads_state_value_is_a_checkpoint_error_naming_the_file(saved_run, tmp_path, case):
+    run, demos = saved_run
+    shared = _copy(run, tmp_path)
+    damaged = DAMAGED_STATES[case](json.loads((shared / STATE_FILE).read_text()))
+    (shared / STATE_FILE).write_text(damaged if isinstance(damaged, str) else json.dumps(damaged))
+    with pytest.raises(CheckpointError, match=STATE_FILE):
+        load_run(shared, _fresh(demos))
+
+
+@pytest.mark.parametrize("value", [10**30, -5, "x", 1.5])
+def test_a_damaged_buffer_header_is_a_checkpoint_error_naming_the_file(saved_run, tmp_path, value):
+    run, demos = saved_run
+    shared = _copy(run, tmp_path)
+    with np.load(shared / BUFFER_FILE, allow_pickle=False) as data:
+        arrays = {name: data[name] for name in data.files}
+    header = json.loads(bytes(arrays["__header__"]).decode())
+    header["state"]["pos"] = value
+    arrays["__header__"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    with open(shared / BUFFER_FILE, "wb") as f:
+        np.savez(f, **arrays)
+    with pytest.raises(CheckpointError, match=BUFFER_FILE):
+        load_run(shared, _fresh(demos))
+
+
+def _edit_json(path, edit) -> None:
+    value = edit(json.loads(path.read_text()))
+    path.write_text(value if isinstance(value, str) else json.dumps(value))
+
+
+def _swap_schedule(state: dict) -> dict:
+    state["config"]["schedule"] = {"type": "ConstantGamma", "gamma": 0.5}
+    return state
+
+
+def _alpha(state: dict) -> dict:  # consistent within the file: only config.json tells
+    state["config"]["recognizer_kwargs"]["alpha"] = state["recognizer"]["alpha"] = 0.999
+    return state
+
+
+CLI_DAMAGE = {
+    "state_k_text": ("checkpoint/ads_state.json", DAMAGED_STATES["k_text"], "ads_state.json"),
+    "state_steps_inf": ("checkpoint/ads_state.json", DAMAGED_STATES["steps_inf"], "ads_state.json"),
+    "state_nested": ("checkpoint/ads_state.json", DAMAGED_STATES["nested"], "ads_state.json"),
+    "state_format_text": ("checkpoint/ads_state.json", DAMAGED_STATES["format_text"], "format three"),
+    "state_schedule": ("checkpoint/ads_state.json", _swap_schedule, "config.schedule"),
+    "state_alpha": ("checkpoint/ads_state.json", _alpha, "'alpha': 0.999"),
+    "train_state_text": ("checkpoint/train_state.json", lambda s: '"frames"', "train_state.json"),
+    "train_state_list": ("checkpoint/train_state.json", lambda s: [s], "train_state.json"),
+    "config_text": ("config.json", lambda s: "{not json", "is not a config.json"),
+    "config_list": ("config.json", lambda s: [s], "is not a config.json"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CLI_DAMAGE))
+def test_cli_resume_refuses_damaged_and_edited_checkpoint_values(cli_run, tmp_path, capsys, case):
+    import shutil
+
+    from tests.test_train_cli import _state_args
+
+    source_tmp, source = cli_run
+    logdir = tmp_path / "runs"
+    run = logdir / source.relative_to(source_tmp / "runs")
+    shutil.copytree(source, run)
+    file, edit, needle = CLI_DAMAGE[case]
+    _edit_json(run / file, edit)
+    argv = _state_args(source_tmp, "--resume", frames=384)
+    argv[argv.index("--logdir") + 1] = str(logdir)
+    err = _cli_error(capsys, argv)
+    assert needle in err and "--overwrite" in err, err
+
+
+def test_cli_resume_refuses_a_damaged_buffer_position(cli_run, tmp_path, capsys):
+    import shutil
+
+    from tests.test_train_cli import _state_args
+
+    source_tmp, source = cli_run
+    logdir = tmp_path / "runs"
+    run = logdir / source.relative_to(source_tmp / "runs")
+    shutil.copytree(source, run)
+    file = run / "checkpoint" / BUFFER_FILE
+    with np.load(file, allow_pickle=False) as data:
+        arrays = {name: data[name] for name in data.files}
+    header = json.loads(bytes(arrays["__header__"]).decode())
+    header["state"]["pos"] = 10**30
+    arrays["__header__"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    with open(file, "wb") as f:
+        np.savez(f, **arrays)
+    argv = _state_args(source_tmp, "--resume", frames=384)
+    argv[argv.index("--logdir") + 1] = str(logdir)
+    err = _cli_error(capsys, argv)
+    assert BUFFER_FILE in err and "pos" in err and "--overwrite" in err, err
