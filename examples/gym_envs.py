@@ -37,6 +37,7 @@ __all__ = [
     "ActionRepeat",
     "PixelObservation",
     "SuccessFlag",
+    "UserFunction",
     "load_features",
     "load_policy",
     "make_gym_env",
@@ -154,6 +155,12 @@ def make_gym_env(
             "ADS compares observations frame by frame (flatten Dict observations with gymnasium's "
             "FlattenObservation in your own code)."
         )
+    if not isinstance(env.action_space, gym.spaces.Box):
+        env.close()
+        raise ValueError(
+            f"--env {env_id}: its action space is {env.action_space}, not a Box of continuous actions; the "
+            "learners here (TD3, SAC, DrQ-v2, BCO) need one: choose an env with continuous actions."
+        )
     env = SuccessFlag(env)
     if action_repeat > 1:
         env = ActionRepeat(env, action_repeat)
@@ -200,7 +207,24 @@ def _import_function(spec: str, flag: str, expected: str) -> Callable[..., Any]:
     fn = getattr(module, function, None)
     if not callable(fn):
         raise ValueError(f"{flag} {spec!r}: {module_name} has no function {function}")
-    return fn
+    return UserFunction(fn, f"{flag} {spec}")
+
+
+class UserFunction:
+    """A function a command line names, whose wrong signature (a ``TypeError`` from its call) is a
+    ``ValueError`` naming the flag (a one-line error, not a traceback from inside it)."""
+
+    def __init__(self, fn: Callable[..., Any], label: str) -> None:
+        self.fn, self.label = fn, label
+
+    def __call__(self, *args: Any) -> Any:
+        try:
+            return self.fn(*args)
+        except TypeError as err:
+            raise ValueError(
+                f"{self.label}: calling it failed (TypeError: {' '.join(str(err).split())[:160]}); name a "
+                "function taking the observations (an array) and returning an array."
+            ) from None
 
 
 def _sb3_policy(path: Path, algo: str | None) -> Callable[[Any], Any]:

@@ -81,7 +81,10 @@ def check_demo_metadata(demos: DemoSet, path: Path, spec: RunSpec) -> None:
     if diffs:
         raise TrainError(f"Demos {path} were recorded with other environment settings: {', '.join(diffs)}. {hint}")
     if len(demos) < spec.num_demos:
-        raise TrainError(f"Demos {path} hold {len(demos)} demos, fewer than --num-demos {spec.num_demos}. {hint}")
+        raise TrainError(
+            f"Demos {path} hold {len(demos)} demos, fewer than --num-demos {spec.num_demos}: pass --num-demos "
+            f"{len(demos)} to train on all of them. {hint}"
+        )
 
 
 def gym_demo_command(spec: RunSpec, path: Path) -> str:
@@ -107,7 +110,10 @@ def _check_gym_demo_metadata(demos: DemoSet, path: Path, spec: RunSpec) -> None:
         if key in meta and meta[key] != wanted:
             raise TrainError(f"Demos {path} were recorded with {key} {meta[key]!r}, not {wanted!r}. {hint}")
     if len(demos) < spec.num_demos:
-        raise TrainError(f"Demos {path} hold {len(demos)} demos, fewer than --num-demos {spec.num_demos}. {hint}")
+        raise TrainError(
+            f"Demos {path} hold {len(demos)} demos, fewer than --num-demos {spec.num_demos}: pass --num-demos "
+            f"{len(demos)} to train on all of them, or record more: {gym_demo_command(spec, path)}."
+        )
 
 
 def _record_demos(spec: RunSpec, path: Path) -> DemoSet:

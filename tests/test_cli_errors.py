@@ -391,3 +391,63 @@ def test_shareable_config_makes_an_older_config_relative(tmp_path):
     inside.mkdir(parents=True)
     (tmp_path / "d.npz").write_text("x")
     assert (inside / relative_path(tmp_path / "d.npz", inside)).is_file()
+
+
+# ---------------------------------------------------------------------- issue 28: tracebacks that are one line now
+def gym_demos(path: Path, env_id: str, obs_dim: int) -> Path:
+    rng = np.random.default_rng(0)
+    demos = [rng.normal(size=(20, obs_dim)).astype(np.float32) for _ in range(2)]
+    meta = {"task": env_id, "obs_type": "state", "action_repeat": 1, "suite": "gymnasium", "env_kwargs": {}}
+    return DemoSet.from_arrays(demos, metadata=meta).save(path)
+
+
+def test_a_discrete_action_space_is_named(tmp_path, capsys):
+    demos = gym_demos(tmp_path / "cartpole.npz", "CartPole-v1", 4)
+    argv = ["--env", "CartPole-v1", "--demos", str(demos), "--frames", "64", "--no-progress",
+            "--logdir", str(tmp_path / "runs")]  # fmt: skip
+    fails(train_cli.main, argv, capsys, "hold 2 demos, fewer than --num-demos 10: pass --num-demos 2")
+    argv += ["--num-demos", "2"]
+    fails(train_cli.main, argv, capsys, "--env CartPole-v1", "Discrete(2), not a Box of continuous actions")
+    argv = ["--env", "CartPole-v1", "--policy", "examples.gym_envs:reacher_expert", "--no-progress",
+            "--out", str(tmp_path / "d.npz")]  # fmt: skip
+    fails(generate_demos.main, argv, capsys, "not a Box of continuous actions")
+
+
+def test_a_named_function_of_the_wrong_signature_is_named(tmp_path, capsys):
+    demos = gym_demos(tmp_path / "reacher.npz", "Reacher-v5", 10)
+    argv = ["--env", "Reacher-v5", "--demos", str(demos), "--frames", "64", "--no-progress", "--num-demos", "2",
+            "--cost-features", "posix:system", "--logdir", str(tmp_path / "runs")]  # fmt: skip
+    fails(train_cli.main, argv, capsys, "--cost-features posix:system: calling it failed (TypeError")
+    argv = ["--env", "Reacher-v5", "--policy", "posix:system", "--num-demos", "1", "--no-progress",
+            "--out", str(tmp_path / "d.npz")]  # fmt: skip
+    fails(generate_demos.main, argv, capsys, "--policy posix:system: calling it failed (TypeError")
+    assert not (tmp_path / "d.npz").exists()
+
+
+def test_a_buffer_too_large_to_allocate_names_the_flag(tmp_path, capsys):
+    fails(train_cli.main, train_args(tmp_path, "--buffer-size", "1000000000000"), capsys,
+          "cannot allocate the replay buffer", "smaller --buffer-size")  # fmt: skip
+
+
+def test_sac_diverging_writes_failed_json_like_td3(tmp_path, capsys):
+    argv = train_args(tmp_path, "--algo", "sac", "--lr", "1e30", "--learning-starts", "32", "--frames", "400")
+    with pytest.raises(SystemExit) as info:
+        train_cli.main(argv)
+    err = capsys.readouterr().err
+    assert info.value.code == 1 and "Traceback" not in err and "training diverged" in err and "--lr" in err, err
+    (failed,) = (tmp_path / "runs").glob("*/*/seed*/failed.json")
+    assert "diverged" in json.loads(failed.read_text())["reason"]
+
+
+def test_ctrl_c_is_one_line_and_exit_status_130(tmp_path, capsys, monkeypatch):
+    from sb3_integration.guards import DivergenceGuard
+
+    def interrupt(self):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(DivergenceGuard, "_on_step", interrupt)
+    with pytest.raises(SystemExit) as info:
+        train_cli.main(train_args(tmp_path))
+    err = capsys.readouterr().err
+    assert info.value.code == 130 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "interrupted; " in err and "no checkpoint yet" in err and "--overwrite" in err
