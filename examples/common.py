@@ -157,6 +157,10 @@ def _parse(value: str) -> float | int | None:
         return float(value)
 
 
+#: Columns that may hold an infinity (an env's own return); every other number must be finite.
+_MAY_BE_INFINITE = frozenset({"env_reward_mean", "proxy_reward_mean"})
+
+
 def _parse_row(row: dict[str | None, Any], path: Path, line: int) -> dict[str, Any]:
     out = {}
     for key, value in row.items():
@@ -166,15 +170,27 @@ def _parse_row(row: dict[str | None, Any], path: Path, line: int) -> dict[str, A
             out[key] = _parse(value or "")
         except ValueError:
             raise EvalCsvError(f"{path}, line {line}: column {key!r} holds {value!r}, not a number") from None
+        number = out[key]
+        if isinstance(number, float) and (math.isnan(number) or (math.isinf(number) and key not in _MAY_BE_INFINITE)):
+            raise EvalCsvError(f"{path}, line {line}: column {key!r} holds {value!r}, not a finite number")
     return out
 
 
+def _unique_frames(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``rows`` sorted by frames, one per frame count (the last one written: a row repeated by a copy or
+    an interrupted rewrite is counted once)."""
+    by_frames = {row["frames"]: row for row in rows}
+    return [by_frames[frames] for frames in sorted(by_frames)]
+
+
 def read_eval_csv(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
-    """Rows of an ``eval.csv`` as dicts of numbers (``None`` for empty cells), sorted by frames.
+    """Rows of an ``eval.csv`` as dicts of numbers (``None`` for empty cells), sorted by frames, one per frame
+    count (of rows repeated at the same frames the last one is kept).
 
     :raises OSError: when the file cannot be opened
     :raises EvalCsvError: naming the file and the problem: not UTF-8 text, a column of
-        :data:`REQUIRED_EVAL_FIELDS` missing, a cell that is no number, a row longer than the header
+        :data:`REQUIRED_EVAL_FIELDS` missing, a cell that is no number (or NaN, or an infinity outside the
+        reward columns), a row longer than the header
     """
     path = Path(path)
     with open(path, newline="", encoding="utf-8") as f:
@@ -193,9 +209,7 @@ def read_eval_csv(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
             raise EvalCsvError(f"{path}: not an eval.csv written by examples.train (not UTF-8 text)") from None
         except csv.Error as err:
             raise EvalCsvError(f"{path}, line {reader.line_num}: not CSV ({err})") from None
-    rows = [row for row in rows if row.get("frames") is not None]
-    rows.sort(key=lambda row: row["frames"])
-    return rows
+    return _unique_frames([row for row in rows if row.get("frames") is not None])
 
 
 # --------------------------------------------------------------------------------------------------

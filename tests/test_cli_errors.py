@@ -231,6 +231,8 @@ MALFORMED = {
     "not_a_number": ("frames,success_rate\n100,0.5\n200,abc\n", "line 3: column 'success_rate' holds 'abc'"),
     "too_many_cells": ("frames,success_rate\n100,0.5,7\n", "line 2: more cells than the header"),
     "binary": (b"\xff\xfe\x00garbage", "not UTF-8 text"),
+    "frames_nan": ("frames,success_rate\n100,0.5\nnan,0.6\n", "line 3: column 'frames' holds 'nan', not a finite"),
+    "gamma_inf": ("frames,success_rate,gamma\n100,0.5,inf\n", "line 2: column 'gamma' holds 'inf', not a finite"),
 }
 
 
@@ -451,3 +453,11 @@ def test_ctrl_c_is_one_line_and_exit_status_130(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert info.value.code == 130 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert "interrupted; " in err and "no checkpoint yet" in err and "--overwrite" in err
+
+
+def test_a_row_repeated_in_eval_csv_counts_once(tmp_path):
+    from examples.common import read_eval_csv
+
+    rows = [{"frames": 100, "success_rate": 0.1}, {"frames": 200, "success_rate": 0.2}]
+    path = write_eval_csv(tmp_path / "eval.csv", [rows[0], rows[1], rows[1], {"frames": 100, "success_rate": 0.3}])
+    assert [(r["frames"], r["success_rate"]) for r in read_eval_csv(path)] == [(100, 0.3), (200, 0.2)]

@@ -402,3 +402,13 @@ def test_cli_resume_refuses_a_damaged_buffer_position(cli_run, tmp_path, capsys)
     argv[argv.index("--logdir") + 1] = str(logdir)
     err = _cli_error(capsys, argv)
     assert BUFFER_FILE in err and "pos" in err and "--overwrite" in err, err
+
+
+def test_a_model_gamma_outside_0_1_is_refused_before_any_step(saved_run):
+    _, demos = saved_run
+    model = make_td3(make_venv(demos, 1), gamma=1.5)
+    with pytest.raises(ValueError, match=r"TD3\(gamma=...\) must lie in the open interval \(0, 1\), got 1.5"):
+        model.learn(10, callback=ADSCallback(recognizer_kwargs=dict(rule="paper")))
+    assert model.num_timesteps == 0
+    with pytest.raises(ValueError, match="Pass gamma in"):
+        ADSCallback(recognizer_kwargs=dict(rule="paper")).attach(model)
