@@ -148,8 +148,24 @@ def _resolve_gym_args(args: argparse.Namespace) -> None:
     args.task = args.env
     if args.action_repeat is None:
         args.action_repeat = 1
+    _check_gym_episode_length(args, gym.spec(args.env).max_episode_steps)
     args.fast_render = False if args.fast_render is None else args.fast_render
     args.video = False  # the final-evaluation GIF renders Meta-World's cameras
+
+
+def _check_gym_episode_length(args: argparse.Namespace, env_limit: int | None) -> None:
+    """Refuse an ``--env`` run whose episodes would never end (ADS rewards an episode when it ends)."""
+    if args.episode_length is None and env_limit is None:
+        raise TrainError(
+            f"--env {args.env} has no time limit, and ADS rewards an episode only when it ends: pass "
+            "--episode-length (env steps per episode, e.g. the length of your demos)"
+        )
+    if args.episode_length is not None and args.episode_length > args.frames:
+        raise TrainError(
+            f"--episode-length {args.episode_length} is longer than the whole run (--frames {args.frames}): no "
+            "episode would end, and ADS rewards an episode only when it ends; pass an --episode-length up to "
+            f"{args.frames} (e.g. the length of your demos) or more --frames"
+        )
 
 
 def demo_file(args: argparse.Namespace | RunSpec) -> Path:

@@ -461,3 +461,18 @@ def test_a_row_repeated_in_eval_csv_counts_once(tmp_path):
     rows = [{"frames": 100, "success_rate": 0.1}, {"frames": 200, "success_rate": 0.2}]
     path = write_eval_csv(tmp_path / "eval.csv", [rows[0], rows[1], rows[1], {"frames": 100, "success_rate": 0.3}])
     assert [(r["frames"], r["success_rate"]) for r in read_eval_csv(path)] == [(100, 0.3), (200, 0.2)]
+
+
+def test_an_env_run_whose_episodes_never_end_is_refused(tmp_path, capsys):
+    import gymnasium as gym
+
+    demos = gym_demos(tmp_path / "reacher.npz", "Reacher-v5", 10)
+    argv = ["--env", "Reacher-v5", "--demos", str(demos), "--frames", "5k", "--no-progress", "--num-demos", "2",
+            "--logdir", str(tmp_path / "runs")]  # fmt: skip
+    fails(train_cli.main, [*argv, "--episode-length", "100000000"], capsys,
+          "--episode-length 100000000 is longer than the whole run (--frames 5000)")  # fmt: skip
+    if "ADSTest/NoTimeLimit-v0" not in gym.registry:
+        gym.register("ADSTest/NoTimeLimit-v0", "gymnasium.envs.classic_control:PendulumEnv", max_episode_steps=None)
+    argv[1] = "ADSTest/NoTimeLimit-v0"
+    fails(train_cli.main, argv, capsys, "has no time limit", "pass --episode-length")
+    assert not (tmp_path / "runs").exists()
