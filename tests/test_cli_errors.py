@@ -439,6 +439,8 @@ def test_sac_diverging_writes_failed_json_like_td3(tmp_path, capsys):
     assert info.value.code == 1 and "Traceback" not in err and "training diverged" in err and "--lr" in err, err
     (failed,) = (tmp_path / "runs").glob("*/*/seed*/failed.json")
     assert "diverged" in json.loads(failed.read_text())["reason"]
+    assert not (failed.parent / "checkpoint").exists()  # diverged before its first checkpoint: said on resume
+    fails(train_cli.main, [*argv, "--resume"], capsys, "stopped because training diverged", "--overwrite")
 
 
 def test_ctrl_c_is_one_line_and_exit_status_130(tmp_path, capsys, monkeypatch):
