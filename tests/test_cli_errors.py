@@ -231,6 +231,8 @@ MALFORMED = {
     "not_a_number": ("frames,success_rate\n100,0.5\n200,abc\n", "line 3: column 'success_rate' holds 'abc'"),
     "too_many_cells": ("frames,success_rate\n100,0.5,7\n", "line 2: more cells than the header"),
     "binary": (b"\xff\xfe\x00garbage", "not UTF-8 text"),
+    "frames_nan": ("frames,success_rate\n100,0.5\nnan,0.6\n", "line 3: column 'frames' holds 'nan', not a finite"),
+    "gamma_inf": ("frames,success_rate,gamma\n100,0.5,inf\n", "line 2: column 'gamma' holds 'inf', not a finite"),
 }
 
 
@@ -391,3 +393,88 @@ def test_shareable_config_makes_an_older_config_relative(tmp_path):
     inside.mkdir(parents=True)
     (tmp_path / "d.npz").write_text("x")
     assert (inside / relative_path(tmp_path / "d.npz", inside)).is_file()
+
+
+# ---------------------------------------------------------------------- issue 28: tracebacks that are one line now
+def gym_demos(path: Path, env_id: str, obs_dim: int) -> Path:
+    rng = np.random.default_rng(0)
+    demos = [rng.normal(size=(20, obs_dim)).astype(np.float32) for _ in range(2)]
+    meta = {"task": env_id, "obs_type": "state", "action_repeat": 1, "suite": "gymnasium", "env_kwargs": {}}
+    return DemoSet.from_arrays(demos, metadata=meta).save(path)
+
+
+def test_a_discrete_action_space_is_named(tmp_path, capsys):
+    demos = gym_demos(tmp_path / "cartpole.npz", "CartPole-v1", 4)
+    argv = ["--env", "CartPole-v1", "--demos", str(demos), "--frames", "64", "--no-progress",
+            "--logdir", str(tmp_path / "runs")]  # fmt: skip
+    fails(train_cli.main, argv, capsys, "hold 2 demos, fewer than --num-demos 10: pass --num-demos 2")
+    argv += ["--num-demos", "2"]
+    fails(train_cli.main, argv, capsys, "--env CartPole-v1", "Discrete(2), not a Box of continuous actions")
+    argv = ["--env", "CartPole-v1", "--policy", "examples.gym_envs:reacher_expert", "--no-progress",
+            "--out", str(tmp_path / "d.npz")]  # fmt: skip
+    fails(generate_demos.main, argv, capsys, "not a Box of continuous actions")
+
+
+def test_a_named_function_of_the_wrong_signature_is_named(tmp_path, capsys):
+    demos = gym_demos(tmp_path / "reacher.npz", "Reacher-v5", 10)
+    argv = ["--env", "Reacher-v5", "--demos", str(demos), "--frames", "64", "--no-progress", "--num-demos", "2",
+            "--cost-features", "posix:system", "--logdir", str(tmp_path / "runs")]  # fmt: skip
+    fails(train_cli.main, argv, capsys, "--cost-features posix:system: calling it failed (TypeError")
+    argv = ["--env", "Reacher-v5", "--policy", "posix:system", "--num-demos", "1", "--no-progress",
+            "--out", str(tmp_path / "d.npz")]  # fmt: skip
+    fails(generate_demos.main, argv, capsys, "--policy posix:system: calling it failed (TypeError")
+    assert not (tmp_path / "d.npz").exists()
+
+
+def test_a_buffer_too_large_to_allocate_names_the_flag(tmp_path, capsys):
+    fails(train_cli.main, train_args(tmp_path, "--buffer-size", "1000000000000"), capsys,
+          "cannot allocate the replay buffer", "smaller --buffer-size")  # fmt: skip
+
+
+def test_sac_diverging_writes_failed_json_like_td3(tmp_path, capsys):
+    argv = train_args(tmp_path, "--algo", "sac", "--lr", "1e30", "--learning-starts", "32", "--frames", "400")
+    with pytest.raises(SystemExit) as info:
+        train_cli.main(argv)
+    err = capsys.readouterr().err
+    assert info.value.code == 1 and "Traceback" not in err and "training diverged" in err and "--lr" in err, err
+    (failed,) = (tmp_path / "runs").glob("*/*/seed*/failed.json")
+    assert "diverged" in json.loads(failed.read_text())["reason"]
+    assert not (failed.parent / "checkpoint").exists()  # diverged before its first checkpoint: said on resume
+    fails(train_cli.main, [*argv, "--resume"], capsys, "stopped because training diverged", "--overwrite")
+
+
+def test_ctrl_c_is_one_line_and_exit_status_130(tmp_path, capsys, monkeypatch):
+    from sb3_integration.guards import DivergenceGuard
+
+    def interrupt(self):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(DivergenceGuard, "_on_step", interrupt)
+    with pytest.raises(SystemExit) as info:
+        train_cli.main(train_args(tmp_path))
+    err = capsys.readouterr().err
+    assert info.value.code == 130 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "interrupted; " in err and "no checkpoint yet" in err and "--overwrite" in err
+
+
+def test_a_row_repeated_in_eval_csv_counts_once(tmp_path):
+    from examples.common import read_eval_csv
+
+    rows = [{"frames": 100, "success_rate": 0.1}, {"frames": 200, "success_rate": 0.2}]
+    path = write_eval_csv(tmp_path / "eval.csv", [rows[0], rows[1], rows[1], {"frames": 100, "success_rate": 0.3}])
+    assert [(r["frames"], r["success_rate"]) for r in read_eval_csv(path)] == [(100, 0.3), (200, 0.2)]
+
+
+def test_an_env_run_whose_episodes_never_end_is_refused(tmp_path, capsys):
+    import gymnasium as gym
+
+    demos = gym_demos(tmp_path / "reacher.npz", "Reacher-v5", 10)
+    argv = ["--env", "Reacher-v5", "--demos", str(demos), "--frames", "5k", "--no-progress", "--num-demos", "2",
+            "--logdir", str(tmp_path / "runs")]  # fmt: skip
+    fails(train_cli.main, [*argv, "--episode-length", "100000000"], capsys,
+          "--episode-length 100000000 is longer than the whole run (--frames 5000)")  # fmt: skip
+    if "ADSTest/NoTimeLimit-v0" not in gym.registry:
+        gym.register("ADSTest/NoTimeLimit-v0", "gymnasium.envs.classic_control:PendulumEnv", max_episode_steps=None)
+    argv[1] = "ADSTest/NoTimeLimit-v0"
+    fails(train_cli.main, argv, capsys, "has no time limit", "pass --episode-length")
+    assert not (tmp_path / "runs").exists()
