@@ -133,6 +133,25 @@ def failed_runs(runs: Sequence[Run]) -> list[dict]:
             for r in runs if r.failed]  # fmt: skip
 
 
+def short_runs(runs: Sequence[Run]) -> list[dict]:
+    """The runs whose last evaluation comes before the frames their ``config.json`` planned (cut short, or not
+    finished yet), diverged runs aside; ``stopped_at_success`` is the level of those ``--stop-at-success`` ended on
+    purpose (``None`` for the others)."""
+    out = []
+    for r in runs:
+        config = r.config or {}
+        planned = config.get("total_agent_steps", 0) * config.get("frames_per_agent_step", 0)
+        last = int(r.rows[-1]["frames"])
+        if r.failed or not isinstance(planned, int) or last >= planned:
+            continue
+        level = (config.get("args") or {}).get("stop_at_success")
+        success = r.rows[-1].get("success_rate")
+        stopped = level is not None and success is not None and success >= level
+        entry = {"task": r.task, "method": r.method, "seed": r.seed, "last_frames": last, "planned": planned}
+        out.append({**entry, "stopped_at_success": level if stopped else None})
+    return out
+
+
 def _refuse(run: RunInfo, err: Exception) -> None:
     """A report never drops a seed silently: an ``eval.csv`` it cannot read stops it, naming the file."""
     raise ReportError(
@@ -250,8 +269,15 @@ def _per_task_improvement(
         for task in sorted(set(scores[ref]) & set(scores[other])):
             mine, theirs = {task: scores[ref][task]}, {task: scores[other][task]}
             est, low, high = probability_of_improvement(mine, theirs, reps=reps)
-            cells.append({"task": task, "reference": ref, "other": other, "estimate": est, "low": low, "high": high})
+            seeds = [len(scores[ref][task]), len(scores[other][task])]
+            cell = {"task": task, "reference": ref, "other": other, "estimate": est, "low": low, "high": high}
+            cells.append({**cell, "seeds": seeds})
     return cells
+
+
+def _p(cell: dict) -> str:
+    """A P(improvement) cell, said to be no estimate when a side has one seed (its interval is then empty)."""
+    return _fmt(cell) + (" (1 seed: a coin toss, not an estimate)" if min(cell.get("seeds", [2])) < 2 else "")
 
 
 def summarise(data: dict, reference: str | Sequence[str] = "ot-ads", threshold: float = 0.5, reps: int = 2000) -> dict:
@@ -285,7 +311,8 @@ def summarise(data: dict, reference: str | Sequence[str] = "ot-ads", threshold: 
             continue
         est, low, high = probability_of_improvement(auc[ref], auc[other], reps=reps)
         key = other if ref == references[0] else f"{other} (vs {ref})"
-        improvement[key] = {"estimate": est, "low": low, "high": high, "tasks": tasks, "reference": ref}
+        seeds = [min(len(auc[m][t]) for t in tasks) for m in (ref, other)]  # the fewest of any task
+        improvement[key] = {"estimate": est, "low": low, "high": high, "tasks": tasks, "reference": ref, "seeds": seeds}
     by_task = {
         m: {**scores.get("mean_return", {}).get(m, {}), **auc.get(m, {})}
         for m in set(auc) | set(scores.get("mean_return", {}))
@@ -380,18 +407,18 @@ def _improvement_tables(summary: dict) -> list[str]:
         ]
         lines += ["| other method | tasks | P(improvement) [95% CI] |", "|---|---|---|"]
         for other, cell in summary["improvement"].items():
-            lines.append(f"| {other} | {', '.join(cell['tasks'])} | {_fmt(cell)} |")
+            lines.append(f"| {other} | {', '.join(cell['tasks'])} | {_p(cell)} |")
     if summary.get("per_task_improvement"):
         lines += ["", "Per task, the probability that the reference beats each method on a seed:", ""]
         lines += ["| task | reference | other method | P(improvement) [95% CI] |", "|---|---|---|---|"]
         for c in summary["per_task_improvement"]:
-            lines.append(f"| {c['task']} | {c['reference']} | {c['other']} | {_fmt(c)} |")
+            lines.append(f"| {c['task']} | {c['reference']} | {c['other']} | {_p(c)} |")
     if summary.get("subgoal_improvement"):
         title = "Per task, the same on the sub-goal rates and the demo progress (mean over evaluations of each seed):"
         lines += ["", title, ""]
         lines += ["| task | score | reference | other method | P(improvement) [95% CI] |", "|---|---|---|---|---|"]
         for c in summary["subgoal_improvement"]:
-            lines.append(f"| {c['task']} | {SCORE_LABELS[c['score']]} | {c['reference']} | {c['other']} | {_fmt(c)} |")
+            lines.append(f"| {c['task']} | {SCORE_LABELS[c['score']]} | {c['reference']} | {c['other']} | {_p(c)} |")
     if summary["iqm"]:
         lines += ["", "Interquartile mean of the mean success over all runs of all tasks:", ""]
         lines += ["| method | tasks | IQM [95% CI] |", "|---|---|---|"]
@@ -402,14 +429,23 @@ def _improvement_tables(summary: dict) -> list[str]:
 
 def _run_lists(summary: dict) -> list[str]:
     """Every seed's numbers, the diverged runs, and where the wall-clock went."""
-    lines = ["", "Per seed (mean success over evals / final success / final k):", ""]
+    lines = ["", "Per seed (mean over evals / final (last 3) / final k; of the success, or of the env's return", ""]
+    lines[1] += " where the env reports no success, marked 'return'):"
     for e in summary["table"]:
         mean, final = ("mean_success", "final_success") if "mean_success" in e else ("mean_return", "final_return")
         cells = [
             f"s{s}: {m:.2f} / {f:.2f} / k {k}"
             for s, m, f, k in zip(e["seeds"], e[mean]["per_seed"], e[final]["per_seed"], e["final_k"], strict=True)
         ]
-        lines.append(f"* {e['task']} {e['method']}: " + "; ".join(cells))
+        what = "" if mean == "mean_success" else " (return)"
+        lines.append(f"* {e['task']} {e['method']}{what}: " + "; ".join(cells))
+    if summary.get("short"):
+        lines += ["", "Runs whose last evaluation comes before their planned frames (their numbers stop there):", ""]
+        for r in summary["short"]:
+            level = r["stopped_at_success"]
+            why = "cut short or still running" if level is None else f"stopped at --stop-at-success {level}"
+            where = f"{r['last_frames']} of {r['planned']} frames"
+            lines.append(f"* {r['task']} {r['method']} seed {r['seed']}: {where}, {why}")
     if summary.get("failed"):
         title = "Runs that diverged (`failed.json`); their evaluations up to then count in every number above:"
         lines += ["", title, ""]
@@ -461,8 +497,9 @@ def build_parser() -> CliParser:
     return parser
 
 
-def _inputs(args: argparse.Namespace) -> tuple[dict, list[dict], Path]:
-    """The runs' data, the runs that diverged and the output folder, checked before any number is computed.
+def _inputs(args: argparse.Namespace) -> tuple[dict, dict[str, list[dict]], Path]:
+    """The runs' data, the runs that diverged or stopped short, and the output folder, checked before any number
+    is computed.
 
     :raises ReportError: for a damaged ``eval.csv``, no runs, a ``--reference`` without runs, or an ``--out``
         that cannot be written
@@ -486,7 +523,7 @@ def _inputs(args: argparse.Namespace) -> tuple[dict, list[dict], Path]:
         check_writable_file(out / "report.md")
     except ValueError as err:
         raise ReportError(f"--out: {err} Choose another --out.") from None
-    return data, failed_runs(runs), out
+    return data, {"failed": failed_runs(runs), "short": short_runs(runs)}, out
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
@@ -494,12 +531,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        data, failed, out = _inputs(args)
+        data, notes, out = _inputs(args)
     except ReportError as err:
         parser.fail(err)
     references = args.reference or ["ot-ads"]
     summary = summarise(data, references, args.threshold, args.reps)
-    summary["failed"] = failed
+    summary.update(notes)  # the runs that diverged, and those short of their planned frames
     summary["media"] = run_media(args.directories, out)
     markdown = to_markdown(summary)
     if args.compare is not None:

@@ -122,8 +122,26 @@ def _summary(spec: RunSpec) -> str:
     )
 
 
-def run_one(spec: RunSpec) -> dict:
-    """Run (or resume) one run to its end in a subprocess; return its outcome. Safe to call on a Ray worker."""
+#: seconds between a running run's live lines (its last evaluation), printed when it has a new one
+PROGRESS_EVERY_S = 120.0
+
+
+def _wait(process: subprocess.Popen, spec: RunSpec, every: float) -> int:
+    """Wait for a run's process; every ``every`` seconds print its newest evaluation, when there is a new one."""
+    shown = None
+    while True:
+        try:
+            return process.wait(timeout=every)
+        except subprocess.TimeoutExpired:
+            line = _summary(spec)
+            if line != shown and line != "no evaluation":
+                print(f"  {spec.name}: {line} (running)", flush=True)
+                shown = line
+
+
+def run_one(spec: RunSpec, progress_every: float = PROGRESS_EVERY_S) -> dict:
+    """Run (or resume) one run to its end in a subprocess, printing a live line at each new evaluation (checked
+    every ``progress_every`` seconds); return its outcome. Safe to call on a Ray worker."""
     state, frames = run_state(spec)
     if state == "done":
         return {"run": spec.name, "status": "skipped", "frames": frames, "summary": _summary(spec), "seconds": 0.0}
@@ -138,7 +156,13 @@ def run_one(spec: RunSpec) -> dict:
     with open(spec.directory / "sweep.log", "a") as log:
         log.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} {state}: {' '.join(command(spec, state))}\n")
         log.flush()
-        code = subprocess.call(command(spec, state), cwd=_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+        process = subprocess.Popen(command(spec, state), cwd=_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+        try:
+            code = _wait(process, spec, progress_every)
+        except BaseException:  # Ctrl-C or an error here: never leave the run behind (as subprocess.call)
+            process.kill()
+            process.wait()
+            raise
     status = "finished" if code == 0 else f"failed (exit {code}, see {spec.directory / 'sweep.log'})"
     return {"run": spec.name, "status": status, "state": state, "summary": _summary(spec),
             "seconds": round(time.time() - started, 1), "frames_trained": spec.frames - frames}  # fmt: skip

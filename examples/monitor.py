@@ -315,13 +315,12 @@ class RunMonitor(BaseCallback):
         self.logger.record("time/total_timesteps", int(self.model.num_timesteps))
         self.logger.dump(step=self.model.num_timesteps)
         if self.pbar is not None:
-            success = row["success_rate"]
-            self.pbar.set_postfix(
-                success="-" if success is None else f"{success:.2f}",
-                gamma=f"{row['gamma']:.4f}",
-                k=row["k"],
-                refresh=False,
-            )
+            success, score = row["success_rate"], {}
+            if success is not None:
+                score = {"success": f"{success:.2f}"}
+            elif row["env_reward_mean"] is not None:  # an env that reports no success: its return
+                score = {"return": f"{row['env_reward_mean']:.1f}"}
+            self.pbar.set_postfix(**score, gamma=f"{row['gamma']:.4f}", k=row["k"], refresh=False)
 
     def _on_rollout_end(self) -> None:
         # After the rollout's transitions are stored (and before the gradient steps): a consistent cut.

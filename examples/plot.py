@@ -43,7 +43,7 @@ from matplotlib.ticker import EngFormatter, MaxNLocator
 from ads_wrappers.atomic import atomic_write, check_writable_file
 
 from .common import CliParser, EvalCsvError, RunInfo, atomic_write_text, int_arg
-from .runs import Groups, aggregate, group_runs, load_runs, method_order, seed_band
+from .runs import Groups, aggregate, any_logged, group_runs, load_runs, method_order, seed_band
 
 __all__ = [
     "CEILING_COLOR",
@@ -60,6 +60,7 @@ __all__ = [
 
 METRICS = {
     "success_rate": ("success.png", "success rate"),
+    "env_reward_mean": ("return.png", "env return per episode"),
     "gamma": ("gamma.png", "discount $\\gamma$"),
     "k": ("progress_k.png", "progress k"),
 }
@@ -256,7 +257,8 @@ def make_plots(
     methods: Sequence[str] | None = None,
     dpi: int = 120,
 ) -> list[Path]:
-    """Write ``success.png``, ``gamma.png``, ``progress_k.png`` and ``summary.csv``; return their paths.
+    """Write ``success.png`` (when any run logged a success rate), ``return.png``, ``gamma.png``,
+    ``progress_k.png`` and ``summary.csv``; return their paths.
 
     :raises PlotError: when no run with an evaluation is found, or ``out`` cannot be written
     """
@@ -276,7 +278,10 @@ def make_plots(
     except ValueError as err:
         raise PlotError(f"--out: {err} Choose another --out.") from None
     written = []
+    seeds = [run.rows for by_method in data.values() for runs in by_method.values() for run in runs]
     for key, (filename, ylabel) in METRICS.items():
+        if not any_logged(seeds, key):  # e.g. no success plot for an env that reports no success
+            continue
         written.append(plot_metric(data, key, out_dir / filename, ylabel=ylabel, band=band, methods=methods, dpi=dpi))
     written.append(atomic_write_text(out_dir / "summary.csv", _summary(data, methods)))
     return written

@@ -38,8 +38,8 @@ def test_plot_writes_pngs_and_summary(tmp_path, capsys):
     out = tmp_path / "plots"
     paths = plot_main([str(runs), "--out", str(out)])
     names = sorted(p.name for p in paths)
-    assert names == ["gamma.png", "progress_k.png", "success.png", "summary.csv"]
-    for name in ("success.png", "gamma.png", "progress_k.png"):
+    assert names == ["gamma.png", "progress_k.png", "return.png", "success.png", "summary.csv"]
+    for name in ("success.png", "return.png", "gamma.png", "progress_k.png"):
         data = (out / name).read_bytes()
         assert data.startswith(PNG_SIGNATURE) and len(data) > 10_000
     assert not list(out.glob(".*.tmp"))  # atomic writes leave no temporary file
@@ -83,3 +83,12 @@ def test_plot_errors(tmp_path, capsys):
     with pytest.raises(SystemExit) as info:
         plot_main([str(tmp_path / "missing")])
     assert info.value.code == 2 and "not a directory" in capsys.readouterr().err
+
+
+def test_an_env_without_success_gets_its_return_plotted_not_an_empty_success_plot(tmp_path):
+    run = tmp_path / "runs" / "Reacher-v5" / "ot-ads" / "seed1"
+    run.mkdir(parents=True)
+    rows = [{"frames": 1000 * i, "env_reward_mean": -10.0 + i, "gamma": 0.9, "k": 3} for i in range(1, 4)]
+    write_eval_csv(run / "eval.csv", rows)
+    names = sorted(p.name for p in plot_main([str(tmp_path / "runs"), "--out", str(tmp_path / "plots")]))
+    assert names == ["gamma.png", "progress_k.png", "return.png", "summary.csv"]

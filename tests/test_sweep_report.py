@@ -284,3 +284,54 @@ def test_collect_runs_copies_finished_and_diverged_runs_with_shareable_configs(t
     (run_dir(logdir, "t-v3", "gaifo", 1) / "checkpoint" / "train_state.json").write_text('{"frames": 2000}')
     assert [s for s, _ in collect_runs.main([str(logdir), str(dest)])] == ["updated"]
     assert not (dest / "t-v3" / "gaifo" / "seed1" / "failed.json").exists()
+
+
+def test_report_names_short_runs_one_seed_comparisons_and_return_scores(tmp_path):
+    """A run short of its planned frames is listed (``--stop-at-success`` said so); a P from one seed a side
+    is flagged as no estimate; per-seed lines of return-scored tasks say so; the ceiling table is there."""
+    import json
+
+    def run(task, method, seed, rows, planned, stop=None):
+        directory = run_dir(tmp_path, task, method, seed)
+        directory.mkdir(parents=True)
+        write_eval_csv(directory / "eval.csv", rows)
+        config = {"total_agent_steps": planned // 2, "frames_per_agent_step": 2, "args": {"stop_at_success": stop}}
+        (directory / "config.json").write_text(json.dumps(config))
+
+    run("t-v3", "env", 1, _rows([0.2, 0.9]), 4000, stop=0.8)  # stopped on purpose at 2000 of 4000
+    run("t-v3", "ot-ads", 1, _rows([0.1, 0.3, 0.5, 0.6]), 4000)
+    run("t-v3", "ot", 1, _rows([0.0, 0.1]), 4000)  # cut short
+    run("r-v5", "ot-ads", 1, [{"frames": 1000, "env_reward_mean": -3.0}], 1000)
+    run("r-v5", "ot", 1, [{"frames": 1000, "env_reward_mean": -5.0}], 1000)
+    summary = report.main([str(tmp_path), "--reps", "50"])
+    text = (tmp_path / "report.md").read_text()
+    assert [(r["method"], r["stopped_at_success"]) for r in summary["short"]] == [("env", 0.8), ("ot", None)]
+    assert "* t-v3 env seed 1: 2000 of 4000 frames, stopped at --stop-at-success 0.8" in text
+    assert "* t-v3 ot seed 1: 2000 of 4000 frames, cut short or still running" in text
+    assert "(1 seed: a coin toss, not an estimate)" in text
+    assert "* r-v5 ot-ads (return): s1: -3.00" in text and "* t-v3 ot-ads: s1:" in text
+    (cell,) = [c for c in summary["ceiling"] if c["method"] == "ot-ads"]
+    assert cell["mean_fraction"]["estimate"] == pytest.approx(0.375 / 0.55)
+    assert "Against the env-reward ceiling" in text
+
+
+def test_a_running_run_prints_a_live_line_at_each_new_evaluation(tmp_path, monkeypatch, capsys):
+    """The sweep says where a long run is (its newest evaluation) while it runs, not only when it ends."""
+    import sys
+
+    spec = sweep.RunSpec("door-unlock-v3", "ot", 1, 4000, "state", str(tmp_path))
+    script = (
+        "import sys, time; from examples.common import write_eval_csv; p = sys.argv[1]\n"
+        "for i in (1, 2):\n"
+        "    rows = [{'frames': 1000 * j, 'success_rate': 0.5, 'gamma': 0.99, 'k': 3} for j in range(1, i + 1)]\n"
+        "    write_eval_csv(p, rows)\n"
+        "    time.sleep(1.0)\n"
+    )
+    monkeypatch.setattr(
+        sweep, "command", lambda s, state: [sys.executable, "-c", script, str(s.directory / "eval.csv")]
+    )
+    result = sweep.run_one(spec, progress_every=0.3)
+    out = capsys.readouterr().out
+    assert result["status"] == "finished"
+    assert "door-unlock-v3 ot seed1: 1000 frames, success 0.5, gamma 0.99, k 3 (running)" in out
+    assert "door-unlock-v3 ot seed1: 2000 frames" in out and out.count("1000 frames") == 1  # once per evaluation
