@@ -80,4 +80,4 @@ def test_help_lists_the_encoders(capsys):
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--help"])
     out = " ".join(capsys.readouterr().out.split())
-    assert "{identity,resnet50,r3m}" in out and "finetune_encoder" in out
+    assert "{identity,resnet50,r3m,state}" in out and "finetune_encoder" in out
