@@ -284,6 +284,12 @@ def test_collect_runs_copies_finished_and_diverged_runs_with_shareable_configs(t
     (run_dir(logdir, "t-v3", "gaifo", 1) / "checkpoint" / "train_state.json").write_text('{"frames": 2000}')
     assert [s for s, _ in collect_runs.main([str(logdir), str(dest)])] == ["updated"]
     assert not (dest / "t-v3" / "gaifo" / "seed1" / "failed.json").exists()
+    # a run --stop-at-success ended before its frames is finished too
+    (run_dir(logdir, "t-v3", "ot-ads", 1) / "checkpoint" / "train_state.json").write_text(
+        json.dumps({"frames": 1000, "stopped_at_success": 0.8})
+    )
+    assert [(s, p.name) for s, p in collect_runs.main([str(logdir), str(dest)])] == [("new", "seed1")]
+    assert (dest / "t-v3" / "ot-ads" / "seed1" / "eval.csv").is_file()
 
 
 def test_report_names_short_runs_one_seed_comparisons_and_return_scores(tmp_path):
