@@ -59,6 +59,7 @@ __all__ = [
     "frames_arg",
     "fraction_arg",
     "int_arg",
+    "json_ready",
     "read_eval_csv",
     "refuse_links",
     "seed_arg",
@@ -110,6 +111,12 @@ def run_dir(logdir: str | os.PathLike[str], task: str, method: str, seed: int) -
 def write_json(path: str | os.PathLike[str], obj: Any) -> Path:
     """Write ``obj`` as indented JSON, atomically."""
     return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n")
+
+
+def json_ready(obj: Any) -> Any:
+    """``obj`` as :func:`write_json` writes it, read back (arrays as lists, paths as strings, other objects as
+    their ``repr``): what a ``config.json`` written before learner settings were data holds for them."""
+    return json.loads(json.dumps(obj, default=_json_default))
 
 
 def _json_default(value: Any) -> Any:

@@ -35,6 +35,7 @@ from sb3_integration.methods import Method
 from sb3_integration.td3_update import LeanTD3
 
 from .gym_envs import make_gym_env, parse_env_kwargs
+from .learner_settings import SETTINGS_FORMAT, record
 from .run_spec import PATHS_KEY, PATHS_RELATIVE_TO_RUN, RunSpec, TrainError, cost_features, relative_path
 
 __all__ = [
@@ -366,7 +367,8 @@ def run_config(
         },
         "algo": algo_class.__name__,
         "algo_module": algo_class.__module__,
-        "hyperparameters": params,
+        "hyperparameters": record(params),  # data: rebuilt by examples.learner_settings on resume
+        "hyperparameters_format": SETTINGS_FORMAT,
         "device": device,
         "versions": versions(),
         "created": time.strftime("%Y-%m-%d %H:%M:%S"),

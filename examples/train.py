@@ -117,6 +117,7 @@ from .common import (
     seed_arg,
     write_json,
 )
+from .learner_settings import learner_settings
 from .monitor import RunMonitor
 from .run_demos import check_same_demos, load_demos
 from .run_dir import CONFIG_FILE, check_writable, file_digest, prepare_run_dir
@@ -414,7 +415,8 @@ def _train(spec: RunSpec, device: str, directory: Path, saved_config: dict | Non
     start_steps = int(start_state.get("agent_steps", 0))
     venv, eval_env = make_envs(spec, demos, demo_path, encoder, device, start_steps)  # reseeded when resuming
     algo_class, policy = algo(spec)
-    params = method_params(method, hyperparams(spec, venv))  # GAIfO: buffer reward scale fixed to 1
+    today = method_params(method, hyperparams(spec, venv))  # GAIfO: buffer reward scale fixed to 1
+    params = learner_settings(spec, today, saved_config)  # a resumed run: the settings its config.json records
     extra_reward = learner_reward(method, demos, params)  # GAIfO's discriminator, else None
     model = build_model(algo_class, policy, venv, spec, device, params)
     if checkpoint is None:

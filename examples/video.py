@@ -363,16 +363,25 @@ def _load_policy(algo_class: type, path: Path) -> Any:
         ) from None
 
 
-def _checkpoint_policy(checkpoint: Path, spec: Any, algo_class: type, policy_class: Any, env: Any) -> Any:
-    """The run's learner, built with its settings, with the checkpoint's weights (nothing unpickled)."""
+def _checkpoint_policy(
+    checkpoint: Path, spec: Any, algo_class: type, policy_class: Any, env: Any, config: dict[str, Any]
+) -> Any:
+    """The run's learner, built with the settings its ``config.json`` records (an older record: today's, which
+    need only give the weights' shapes), with the checkpoint's weights (nothing unpickled)."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from sb3_integration.persistence import CheckpointError, load_weights
 
+    from .learner_settings import learner_settings
     from .run_setup import hyperparams
+    from .run_spec import TrainError
 
     venv = DummyVecEnv([lambda: env])
-    params = hyperparams(spec, venv)
+    today = hyperparams(spec, venv)
+    try:
+        params = learner_settings(spec, today, config)
+    except TrainError:  # recorded before settings were data, and today's differ: shapes are what matter here
+        params = today
     learner = algo_class(policy_class, venv, device="cpu", **params)
     try:
         load_weights(checkpoint, learner)
@@ -436,7 +445,7 @@ def render_final_policy(
     if model is not None:
         policy = _load_policy(algo_class, Path(model))
     else:
-        policy = _checkpoint_policy(run / "checkpoint", spec, algo_class, policy_class, wrapped)
+        policy = _checkpoint_policy(run / "checkpoint", spec, algo_class, policy_class, wrapped, config)
     recorder = EpisodeRecorder(wrapped, size)
     obs, _ = recorder.reset()
     while not recorder.done:
