@@ -255,8 +255,14 @@ class ADSReplayBuffer(NStepReplayBuffer):
         self._reward_override = fn
 
     def __getstate__(self) -> dict[str, Any]:
+        """The buffer as data: its per-slot arrays cut to the filled slots (views, nothing copied), in their own
+        dtypes; :meth:`__setstate__` restores the full capacity. A 1M-slot buffer after 6000 steps saves 6000."""
         state = self.__dict__.copy()
         state.pop("_reward_override", None)  # a learner-side object (holds the model): never pickled
+        size = self.size()
+        for name in self._slot_arrays:
+            if isinstance(state.get(name), np.ndarray):
+                state[name] = state[name][:size]
         return state
 
     def abandon_pending_episodes(self) -> None:
@@ -313,6 +319,14 @@ class ADSReplayBuffer(NStepReplayBuffer):
             state["scale"] = RewardScale(10.0, state.pop("reward_scale", None))
         if "gamma" in state:  # a buffer pickled before gamma became a checked property
             state["_gamma"] = check_gamma(state.pop("gamma"), "ADSReplayBuffer.gamma")
+        state = dict(state)
+        n = int(state["buffer_size"])
+        for name in self._slot_arrays:  # cut to the filled slots by __getstate__ (older pickles: full size)
+            saved = state.get(name)
+            if isinstance(saved, np.ndarray) and len(saved) < n:
+                full = np.zeros((n, *saved.shape[1:]), dtype=saved.dtype)
+                full[: len(saved)] = saved
+                state[name] = full
         self.__dict__.update(state)
         self._reward_override = None  # never pickled (see set_reward_override)
 

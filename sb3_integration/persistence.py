@@ -576,9 +576,11 @@ def _check_buffer_state(buffer: Any, saved: Any) -> None:
         if isinstance(mine, np.ndarray) and not (isinstance(value, np.ndarray) and value.ndim == mine.ndim):
             raise TypeError(f"{key} is not an array of {mine.ndim} dimensions")
     size = saved.get("buffer_size")
+    filled = size if saved.get("full") else saved.get("pos")  # the buffers save their filled slots only
     for name in ("observations", "actions", "rewards", "dones"):
-        if isinstance(saved.get(name), np.ndarray) and saved[name].shape[0] != size:
-            raise ValueError(f"{name} hold {saved[name].shape[0]} rows, the header says buffer_size {size}")
+        if isinstance(saved.get(name), np.ndarray) and saved[name].shape[0] not in (size, filled):
+            rows = saved[name].shape[0]
+            raise ValueError(f"{name} hold {rows} rows, the header says buffer_size {size} with {filled} filled")
     for key in ("pos", "n_ready"):
         if key in saved and not 0 <= saved[key] <= size * max(int(saved.get("n_envs", 1)), 1):
             raise ValueError(f"{key} {saved[key]} lies outside the buffer's {size} rows")

@@ -13,6 +13,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from torch.nn import functional as F
 
 from ads_wrappers import ADSRewardWrapper
+from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.callback import ADSCallback
 from sb3_integration.persistence import (
     BUFFER_FILE,
@@ -201,3 +202,35 @@ def test_a_td3_checkpoint_resumes_into_lean_td3_with_the_same_next_updates(tmp_p
     lean_targets, lean_params = next_updates(lean, monkeypatch)
     assert all(th.equal(a, b) for a, b in zip(targets, lean_targets, strict=True)) and len(targets) == 4
     assert all(th.equal(a, b) for a, b in zip(params, lean_params, strict=True))
+
+
+def test_a_big_buffer_saves_its_filled_slots_only_and_resumes_the_same(tmp_path, demos, monkeypatch):
+    """SAC with SB3's default 1M-slot buffer after a few hundred steps: the checkpoint holds those steps (in
+    their own dtypes), not a million slots, and the resumed buffer samples the same batches."""
+    from stable_baselines3 import SAC
+
+    def make(seed=0):
+        venv = make_venv(demos, n_envs=2)
+        return SAC("MlpPolicy", venv, replay_buffer_class=ADSReplayBuffer, learning_starts=50, seed=seed, device="cpu")
+
+    model = make()
+    assert model.replay_buffer.buffer_size == 500_000  # 1M transitions over 2 envs
+    callback = ADSCallback(recognizer_kwargs=dict(rule="paper"))
+    model.learn(300, callback=callback)
+    save_run(tmp_path, model, callback)
+    size = (tmp_path / "replay_buffer.npz").stat().st_size
+    filled = model.replay_buffer.size()
+    assert filled == 150 and size < 200_000  # 150 x 2 slots; the full arrays would be about 70 MB
+    with np.load(tmp_path / "replay_buffer.npz") as data:
+        assert data["a.observations"].shape[0] == filled and data["a.observations"].dtype == np.float32
+    loaded, _ = load_run(tmp_path, make(seed=1))
+    mine, theirs = model.replay_buffer, loaded.replay_buffer
+    assert theirs.buffer_size == 500_000 and theirs.pos == mine.pos and theirs.n_ready == mine.n_ready
+    for name in ("observations", "next_observations", "actions", "rewards", "dones", "ready"):
+        np.testing.assert_array_equal(getattr(theirs, name)[:filled], getattr(mine, name)[:filled])
+        assert not getattr(theirs, name)[filled:].any()
+    np.random.seed(3)
+    a = mine.sample(16)
+    np.random.seed(3)
+    b = theirs.sample(16)
+    np.testing.assert_array_equal(a.observations.numpy(), b.observations.numpy())
