@@ -71,6 +71,8 @@ class ADSFrameReplayBuffer(ADSReplayBuffer):
     :param frame_capacity: frames per env column; ``None`` -> slots + ``k * (slots // 32 + 2)``
     """
 
+    #: state saved in another shape than it is held: the frame ring, as the segments its slots need
+    _packed_state: tuple[str, ...] = ("frames",)
     #: per-slot arrays: re-laid out by :meth:`enlarge`, trimmed to the filled slots when pickled
     _slot_arrays = (*ADSReplayBuffer._slot_arrays, "frame_ids")
 

@@ -563,8 +563,9 @@ def _check_buffer_state(buffer: Any, saved: Any) -> None:
     own, or whose position and counters lie outside its arrays (``ValueError`` / ``TypeError`` naming it)."""
     if not isinstance(saved, dict):
         raise TypeError(f"the buffer state is a {type(saved).__name__}, not an object")
+    packed = getattr(type(buffer), "_packed_state", ())  # saved in another shape than held (the frame ring)
     for key, value in saved.items():
-        mine = getattr(buffer, key, None)
+        mine = getattr(buffer, key, None) if key not in packed else None
         if isinstance(mine, bool | np.bool_) and not isinstance(value, bool):
             raise TypeError(f"{key} is {str(value)[:40]!r}, not true or false")
         if (
@@ -576,14 +577,14 @@ def _check_buffer_state(buffer: Any, saved: Any) -> None:
         if isinstance(mine, np.ndarray) and not (isinstance(value, np.ndarray) and value.ndim == mine.ndim):
             raise TypeError(f"{key} is not an array of {mine.ndim} dimensions")
     size = saved.get("buffer_size")
+    for key in ("pos", "n_ready"):
+        if key in saved and not 0 <= saved[key] <= size * max(int(saved.get("n_envs", 1)), 1):
+            raise ValueError(f"{key} {saved[key]} lies outside the buffer's {size} rows")
     filled = size if saved.get("full") else saved.get("pos")  # the buffers save their filled slots only
     for name in ("observations", "actions", "rewards", "dones"):
         if isinstance(saved.get(name), np.ndarray) and saved[name].shape[0] not in (size, filled):
             rows = saved[name].shape[0]
             raise ValueError(f"{name} hold {rows} rows, the header says buffer_size {size} with {filled} filled")
-    for key in ("pos", "n_ready"):
-        if key in saved and not 0 <= saved[key] <= size * max(int(saved.get("n_envs", 1)), 1):
-            raise ValueError(f"{key} {saved[key]} lies outside the buffer's {size} rows")
 
 
 def _restore_scale(buffer: Any, saved: Any) -> None:
