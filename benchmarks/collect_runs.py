@@ -1,8 +1,8 @@
 """Copy a sweep's finished runs into a results directory: the files a study commits, with shareable configs.
 
 A run ``LOGDIR/TASK/METHOD/seedK/`` is finished when its checkpoint reached the frames its ``config.json``
-asks for, or ``--stop-at-success`` ended it, or when it diverged (``failed.json``): a study reports every run it started, so a diverged run is
-collected too. For each finished run this copies ``eval.csv``, ``config.json``, ``last_eval.gif``,
+asks for, or ``--stop-at-success`` ended it, or when it diverged (``failed.json``): a study reports every run
+it started, so a diverged run is collected too. For each finished run this copies ``eval.csv``, ``config.json``, ``last_eval.gif``,
 ``gamma_k.png`` and ``failed.json`` (those present) to ``DEST/TASK/METHOD/seedK/``, each atomically, and
 rewrites the copy's paths relative to the run directory (:func:`examples.run_dir.shareable_config`: no
 machine's absolute paths in committed results). Runs still training are left alone, and nothing under
@@ -35,7 +35,8 @@ COLLECTED = (EVAL_FILE, CONFIG_FILE, "last_eval.gif", GAMMA_K_FILE, FAILED_FILE)
 
 def finished(directory: Path) -> bool:
     """Whether the run in ``directory`` diverged, or its checkpoint holds the frames its config asks for (or
-    records that ``--stop-at-success`` ended it), and no process is writing it (a run resumed with a larger ``--frames`` keeps its first config)."""
+    records that ``--stop-at-success`` ended it), and no process is writing it (a run resumed with a larger
+    ``--frames`` keeps its first config)."""
     if _being_written(directory):
         return False
     if (directory / FAILED_FILE).is_file():
