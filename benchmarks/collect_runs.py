@@ -2,8 +2,8 @@
 
 A run ``LOGDIR/TASK/METHOD/seedK/`` is finished when its checkpoint reached the frames its ``config.json``
 asks for, or ``--stop-at-success`` ended it, or when it diverged (``failed.json``): a study reports every run
-it started, so a diverged run is collected too. For each finished run this copies ``eval.csv``, ``config.json``, ``last_eval.gif``,
-``gamma_k.png`` and ``failed.json`` (those present) to ``DEST/TASK/METHOD/seedK/``, each atomically, and
+it started, so a diverged run is collected too. For each finished run this copies ``eval.csv``,
+``config.json``, ``last_eval.gif``, ``gamma_k.png`` and ``failed.json`` (those present) to ``DEST/TASK/METHOD/seedK/``, each atomically, and
 rewrites the copy's paths relative to the run directory (:func:`examples.run_dir.shareable_config`: no
 machine's absolute paths in committed results). Runs still training are left alone, and nothing under
 ``LOGDIR`` is changed. It prints each run it copied for the first time (``new``) or whose files changed
