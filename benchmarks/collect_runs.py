@@ -1,13 +1,13 @@
 """Copy a sweep's finished runs into a results directory: the files a study commits, with shareable configs.
 
 A run ``LOGDIR/TASK/METHOD/seedK/`` is finished when its checkpoint reached the frames its ``config.json``
-asks for, or ``--stop-at-success`` ended it, or when it diverged (``failed.json``): a study reports every run
-it started, so a diverged run is collected too. For each finished run this copies ``eval.csv``,
-``config.json``, ``last_eval.gif``, ``gamma_k.png`` and ``failed.json`` (those present) to ``DEST/TASK/METHOD/seedK/``, each atomically, and
-rewrites the copy's paths relative to the run directory (:func:`examples.run_dir.shareable_config`: no
-machine's absolute paths in committed results). Runs still training are left alone, and nothing under
-``LOGDIR`` is changed. It prints each run it copied for the first time (``new``) or whose files changed
-(``updated``), so a study can commit each run as it lands.
+asks for, or ``--stop-at-success`` ended it, or when it diverged (``failed.json``): a study reports every
+run it started, so a diverged run is collected too. For each finished run this copies ``eval.csv``,
+``config.json``, ``last_eval.gif``, ``gamma_k.png`` and ``failed.json`` (those present) to
+``DEST/TASK/METHOD/seedK/``, each atomically, and rewrites the copy's paths relative to the run directory
+(:func:`examples.run_dir.shareable_config`: no machine's absolute paths in committed results). Runs still
+training are left alone, and nothing under ``LOGDIR`` is changed. It prints each run it copied for the
+first time (``new``) or whose files changed (``updated``), so a study can commit each run as it lands.
 
 Usage::
 
