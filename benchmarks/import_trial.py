@@ -19,7 +19,7 @@ import re
 from collections.abc import Sequence
 from pathlib import Path
 
-from examples.common import run_dir, write_eval_csv, write_json
+from examples.common import run_path, write_eval_csv, write_json
 
 SOURCE = "trial_ads.py, an independent re-implementation (not in this repository)"
 _NAME = re.compile(r"_(ads|ot)_s(\d+)\.jsonl$")
@@ -41,7 +41,7 @@ def convert(path: Path, task: str, out: Path, max_frames: int) -> Path:
             "frames": rec["frames"], "agent_steps": rec["step"], "success_rate": rec["success"],
             "gamma": rec["gamma"], "k": rec["k"], "grasp_rate": rec.get("grasp"), "near_object_rate": rec.get("near"),
         })  # fmt: skip
-    directory = run_dir(out, task, method, seed)
+    directory = run_path(out, task, method, seed)
     write_eval_csv(directory / "eval.csv", rows)
     write_json(
         directory / "config.json",

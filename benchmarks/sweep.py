@@ -43,17 +43,17 @@ from examples.common import (
     frames_arg,
     int_arg,
     read_eval_csv,
-    run_dir,
+    run_path,
     seed_arg,
 )
 
-__all__ = ["RunSpec", "build_parser", "check_study", "main", "plan", "run_one"]
+__all__ = ["SweepRun", "build_parser", "check_study", "main", "plan", "run_one"]
 
 _ROOT = Path(__file__).resolve().parent.parent  # the checkout: runs start here so `examples` imports
 
 
 @dataclass(frozen=True)
-class RunSpec:
+class SweepRun:
     """One training run of a sweep."""
 
     task: str
@@ -67,14 +67,14 @@ class RunSpec:
 
     @property
     def directory(self) -> Path:
-        return run_dir(self.logdir, self.task, self.method, self.seed)
+        return run_path(self.logdir, self.task, self.method, self.seed)
 
     @property
     def name(self) -> str:
         return f"{self.task} {self.method} seed{self.seed}"
 
 
-def run_state(spec: RunSpec) -> tuple[str, int]:
+def run_state(spec: SweepRun) -> tuple[str, int]:
     """``("done" | "failed" | "resume" | "new" | "restart", frames reached)`` of a run directory (``done``: it
     reached ``--frames``, or stopped at ``--stop-at-success``)."""
     state_file = spec.directory / "checkpoint" / "train_state.json"
@@ -90,7 +90,7 @@ def run_state(spec: RunSpec) -> tuple[str, int]:
     return "new", 0
 
 
-def command(spec: RunSpec, state: str) -> list[str]:
+def command(spec: SweepRun, state: str) -> list[str]:
     """The ``examples.train`` command line of a run in the given state."""
     cmd = [
         sys.executable, "-m", "examples.train", "--env" if spec.gym_env else "--task", spec.task,
@@ -104,7 +104,7 @@ def command(spec: RunSpec, state: str) -> list[str]:
     return cmd
 
 
-def _summary(spec: RunSpec) -> str:
+def _summary(spec: SweepRun) -> str:
     path = spec.directory / "eval.csv"
     if not path.is_file():
         return "no evaluation"
@@ -126,7 +126,7 @@ def _summary(spec: RunSpec) -> str:
 PROGRESS_EVERY_S = 120.0
 
 
-def _wait(process: subprocess.Popen, spec: RunSpec, every: float) -> int:
+def _wait(process: subprocess.Popen, spec: SweepRun, every: float) -> int:
     """Wait for a run's process; every ``every`` seconds print its newest evaluation, when there is a new one."""
     shown = None
     while True:
@@ -139,7 +139,7 @@ def _wait(process: subprocess.Popen, spec: RunSpec, every: float) -> int:
                 shown = line
 
 
-def run_one(spec: RunSpec, progress_every: float = PROGRESS_EVERY_S) -> dict:
+def run_one(spec: SweepRun, progress_every: float = PROGRESS_EVERY_S) -> dict:
     """Run (or resume) one run to its end in a subprocess, printing a live line at each new evaluation (checked
     every ``progress_every`` seconds); return its outcome. Safe to call on a Ray worker."""
     state, frames = run_state(spec)
@@ -175,7 +175,7 @@ class Progress:
     finished (unknown before the first), shared among ``jobs`` parallel runs.
     """
 
-    def __init__(self, specs: Sequence[RunSpec], jobs: int) -> None:
+    def __init__(self, specs: Sequence[SweepRun], jobs: int) -> None:
         self.total, self.done, self.jobs = len(specs), 0, max(1, int(jobs))
         self.states = {spec.name: run_state(spec) for spec in specs}  # at the sweep's start
         self.left = {  # frames still to train, per run not finished
@@ -207,17 +207,17 @@ def _targets(args: argparse.Namespace) -> list[tuple[str, bool]]:
     return [(t, False) for t in args.tasks or ()] + [(e, True) for e in getattr(args, "envs", None) or ()]
 
 
-def plan(args: argparse.Namespace) -> list[RunSpec]:
+def plan(args: argparse.Namespace) -> list[SweepRun]:
     """Every (task, method, seed) of the sweep, seed by seed (all methods of a seed before the next seed,
     so that a sweep cut short leaves complete comparisons)."""
     extra = tuple(args.extra)
     return [
-        RunSpec(task, method, int(seed), int(args.frames), args.obs, str(args.logdir), extra, gym)
+        SweepRun(task, method, int(seed), int(args.frames), args.obs, str(args.logdir), extra, gym)
         for (task, gym), seed, method in itertools.product(_targets(args), args.seeds, args.methods)
     ]
 
 
-def _run_local(specs: list[RunSpec], jobs: int, report) -> list[dict]:
+def _run_local(specs: list[SweepRun], jobs: int, report) -> list[dict]:
     results = []
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         futures = {}
@@ -228,7 +228,7 @@ def _run_local(specs: list[RunSpec], jobs: int, report) -> list[dict]:
     return results
 
 
-def _run_ray(specs: list[RunSpec], jobs: int, address: str | None, report) -> list[dict]:
+def _run_ray(specs: list[SweepRun], jobs: int, address: str | None, report) -> list[dict]:
     try:
         import ray
     except ImportError as err:
@@ -309,7 +309,7 @@ def check_study(args: argparse.Namespace) -> None:
     _check_train_flags(plan(args)[0])
 
 
-def _check_train_flags(spec: RunSpec) -> None:
+def _check_train_flags(spec: SweepRun) -> None:
     """Parse one run's ``examples.train`` command line with its own parser (nothing runs)."""
     from examples.train import build_parser as train_parser
 

@@ -63,7 +63,7 @@ __all__ = [
     "read_eval_csv",
     "refuse_links",
     "seed_arg",
-    "run_dir",
+    "run_path",
     "write_eval_csv",
     "write_json",
 ]
@@ -103,7 +103,7 @@ MAX_SEED = 2**32 - 1
 _SEED_DIR = re.compile(r"^seed(-?\d+)$")
 
 
-def run_dir(logdir: str | os.PathLike[str], task: str, method: str, seed: int) -> Path:
+def run_path(logdir: str | os.PathLike[str], task: str, method: str, seed: int) -> Path:
     """``<logdir>/<task>/<method>/seed<seed>``."""
     return Path(logdir) / task / method / f"seed{int(seed)}"
 

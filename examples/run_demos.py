@@ -156,6 +156,8 @@ def _record_demos(spec: RunSpec, path: Path) -> DemoSet:
 def load_demos(spec: RunSpec) -> tuple[DemoSet, Path]:
     """Load (or record and save) the demos, check them; returns ``(DemoSet of num_demos, path)``."""
     path = demo_file(spec)
+    if path.exists() and not path.is_file():  # a FIFO, a device, a socket: never read, never written over
+        raise TrainError(f"Demo file {path} is not a regular file: pass a .npz file saved by DemoSet.save.")
     if path.is_file():
         try:
             demos = DemoSet.load(path)

@@ -15,7 +15,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from .common import FAILED_FILE, run_dir, write_json
+from .common import FAILED_FILE, run_path, write_json
 from .monitor import EVAL_FILE, find_checkpoint
 from .run_spec import PATHS_KEY, PATHS_RELATIVE_TO_RUN, RunSpec, TrainError, relative_path
 
@@ -158,7 +158,7 @@ def shareable_config(directory: Path, cwd: Path | None = None) -> bool:
         return False
     start = Path(cwd) if cwd is not None else Path.cwd()
     args, demos = config["args"], config.get("demos", {})
-    written_in = run_dir(start / args["logdir"], args["task"], args["method"], args["seed"])  # absolute stays
+    written_in = run_path(start / args["logdir"], args["task"], args["method"], args["seed"])  # absolute stays
     for holder, key in ((args, "logdir"), (args, "demo_dir"), (args, "demos"), (demos, "path")):
         if holder.get(key) is not None:
             holder[key] = relative_path(start / holder[key], written_in)

@@ -24,6 +24,7 @@ from typing import Any
 from ads_wrappers.envs.metaworld import MetaWorldSettings
 from ads_wrappers.envs.metaworld_subgoals import subgoals_for
 from ads_wrappers.envs.metaworld_tasks import task_spec
+from ads_wrappers.envs.mujoco_render import METAWORLD_CAMERAS
 from ads_wrappers.episodes import DEFAULT_SUBGOAL_KEYS
 from ads_wrappers.subgoals import SubGoal
 from sb3_integration.methods import Method, UnknownMethodError
@@ -113,6 +114,10 @@ def _resolve_metaworld_args(args: argparse.Namespace) -> None:
         args.episode_length = spec.episode_length
     if args.camera is None:
         args.camera = spec.camera
+    if args.camera not in METAWORLD_CAMERAS:
+        raise TrainError(
+            f"--camera {args.camera}: Meta-World has no such camera; use one of {', '.join(METAWORLD_CAMERAS)}"
+        )
     if getattr(args, "fast_render", False) is None:
         args.fast_render = default_fast_render()
 

@@ -37,7 +37,7 @@ __all__ = [
     "any_logged",
     "group_runs",
     "LEGACY_FLAG_COLUMNS",
-    "load_run",
+    "read_run",
     "load_runs",
     "meaningful_rows",
     "method_order",
@@ -107,7 +107,7 @@ def meaningful_rows(task: str, rows: Sequence[Mapping[str, Any]], config: Mappin
     return tuple(out)
 
 
-def load_run(info: RunInfo, method: str | None = None) -> Run:
+def read_run(info: RunInfo, method: str | None = None) -> Run:
     """Read the run ``info`` found (:func:`examples.common.find_runs`); ``method`` renames its method.
 
     Its rows are :func:`meaningful_rows`: flags that are on by construction are blank, demo progress is filled in.
@@ -141,7 +141,7 @@ def load_runs(
         if (tasks is not None and info.task not in tasks) or (methods is not None and info.method not in methods):
             continue
         try:
-            run = load_run(info, f"{label}/{info.method}" if label else None)
+            run = read_run(info, f"{label}/{info.method}" if label else None)
         except (OSError, EvalCsvError) as err:
             if on_error is None:
                 raise

@@ -113,7 +113,7 @@ from .common import (
     lock_run_dir,
     positive_float,
     refuse_links,
-    run_dir,
+    run_path,
     seed_arg,
     write_json,
 )
@@ -392,7 +392,7 @@ def train(args: argparse.Namespace) -> Path:
     """
     spec = resolve_args(args)  # resolved once: everything below reads the frozen spec
     device = resolve_device(spec.device)
-    directory = run_dir(spec.logdir, spec.task, spec.method, spec.seed)
+    directory = run_path(spec.logdir, spec.task, spec.method, spec.seed)
     check_writable(spec.logdir)
     try:
         with lock_run_dir(directory):  # one writer per run directory

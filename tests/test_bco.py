@@ -214,6 +214,7 @@ def test_registry_entry():
     assert "bco" in methods_help() and "Sec. 5.1, App. A.2" in methods_help()
 
 
+@pytest.mark.slow
 def test_train_cli_smoke(tmp_path):
     pytest.importorskip("metaworld")
     from examples.common import read_eval_csv

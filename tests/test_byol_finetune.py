@@ -123,6 +123,7 @@ def test_output_plugs_into_the_wrapper_and_the_train_cli(uninterrupted, demo_fil
     np.testing.assert_array_equal(encoder.encode(x), ResNet50Encoder(uninterrupted).encode(x))
 
 
+@pytest.mark.slow
 def test_resume_after_an_interruption_gives_the_same_weights(demo_file, uninterrupted, tmp_path, monkeypatch):
     out = tmp_path / "byol.pth"
     real_save = finetune_encoder.save_checkpoint
@@ -145,6 +146,7 @@ def test_resume_after_an_interruption_gives_the_same_weights(demo_file, uninterr
         assert torch.equal(resumed[key], expected[key]), key
 
 
+@pytest.mark.slow
 def test_checkpoint_guards(demo_file, tmp_path, capsys, monkeypatch):
     out = tmp_path / "byol.pth"
 

@@ -398,6 +398,7 @@ def _pointmass_venv(vec_cls=DummyVecEnv, n_envs=1):
     return vec_cls([lambda: ADSRewardWrapper(PointMass(), demos)] * n_envs), ADSRewardWrapper(PointMass(), demos)
 
 
+@pytest.mark.slow
 def test_truncating_schedule_logs_horizon_and_reaches_subproc_workers():
     from ads_wrappers.schedules import LinearTruncation
 

@@ -478,3 +478,23 @@ def test_an_env_run_whose_episodes_never_end_is_refused(tmp_path, capsys):
     argv[1] = "ADSTest/NoTimeLimit-v0"
     fails(train_cli.main, argv, capsys, "has no time limit", "pass --episode-length")
     assert not (tmp_path / "runs").exists()
+
+
+def test_an_unknown_camera_and_a_fifo_for_demos_are_named(tmp_path, capsys):
+    import os
+
+    base = ["--task", TASK, "--frames", "100", "--logdir", str(tmp_path / "runs"), "--demo-dir", str(tmp_path / "d")]
+    fails(train_cli.main, [*base, "--obs", "pixels", "--camera", "bogus"], capsys, "--camera bogus", "corner3")
+    fifo = tmp_path / "demos.npz"
+    os.mkfifo(fifo)
+    fails(train_cli.main, [*base, "--demos", str(fifo)], capsys, "is not a regular file")  # never opened: no hang
+
+
+def test_the_camera_list_is_the_scenes_own():
+    from ads_wrappers.envs import METAWORLD_CAMERAS, make_metaworld_env
+
+    env = make_metaworld_env(TASK, render_cost_view=False)
+    model = env.unwrapped.model
+    names = tuple(model.camera(i).name for i in range(model.ncam))
+    env.close()
+    assert set(names) == set(METAWORLD_CAMERAS)

@@ -281,6 +281,7 @@ def test_help_lists_gaifo_with_its_sections():
     assert parse_method("gaifo").config()["reward_scale"] == 1.0 and parse_method("ot").config()["reward_scale"] is None
 
 
+@pytest.mark.slow
 def test_examples_train_gaifo_on_metaworld_state(tmp_path):
     pytest.importorskip("metaworld")
     from examples.common import read_eval_csv

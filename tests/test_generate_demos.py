@@ -99,6 +99,7 @@ def test_cli_bad_input_exits_with_usage_error(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_end_to_end_subprocess(tmp_path):
     out = tmp_path / "basketball-v3.npz"
     cmd = [sys.executable, "-m", "examples.generate_demos", "--task", "basketball-v3", "--num-demos", "2"]

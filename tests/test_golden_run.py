@@ -25,6 +25,8 @@ from typing import Any
 
 import pytest
 
+pytestmark = pytest.mark.slow  # end-to-end: every test here runs training or simulators at length
+
 pytest.importorskip("metaworld")
 
 GOLDEN = Path(__file__).parent / "data" / "golden_ot_ads.json"

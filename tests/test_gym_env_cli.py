@@ -124,6 +124,7 @@ def test_success_flag_and_kwargs():
         load_policy("just_a_name", Env())
 
 
+@pytest.mark.slow
 def test_sweep_runs_gymnasium_envs(tmp_path, demo_file, capsys):
     from benchmarks import sweep
 
@@ -172,6 +173,7 @@ def test_pixel_observation_is_a_shifting_stack_of_renders():
         PixelObservation(make_gym_env(ENV), 32, 3)
 
 
+@pytest.mark.slow
 def test_pixels_through_the_env_render_end_to_end(tmp_path):
     demos = tmp_path / "reacher-pixels.npz"
     demos_main(["--env", ENV, "--obs", "pixels", "--policy", POLICY, "--num-demos", "2", "--out", str(demos),

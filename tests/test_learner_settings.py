@@ -65,6 +65,7 @@ def test_unknown_classes_and_objects_are_named():
         rebuild({"action_noise": {"noise": "normal", "mean": [0.0, 1.0], "sigma": "x"}})
 
 
+@pytest.mark.slow
 def test_resume_trains_with_the_recorded_settings_not_todays(tmp_path, monkeypatch):
     """The record is the truth: a preset changed since the run started does not change a resumed run."""
     directory = train_main(_state_args(tmp_path, "--lr", "0.0005"))

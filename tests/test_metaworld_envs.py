@@ -453,6 +453,7 @@ def test_expert_policy_actions_and_pickling():
     env.close()
 
 
+@pytest.mark.slow
 def test_subproc_vec_env_construction():
     sb3 = pytest.importorskip("stable_baselines3")
     env_fns = [metaworld_env_fn("reach-v3", "state", seed=i, episode_length=10) for i in range(2)]

@@ -20,6 +20,8 @@ import pytest
 from ads_wrappers.envs.metaworld_subgoals import BY_CONSTRUCTION, METAWORLD_SUBGOALS, subgoals_for
 from ads_wrappers.subgoals import STAGES, as_subgoals
 
+pytestmark = pytest.mark.slow  # end-to-end: every test here runs training or simulators at length
+
 LEGACY = ("near_object", "grasp_success")
 RANDOM_EPISODES = 10
 EXPERT_EPISODES = 10

@@ -49,6 +49,7 @@ def test_examples_use_relative_imports_only():
         assert not re.search(r"^\s*(from|import) examples\b", path.read_text(), re.M), path
 
 
+@pytest.mark.slow
 def test_examples_import_and_run_under_the_installed_name(tmp_path):
     (tmp_path / "ads_examples").symlink_to(REPO_ROOT / "examples", target_is_directory=True)
     code = "import sys, ads_examples.train as t; assert 'examples' not in sys.modules; print(t.cli.__module__)"
@@ -106,6 +107,7 @@ def test_pot_is_not_a_core_dependency():
     assert any(re.match(r"pot\b", r, re.I) for r in _lines("options.extras_require", "bench"))
 
 
+@pytest.mark.slow
 def test_core_imports_without_pot():
     code = (
         "import sys, pkgutil, importlib; sys.modules['ot'] = None\n"  # POT (top-level 'ot') cannot be imported

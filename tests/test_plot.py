@@ -7,7 +7,7 @@ import csv
 import numpy as np
 import pytest
 
-from examples.common import read_eval_csv, run_dir, write_eval_csv
+from examples.common import read_eval_csv, run_path, write_eval_csv
 from examples.plot import aggregate
 from examples.plot import main as plot_main
 
@@ -28,7 +28,7 @@ def _synthetic_runs(root, tasks=("door-unlock-v3", "basketball-v3"), methods=("o
                         "env_reward_mean": np.float64(100.0 * i), "proxy_reward_mean": -5.0 + i / 10,
                         "gamma": 0.99 if method == "ot" else 0.2 ** (1 / k), "k": k, "wall_time_s": float(i),
                     })  # fmt: skip
-                write_eval_csv(run_dir(root, task, method, seed) / "eval.csv", rows)
+                write_eval_csv(run_path(root, task, method, seed) / "eval.csv", rows)
 
 
 def test_plot_writes_pngs_and_summary(tmp_path, capsys):

@@ -195,6 +195,7 @@ def door_unlock_demos():
     return list(generate_demos("door-unlock-v3", 10, "state", 0, progress=False).observations)
 
 
+@pytest.mark.slow
 def test_reference_table_exact_on_door_unlock_demos(door_unlock_demos):
     """Both rules' tables equal the float64 brute force on real state demos (39-dim, 64 frames)."""
     with warnings.catch_warnings():

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from examples.common import FAILED_FILE, EvalCsvError, fraction_arg, run_dir, write_eval_csv
+from examples.common import FAILED_FILE, EvalCsvError, fraction_arg, run_path, write_eval_csv
 from examples.runs import (
     Run,
     aggregate,
@@ -24,7 +24,7 @@ from examples.runs import (
 
 def _write(root, task, method, seed, successes, **extra):
     rows = [{"frames": 100 * (i + 1), "success_rate": s, **extra} for i, s in enumerate(successes)]
-    directory = run_dir(root, task, method, seed)
+    directory = run_path(root, task, method, seed)
     write_eval_csv(directory / "eval.csv", rows)
     return directory
 
@@ -35,7 +35,7 @@ def test_runs_load_sorted_by_task_method_seed_with_config_and_failed_flag(tmp_pa
     failed = _write(tmp_path, "a-v3", "ot-ads", 3, [0.1])
     (failed / FAILED_FILE).write_text(json.dumps({"reason": "nan loss", "frames": 100}))
     (failed / "config.json").write_text(json.dumps({"method": "ot-ads", "seed": 3}))
-    (run_dir(tmp_path, "b-v3", "ot", 2) / "config.json").write_text("{not json")
+    (run_path(tmp_path, "b-v3", "ot", 2) / "config.json").write_text("{not json")
     runs = load_runs([tmp_path])
     assert [(r.task, r.method, r.seed) for r in runs] == [
         ("a-v3", "ot-ads", 3), ("b-v3", "ot", 1), ("b-v3", "ot", 2), ("b-v3", "ot", 10),
@@ -66,7 +66,7 @@ def test_runs_without_evaluations_are_left_out_and_filters_and_labels(tmp_path):
 
 def test_a_damaged_eval_csv_raises_or_goes_to_on_error(tmp_path):
     _write(tmp_path, "t-v3", "ot", 1, [0.5])
-    bad = run_dir(tmp_path, "t-v3", "ot", 2) / "eval.csv"
+    bad = run_path(tmp_path, "t-v3", "ot", 2) / "eval.csv"
     bad.parent.mkdir(parents=True)
     bad.write_text("frames,success_rate\n100,abc\n")
     with pytest.raises(EvalCsvError, match="holds 'abc'"):
@@ -90,7 +90,7 @@ def test_grouping_keeps_seed_order_and_duplicates(tmp_path):
 
 
 def test_a_task_without_success_key_is_seen_as_such(tmp_path):
-    directory = run_dir(tmp_path, "Reacher-v5", "ot", 1)
+    directory = run_path(tmp_path, "Reacher-v5", "ot", 1)
     write_eval_csv(directory / "eval.csv", [{"frames": 100, "env_reward_mean": -5.0}, {"frames": 200}])
     (run,) = load_runs([tmp_path])
     assert run.rows[0]["success_rate"] is None and not any_logged([run.rows], "success_rate")

@@ -121,6 +121,7 @@ def test_a_model_built_with_other_settings_is_refused(saved_run, tmp_path):
     assert (run / MODEL_FILE).is_file()  # SB3's zip is still exported for SB3 tools
 
 
+@pytest.mark.slow
 def test_cli_resume_refuses_planted_and_damaged_checkpoints(tmp_path, capsys):
     pytest.importorskip("metaworld")
     import shutil
@@ -216,6 +217,7 @@ def cli_run(tmp_path_factory):
     return tmp, train_main(_state_args(tmp, frames=256))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [".lock", "progress.csv", "checkpoint/weights.pt", ".checkpoint.tmp"])
 @pytest.mark.parametrize("resume", [False, True])
 def test_a_planted_link_never_makes_a_run_write_outside_its_directory(cli_run, tmp_path, capsys, name, resume):

@@ -18,6 +18,8 @@ from sb3_integration import ADSCallback, ADSReplayBuffer, load_run, save_run  # 
 from sb3_integration.jax_weights import is_jax_model, jax_weights  # noqa: E402
 from sb3_integration.persistence import CheckpointError, load_weights  # noqa: E402
 
+pytestmark = pytest.mark.slow  # end-to-end: every test here runs training or simulators at length
+
 DEMOS = expert_demos(2)
 
 

@@ -10,7 +10,7 @@ import pytest
 from scipy import stats as scipy_stats
 
 from benchmarks import report, stats, sweep
-from examples.common import FAILED_FILE, lock_run_dir, read_eval_csv, run_dir, write_eval_csv
+from examples.common import FAILED_FILE, lock_run_dir, read_eval_csv, run_path, write_eval_csv
 
 
 def _rows(successes, eval_freq=1000, **extra):
@@ -75,7 +75,7 @@ def _fake_study(root: Path) -> None:
             rows = _rows(successes, gamma=0.99, k=10 * seed, wall_time_s=None, grasp_rate=0.5)
             for i, row in enumerate(rows):
                 row["wall_time_s"] = 10.0 * (i + 1)
-            write_eval_csv(run_dir(root, "task-v3", method, seed) / "eval.csv", rows)
+            write_eval_csv(run_path(root, "task-v3", method, seed) / "eval.csv", rows)
 
 
 def test_report_on_known_runs(tmp_path):
@@ -111,9 +111,9 @@ def test_report_compares_sub_goals_flags_diverged_runs_and_refuses_duplicate_see
     for method, rates in grasp.items():
         for seed, rate in enumerate(rates, start=1):
             rows = _rows([0.0, 0.0], grasp_rate=rate, near_object_rate=0.5)
-            write_eval_csv(run_dir(tmp_path / "a", "lever-v3", method, seed) / "eval.csv", rows)
-    (run_dir(tmp_path / "a", "lever-v3", "ot", 3) / FAILED_FILE).write_text("{}")
-    write_eval_csv(run_dir(tmp_path / "a", "other-v3", "gaifo", 1) / "eval.csv", _rows([0.5]))  # no ot-ads there
+            write_eval_csv(run_path(tmp_path / "a", "lever-v3", method, seed) / "eval.csv", rows)
+    (run_path(tmp_path / "a", "lever-v3", "ot", 3) / FAILED_FILE).write_text("{}")
+    write_eval_csv(run_path(tmp_path / "a", "other-v3", "gaifo", 1) / "eval.csv", _rows([0.5]))  # no ot-ads there
     summary = report.main([str(tmp_path / "a"), "--reps", "200"])
     assert list(summary["improvement"]) == ["ot"]  # gaifo shares no task with ot-ads: no P over nothing
     cells = {c["score"]: c for c in summary["subgoal_improvement"]}
@@ -124,7 +124,7 @@ def test_report_compares_sub_goals_flags_diverged_runs_and_refuses_duplicate_see
     text = (tmp_path / "a" / "report.md").read_text()
     assert "| lever-v3 | ot | 3 (1 diverged) |" in text and "| lever-v3 | grasp_success flag | ot-ads | ot |" in text
     assert "lever-v3 ot seed 3: last evaluation at 2000 frames" in text
-    write_eval_csv(run_dir(tmp_path / "b", "lever-v3", "ot", 2) / "eval.csv", _rows([1.0, 1.0]))
+    write_eval_csv(run_path(tmp_path / "b", "lever-v3", "ot", 2) / "eval.csv", _rows([1.0, 1.0]))
     with pytest.raises(report.ReportError, match="two runs of lever-v3 ot seed 2.*DIR:LABEL"):
         report.collect([tmp_path / "a", tmp_path / "b"])
     assert "b/ot" in report.collect([tmp_path / "a", f"{tmp_path / 'b'}:b"])["lever-v3"]
@@ -152,7 +152,7 @@ def test_a_users_run_is_placed_among_the_study_seeds(tmp_path):
 
     _fake_study(tmp_path / "study")
     mine = tmp_path / "mine"
-    write_eval_csv(run_dir(mine, "task-v3", "ot-ads", 1) / "eval.csv", _rows([0.2, 0.4]))  # 2 evaluations
+    write_eval_csv(run_path(mine, "task-v3", "ot-ads", 1) / "eval.csv", _rows([0.2, 0.4]))  # 2 evaluations
     result = placement(report.collect([mine]), report.collect([tmp_path / "study"]), reps=200)
     (run,) = result["runs"]
     # the study's ot-ads seeds cut at 2000 frames (their first two evaluations): means 0.2, 0.4 and 0.1
@@ -161,7 +161,7 @@ def test_a_users_run_is_placed_among_the_study_seeds(tmp_path):
     (cell,) = result["improvement"]
     assert cell["other"] == "ot" and cell["frames"] == 2000 and cell["seeds"] == [3, 3]
     early = tmp_path / "early"  # before the study's first evaluation: nothing to compare, said so
-    write_eval_csv(run_dir(early, "task-v3", "ot-ads", 1) / "eval.csv", _rows([0.0], eval_freq=500))
+    write_eval_csv(run_path(early, "task-v3", "ot-ads", 1) / "eval.csv", _rows([0.0], eval_freq=500))
     result = placement(report.collect([early]), report.collect([tmp_path / "study"]), reps=50)
     assert result["runs"][0]["of"] == 0 and result["improvement"] == []
     report.main([str(mine), "--reps", "200", "--compare", str(tmp_path / "study")])
@@ -192,7 +192,7 @@ def test_sweep_plans_and_resumes(tmp_path):
 
 
 def test_sweep_progress_estimates_the_time_left_from_its_own_runs(tmp_path):
-    specs = [sweep.RunSpec("t-v3", m, 1, 1000, "state", str(tmp_path)) for m in ("ot", "ot-ads", "gaifo")]
+    specs = [sweep.SweepRun("t-v3", m, 1, 1000, "state", str(tmp_path)) for m in ("ot", "ot-ads", "gaifo")]
     (specs[1].directory / "checkpoint").mkdir(parents=True)
     (specs[1].directory / "checkpoint" / "train_state.json").write_text('{"frames": 400}')  # resumes at 400
     progress = sweep.Progress(specs, jobs=2)
@@ -222,6 +222,7 @@ def demo_dir(tmp_path_factory):
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["local", "ray"])
 def test_sweep_runs_end_to_end(tmp_path, demo_dir, backend, capsys):
     if backend == "ray":
@@ -232,7 +233,7 @@ def test_sweep_runs_end_to_end(tmp_path, demo_dir, backend, capsys):
     results = sweep.main(argv)
     assert sorted(r["status"] for r in results) == ["finished", "finished"]
     for method in ("ot", "ot-ads"):
-        rows = read_eval_csv(run_dir(tmp_path, "door-unlock-v3", method, 1) / "eval.csv")
+        rows = read_eval_csv(run_path(tmp_path, "door-unlock-v3", method, 1) / "eval.csv")
         assert [r["frames"] for r in rows] == [200, 400]
     out = capsys.readouterr().out
     assert "[2/2]" in out and "success" in out
@@ -248,7 +249,7 @@ def test_collect_runs_copies_finished_and_diverged_runs_with_shareable_configs(t
     logdir, dest = tmp_path / "logs", tmp_path / "results"
 
     def run(method: str, frames_done: int, failed: bool = False) -> Path:
-        directory = run_dir(logdir, "t-v3", method, 1)
+        directory = run_path(logdir, "t-v3", method, 1)
         write_eval_csv(directory / "eval.csv", _rows([0.0, 0.5]))
         args = {"task": "t-v3", "method": method, "seed": 1, "frames": 2000, "logdir": str(logdir),
                 "demo_dir": str(tmp_path / "demos"), "demos": None}  # fmt: skip
@@ -275,17 +276,17 @@ def test_collect_runs_copies_finished_and_diverged_runs_with_shareable_configs(t
     assert config["paths_relative_to"] == "run" and config["args"]["logdir"] == "../../.."
     assert config["demos"]["path"] == "../../../../demos/t-v3-state.npz"
     assert collect_runs.main([str(logdir), str(dest)]) == []  # nothing changed since
-    write_eval_csv(run_dir(logdir, "t-v3", "ot", 1) / "eval.csv", _rows([0.0, 1.0]))
-    with lock_run_dir(run_dir(logdir, "t-v3", "ot", 1)):  # being written (e.g. resumed with more --frames)
+    write_eval_csv(run_path(logdir, "t-v3", "ot", 1) / "eval.csv", _rows([0.0, 1.0]))
+    with lock_run_dir(run_path(logdir, "t-v3", "ot", 1)):  # being written (e.g. resumed with more --frames)
         assert collect_runs.main([str(logdir), str(dest)]) == []
     assert [s for s, _ in collect_runs.main([str(logdir), str(dest)])] == ["updated"]
     # the diverged run started again and finished: its failed.json goes from the copy too
-    (run_dir(logdir, "t-v3", "gaifo", 1) / "failed.json").unlink()
-    (run_dir(logdir, "t-v3", "gaifo", 1) / "checkpoint" / "train_state.json").write_text('{"frames": 2000}')
+    (run_path(logdir, "t-v3", "gaifo", 1) / "failed.json").unlink()
+    (run_path(logdir, "t-v3", "gaifo", 1) / "checkpoint" / "train_state.json").write_text('{"frames": 2000}')
     assert [s for s, _ in collect_runs.main([str(logdir), str(dest)])] == ["updated"]
     assert not (dest / "t-v3" / "gaifo" / "seed1" / "failed.json").exists()
     # a run --stop-at-success ended before its frames is finished too
-    (run_dir(logdir, "t-v3", "ot-ads", 1) / "checkpoint" / "train_state.json").write_text(
+    (run_path(logdir, "t-v3", "ot-ads", 1) / "checkpoint" / "train_state.json").write_text(
         json.dumps({"frames": 1000, "stopped_at_success": 0.8})
     )
     assert [(s, p.name) for s, p in collect_runs.main([str(logdir), str(dest)])] == [("new", "seed1")]
@@ -298,7 +299,7 @@ def test_report_names_short_runs_one_seed_comparisons_and_return_scores(tmp_path
     import json
 
     def run(task, method, seed, rows, planned, stop=None):
-        directory = run_dir(tmp_path, task, method, seed)
+        directory = run_path(tmp_path, task, method, seed)
         directory.mkdir(parents=True)
         write_eval_csv(directory / "eval.csv", rows)
         config = {"total_agent_steps": planned // 2, "frames_per_agent_step": 2, "args": {"stop_at_success": stop}}
@@ -325,7 +326,7 @@ def test_a_running_run_prints_a_live_line_at_each_new_evaluation(tmp_path, monke
     """The sweep says where a long run is (its newest evaluation) while it runs, not only when it ends."""
     import sys
 
-    spec = sweep.RunSpec("door-unlock-v3", "ot", 1, 4000, "state", str(tmp_path))
+    spec = sweep.SweepRun("door-unlock-v3", "ot", 1, 4000, "state", str(tmp_path))
     script = (
         "import sys, time; from examples.common import write_eval_csv; p = sys.argv[1]\n"
         "for i in (1, 2):\n"

@@ -44,6 +44,7 @@ def _error(capsys, argv: list[str]) -> str:
     return capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_state_smoke_writes_logs_checkpoint_and_eval_csv(state_run):
     tmp, directory = state_run
     assert directory == tmp / "runs" / TASK / "ot-ads" / "seed1"
@@ -75,6 +76,7 @@ def test_state_smoke_writes_logs_checkpoint_and_eval_csv(state_run):
     assert not (directory / ".checkpoint.tmp").exists() and not (directory / ".checkpoint.old").exists()
 
 
+@pytest.mark.slow
 def test_resume_continues_from_the_saved_frame_count(state_run, capsys):
     tmp, directory = state_run
     before = json.loads((directory / "checkpoint" / "manifest.json").read_text())
@@ -106,6 +108,7 @@ def test_resume_continues_from_the_saved_frame_count(state_run, capsys):
     assert len(read_eval_csv(directory / "eval.csv")) == 5
 
 
+@pytest.mark.slow
 def test_pixel_smoke_identity_cost_encoder(tmp_path):
     directory = train_main([
         *TINY, "--obs", "pixels", "--method", "ot", "--cost-encoder", "identity", "--img-size", "32",
@@ -125,6 +128,7 @@ def test_pixel_smoke_identity_cost_encoder(tmp_path):
     assert (tmp_path / "demos" / f"{TASK}-pixels.npz").is_file()
 
 
+@pytest.mark.slow
 def test_pixel_policy_with_the_state_cost(tmp_path, capsys):
     """``--cost-encoder state``: the policy sees pixels, the OT cost and the recognizer the simulator's states
     (recorded in the demos as their cost views); demos without the states are refused."""
@@ -275,6 +279,7 @@ def test_help_lists_every_method_with_its_section(capsys):
         assert piece in out, piece
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["lis-ads-paper", "goal-trunc-k"])
 def test_registry_methods_run_and_resume(state_run, method):
     tmp, _ = state_run  # reuses its recorded demos
@@ -294,6 +299,7 @@ def test_registry_methods_run_and_resume(state_run, method):
         assert all(0.0 < r["gamma"] < 1.0 for r in rows)
 
 
+@pytest.mark.slow
 def test_pixel_runs_render_in_parallel_workers(tmp_path):
     """Pixel runs with several envs step them in SubprocVecEnv workers (one process each)."""
     import argparse
@@ -352,6 +358,7 @@ def test_update_ratio_flags_refuse_zero(capsys):
     assert "--train-freq" in _error(capsys, ["--task", TASK, "--train-freq", "0"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["gaifo-ads"])
 def test_pixel_gaifo_runs_through_the_frame_buffer(tmp_path, method):
     """GAIfO on pixels reads the frames it scores through the buffer's accessor (ADSFrameReplayBuffer keeps
@@ -370,8 +377,7 @@ def test_pixel_gaifo_runs_through_the_frame_buffer(tmp_path, method):
 def test_env_method_trains_on_the_envs_reward_and_logs_demo_progress(state_run):
     """``--method env``: the ceiling's learner sees the env's own return; every row has the demo progress and the
     task's real sub-goals; ``--stop-at-success 0`` ends it at its first evaluation, which the sweep counts done."""
-    from benchmarks.sweep import RunSpec as SweepRun
-    from benchmarks.sweep import run_state
+    from benchmarks.sweep import SweepRun, run_state
 
     tmp, _ = state_run
     argv = _state_args(tmp, "--stop-at-success", "0")

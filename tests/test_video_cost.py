@@ -141,6 +141,7 @@ def test_segment_costs_uses_the_steady_state_evaluations():
         segment_costs(rows[:3], learning_starts_frames=4000, eval_freq=2000)
 
 
+@pytest.mark.slow
 def test_bench_cost_quick_run_writes_the_table(tmp_path, video_run):
     from benchmarks import bench_cost
 

@@ -19,6 +19,7 @@ _EXPORTS: dict[str, str] = {
     "list_tasks": "metaworld_tasks",
     "task_spec": "metaworld_tasks",
     "UPSIDE_DOWN_CAMERAS": "mujoco_render",
+    "METAWORLD_CAMERAS": "mujoco_render",
     "OBS_TYPES": "metaworld",
     "MetaWorldSettings": "metaworld",
     "MetaWorldWrapper": "metaworld",

@@ -25,6 +25,16 @@ __all__ = [name for name, module in _EXPORTS.items() if module == "mujoco_render
 
 
 UPSIDE_DOWN_CAMERAS: frozenset[str] = frozenset({"corner", "corner2", "corner3", "corner4"})
+#: every camera of Meta-World's Sawyer scene (the same on every task; ``--camera`` takes one of them)
+METAWORLD_CAMERAS: tuple[str, ...] = (
+    "topview",
+    "corner",
+    "corner2",
+    "corner3",
+    "corner4",
+    "behindGripper",
+    "gripperPOV",
+)
 """Meta-World cameras whose image "up" axis points downwards in the world (their renders come out
 rolled by 180 degrees); their images are rotated by 180 degrees (not mirrored)."""
 
