@@ -3,9 +3,12 @@
 :class:`DiscountController` owns the recognizer (``k``), the schedule (:mod:`ads_wrappers.schedules`)
 and the values it produces. :meth:`~DiscountController.apply` evaluates the schedule on the
 :class:`~ads_wrappers.schedules.TrainingProgress` of the model and writes its discount to the three
-places that read one: ``model.gamma`` (SB3's 1-step target), ``model.replay_buffer.gamma`` (the
-n-step returns and the bootstrap discounts ``gamma ** n`` it returns at sample time) and, for a
-truncating schedule, the training envs' wrappers (``env_method("set_horizon", L)``).
+places that hold one: ``model.replay_buffer.gamma`` (the n-step returns and the bootstrap discounts
+``gamma ** n`` it returns with every batch: what TD3, SAC, ``LeanTD3`` and the DrQ learners read, since
+their updates take ``replay_data.discounts`` whenever a batch has them, as the ADS buffers' batches always
+do), ``model.gamma`` (a mirror of the same value: no update reads it with an ADS buffer; it is kept equal
+for code that reads it, e.g. a learner whose buffer returns no discounts) and, for a truncating schedule,
+the training envs' wrappers (``env_method("set_horizon", L)``).
 
 ``T`` of the progress is the training wrapper's ``demo_horizon``. :func:`update_mode_for_rule` pairs
 each progress rule with the update mode it was designed with: the paper's rule (Algorithm 1) after
