@@ -494,3 +494,25 @@ def test_evaluations_report_demo_progress(point_demos, monkeypatch):
     fake = ADSCallback(FakeRecognizer(k=2), update_mode="eval", eval_env=eval_env, eval_freq=25, n_eval_episodes=1)
     make_model(TD3, env=dummy(horizons=(10,))).learn(30, callback=fake)
     assert "demo_progress" not in fake.last_eval and "prefix_fraction" not in fake.last_eval
+
+
+@pytest.mark.parametrize("algo", [TD3, LeanTD3, SAC])
+def test_model_gamma_is_a_mirror_the_update_never_reads(algo):
+    """With an ADS buffer the update reads the batch's discounts (``buffer.gamma ** n``), not ``model.gamma``."""
+    import copy
+
+    model = make_model(algo)
+    model.learn(60, callback=ADSCallback(FakeRecognizer(k=2), fixed_gamma=0.9))
+    model.set_logger(Logger(folder=None, output_formats=[]))
+
+    def after_update(gamma_model, gamma_buffer):
+        twin = copy.deepcopy(model)
+        twin.gamma, twin.replay_buffer.gamma = gamma_model, gamma_buffer
+        np.random.seed(5)
+        th.manual_seed(5)
+        twin.train(gradient_steps=2, batch_size=16)
+        return [p.detach().clone() for p in twin.policy.parameters()]
+
+    base = after_update(0.9, 0.9)
+    assert all(th.equal(a, b) for a, b in zip(base, after_update(0.3, 0.9), strict=True))  # model.gamma: no effect
+    assert not all(th.equal(a, b) for a, b in zip(base, after_update(0.9, 0.3), strict=True))  # buffer.gamma: used
