@@ -32,6 +32,18 @@ from ads_wrappers.costs import Metric, check_metric, pairwise_costs
 from ads_wrappers.lis import prefix_lis_table
 
 
+def check_alpha(alpha: Any, what: str = "alpha") -> float:
+    """``float(alpha)`` when it lies in (0, 1), else ``ValueError`` naming ``what``: the one check of ADS's
+    alpha, the weight ``gamma = alpha ** (1/k)`` leaves for rewards after step k (the recognizer, the CLI)."""
+    try:
+        value = float(alpha)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a number in (0, 1), got {alpha!r}.") from None
+    if not 0.0 < value < 1.0:
+        raise ValueError(f"{what} must lie in (0, 1), got {alpha!r} (the paper: 0.2).")
+    return value
+
+
 def gamma_from_progress(k: int, alpha: float = 0.2) -> float:
     """The ADS discount ``f(k) = alpha ** (1 / k)``, with ``k`` clipped to at least 1.
 
@@ -39,8 +51,7 @@ def gamma_from_progress(k: int, alpha: float = 0.2) -> float:
     :param alpha: weight left for rewards after step ``k``, in ``(0, 1)``
     :return: discount factor in ``(0, 1)``
     """
-    if not 0.0 < alpha < 1.0:
-        raise ValueError(f"alpha must lie in (0, 1), got {alpha}.")
+    check_alpha(alpha)
     gamma = float(alpha ** (1.0 / max(int(k), 1)))
     return min(gamma, np.nextafter(1.0, 0.0))
 

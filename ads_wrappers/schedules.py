@@ -50,6 +50,7 @@ __all__ = [
     "ScheduleValue",
     "TieredTruncation",
     "TrainingProgress",
+    "check_gamma",
     "parse_frames",
     "schedule_from_spec",
 ]
@@ -78,11 +79,19 @@ def parse_frames(text: str, minimum: int = 1) -> int:
     return int(value)
 
 
-def _check_gamma(gamma: float, what: str = "gamma") -> float:
-    gamma = float(gamma)
-    if not 0.0 < gamma < 1.0:
-        raise ValueError(f"{what} must lie in (0, 1), got {gamma}.")
-    return gamma
+def check_gamma(gamma: Any, what: str = "gamma") -> float:
+    """``float(gamma)`` when it lies in the open interval (0, 1), else ``ValueError`` naming ``what``: the one
+    check of a discount (schedules, the replay buffers, the callback and the method names use it)."""
+    try:
+        value = float(gamma)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a number in the open interval (0, 1), got {gamma!r}.") from None
+    if not (0.0 < value < 1.0):
+        raise ValueError(
+            f"{what} must lie in the open interval (0, 1), got {gamma!r}: with 1 or more the n-step returns and "
+            "Q-values grow without bound, with 0 or less the future is ignored or flipped (the baselines use 0.99)."
+        )
+    return value
 
 
 def _check_frames(frames: int | float) -> int:
@@ -173,7 +182,7 @@ class ConstantGamma(Schedule):
     """
 
     def __init__(self, gamma: float = BASELINE_GAMMA) -> None:
-        self.gamma = _check_gamma(gamma)
+        self.gamma = check_gamma(gamma)
 
     def __call__(self, progress: TrainingProgress) -> ScheduleValue:
         return ScheduleValue(self.gamma)
@@ -200,8 +209,8 @@ class ExponentialGamma(Schedule):
     """
 
     def __init__(self, start: float = 0.9, end: float = BASELINE_GAMMA, frames: int = 1_000_000) -> None:
-        self.start = _check_gamma(start, "start")
-        self.end = _check_gamma(end, "end")
+        self.start = check_gamma(start, "start")
+        self.end = check_gamma(end, "end")
         self.frames = _check_frames(frames)
 
     def __call__(self, progress: TrainingProgress) -> ScheduleValue:
@@ -236,7 +245,7 @@ class ADSGamma(Schedule):
     def __call__(self, progress: TrainingProgress) -> ScheduleValue:
         if progress.recognizer_gamma is None:
             raise ValueError("ADSGamma needs the progress recognizer's gamma: use it through ADSCallback.")
-        return ScheduleValue(_check_gamma(progress.recognizer_gamma, "the recognizer's gamma"))
+        return ScheduleValue(check_gamma(progress.recognizer_gamma, "the recognizer's gamma"))
 
     def params(self) -> dict[str, Any]:
         return {"rule": self.rule}
@@ -246,7 +255,7 @@ class _Truncation(Schedule):
     truncates = True
 
     def __init__(self, gamma: float = BASELINE_GAMMA) -> None:
-        self.gamma = _check_gamma(gamma)
+        self.gamma = check_gamma(gamma)
 
     @abstractmethod
     def horizon(self, progress: TrainingProgress, full: int) -> int:

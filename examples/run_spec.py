@@ -26,6 +26,7 @@ from ads_wrappers.envs.metaworld_subgoals import subgoals_for
 from ads_wrappers.envs.metaworld_tasks import task_spec
 from ads_wrappers.envs.mujoco_render import METAWORLD_CAMERAS
 from ads_wrappers.episodes import DEFAULT_SUBGOAL_KEYS
+from ads_wrappers.progress import check_alpha
 from ads_wrappers.subgoals import SubGoal
 from sb3_integration.methods import Method, UnknownMethodError
 from sb3_integration.methods import parse_method as _registry_parse_method
@@ -73,8 +74,10 @@ def resolve_args(parsed: argparse.Namespace) -> RunSpec:
     parse_method(args.method)
     if args.preset is None:
         args.preset = "paper" if args.obs == "pixels" else "cpu"
-    if not 0.0 < args.ads_alpha < 1.0:
-        raise TrainError(f"--ads-alpha must lie in (0, 1), got {args.ads_alpha}")
+    try:
+        check_alpha(args.ads_alpha, "--ads-alpha")
+    except ValueError as err:
+        raise TrainError(str(err)) from None
     if not 0.0 <= args.ads_lambda <= 1.0:
         raise TrainError(f"--ads-lambda must lie in [0, 1], got {args.ads_lambda}")
     if args.lr is not None and not args.lr > 0:

@@ -63,13 +63,13 @@ from ads_wrappers.contract import (
     missing_ads_message,
 )
 from ads_wrappers.scale import RewardScale
+from ads_wrappers.schedules import check_gamma
 
 __all__ = [
     "ADS_DEFAULT_N_STEPS",
     "ADSReplayBuffer",
     "NoReadyTransitionsError",
     "PayloadOnRunningEpisodeError",
-    "check_gamma",
 ]
 
 #: n-step return length of the paper (Table 1) and of SB3's NStepReplayBuffer default.
@@ -431,14 +431,3 @@ class ADSReplayBuffer(NStepReplayBuffer):
     ) -> tuple[np.ndarray, np.ndarray]:
         """Storage hook: ``(obs of batch_inds, next_obs of last_slots)`` of the given env columns."""
         return self.observations[batch_inds, env_indices], self.next_observations[last_slots, env_indices]
-
-
-def check_gamma(gamma: Any, what: str = "gamma") -> float:
-    """``float(gamma)`` when it lies in the open interval (0, 1), else ``ValueError`` naming ``what``."""
-    value = float(gamma)
-    if not (0.0 < value < 1.0):
-        raise ValueError(
-            f"{what} must lie in the open interval (0, 1), got {gamma!r}: with 1 or more the n-step returns and "
-            "Q-values grow without bound, with 0 or less the future is ignored or flipped (the baselines use 0.99)."
-        )
-    return value

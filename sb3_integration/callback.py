@@ -88,9 +88,9 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from ads_wrappers.contract import INFO_KEY
 from ads_wrappers.episodes import DEFAULT_SUBGOAL_KEYS, EpisodeAccumulator, EpisodeRecord
-from ads_wrappers.schedules import Schedule, TrainingProgress
+from ads_wrappers.schedules import Schedule, TrainingProgress, check_gamma
 from ads_wrappers.subgoals import SubGoal, as_subgoals
-from sb3_integration.buffers import ADSReplayBuffer, check_gamma
+from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.discount import RULE_UPDATE_MODES, UPDATE_MODES, DiscountController, update_mode_for_rule
 from sb3_integration.evaluation import ADSEvaluation
 from sb3_integration.learner_steps import GradientStepGate, LearnerRewardHost, planned_gradient_steps

@@ -27,8 +27,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
 from ads_wrappers.progress import ProgressRecognizer
-from ads_wrappers.schedules import ADSGamma, ConstantGamma, Schedule, TrainingProgress, schedule_from_spec
-from sb3_integration.buffers import check_gamma
+from ads_wrappers.schedules import ADSGamma, ConstantGamma, Schedule, TrainingProgress, check_gamma, schedule_from_spec
 
 __all__ = ["RULE_UPDATE_MODES", "UPDATE_MODES", "DiscountController", "update_mode_for_rule"]
 

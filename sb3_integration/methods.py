@@ -50,6 +50,7 @@ from ads_wrappers.schedules import (
     RecognizerTruncation,
     Schedule,
     TieredTruncation,
+    check_gamma,
     parse_frames,
 )
 from sb3_integration.bco import BCO, BCOPolicy, bco_preset
@@ -272,9 +273,7 @@ def _frames_text(frames: int) -> str:
 
 
 def _constant(match: re.Match) -> tuple[Schedule, str]:
-    gamma = float(match.group(1))
-    if not 0.0 < gamma < 1.0:
-        raise ValueError(f"gamma<G> needs 0 < G < 1, got {gamma}.")
+    gamma = check_gamma(match.group(1), "gamma<G>'s G")
     return ConstantGamma(gamma), f"constant discount {gamma}"
 
 
@@ -393,7 +392,7 @@ def parse_method(name: str) -> Method:
         try:
             schedule, description = entry.build(match)
         except ValueError as err:
-            raise _unknown(name, f" ({err})") from None
+            raise _unknown(name, f" ({str(err).rstrip('.')})") from None
         return Method(
             name=name,
             reward=reward.name,
