@@ -417,6 +417,7 @@ def _train(spec: RunSpec, device: str, directory: Path, saved_config: dict | Non
     algo_class, policy = algo(spec)
     today = method_params(method, hyperparams(spec, venv))  # GAIfO: buffer reward scale fixed to 1
     params = learner_settings(spec, today, saved_config)  # a resumed run: the settings its config.json records
+    _note_seed_frames(spec, params)
     extra_reward = learner_reward(method, demos, params)  # GAIfO's discriminator, else None
     model = build_model(algo_class, policy, venv, spec, device, params)
     if checkpoint is None:
@@ -450,6 +451,18 @@ def _train(spec: RunSpec, device: str, directory: Path, saved_config: dict | Non
             file=sys.stderr,
         )
     return directory
+
+
+def _note_seed_frames(spec: RunSpec, params: dict[str, Any]) -> None:
+    """Say so when the preset's random seed frames take a quarter of the budget or more (a short run on a
+    short-horizon env), and how to change them."""
+    seed_frames = int(params.get("learning_starts", 0)) * spec.action_repeat
+    if spec.progress and spec.learning_starts is None and seed_frames >= 0.25 * spec.frames:
+        print(
+            f"note: --preset {spec.preset} collects {seed_frames} frames with random actions before it learns, "
+            f"{seed_frames / spec.frames:.0%} of --frames {spec.frames}: set --learning-starts to change that.",
+            file=sys.stderr,
+        )
 
 
 def _new_run(spec: RunSpec, method: Method, directory: Path, eval_env: Any, extra_reward: Any) -> ADSCallback:

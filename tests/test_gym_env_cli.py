@@ -190,3 +190,18 @@ def test_pixels_through_the_env_render_end_to_end(tmp_path):
                                                              "metric": "cosine"}  # fmt: skip
     rows = read_eval_csv(directory / "eval.csv")
     assert [r["frames"] for r in rows] == [40, 60] and all(0 < r["gamma"] < 1 for r in rows)
+
+
+def test_a_budget_mostly_spent_on_seed_frames_is_noted(tmp_path, capsys):
+    """The CPU preset's 12k random frames on a 20k-frame run: the run says so, and names --learning-starts."""
+    from examples.train import _note_seed_frames
+    from examples.train import build_parser as train_parser
+    from examples.run_spec import resolve_args
+
+    spec = resolve_args(train_parser().parse_args(["--env", "Pendulum-v1", "--frames", "20000"]))
+    _note_seed_frames(spec, {"learning_starts": 12_000})
+    err = capsys.readouterr().err
+    assert "collects 12000 frames with random actions" in err and "60% of --frames 20000" in err
+    assert "--learning-starts" in err
+    _note_seed_frames(spec, {"learning_starts": 2_000})  # 10 %: nothing to say
+    assert capsys.readouterr().err == ""

@@ -71,7 +71,9 @@ def test_parsed_schedules_and_update_modes():
 def test_unknown_methods_name_close_matches_and_the_grammar():
     with pytest.raises(UnknownMethodError, match=r"Unknown method 'ot-adss'\. Did you mean 'ot-ads'"):
         parse_method("ot-adss")
-    with pytest.raises(UnknownMethodError, match=r"'goal-gamma1\.5' \(gamma<G>'s G must lie in the open interval \(0, 1\), got '1\.5'"):
+    with pytest.raises(
+        UnknownMethodError, match=r"'goal-gamma1\.5' \(gamma<G>'s G must lie in the open interval \(0, 1\), got '1\.5'"
+    ):
         parse_method("goal-gamma1.5")
     with pytest.raises(UnknownMethodError, match="rewards ot, goal, lis, gaifo, env; schedules ads, ads-paper"):
         parse_method("gail-ads")
