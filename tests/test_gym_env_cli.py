@@ -194,9 +194,9 @@ def test_pixels_through_the_env_render_end_to_end(tmp_path):
 
 def test_a_budget_mostly_spent_on_seed_frames_is_noted(tmp_path, capsys):
     """The CPU preset's 12k random frames on a 20k-frame run: the run says so, and names --learning-starts."""
+    from examples.run_spec import resolve_args
     from examples.train import _note_seed_frames
     from examples.train import build_parser as train_parser
-    from examples.run_spec import resolve_args
 
     spec = resolve_args(train_parser().parse_args(["--env", "Pendulum-v1", "--frames", "20000"]))
     _note_seed_frames(spec, {"learning_starts": 12_000})
