@@ -344,6 +344,7 @@ class DemoSet:
         roll = _Rollout(env, policy, success_key, policy_obs_key, cost_view, max_episode_steps)
         kept_obs: list[np.ndarray] = []
         kept_views: list[np.ndarray] = []
+        kept_returns: list[float] = []
         attempts = successes = 0
         ever_reported = False
         with tqdm(total=num_demos, desc="demos", disable=not progress) as bar:
@@ -351,6 +352,7 @@ class DemoSet:
                 if attempts >= max_attempts:
                     raise AttemptsExhaustedError(len(kept_obs), num_demos, attempts, successes)
                 obs, views, success, reported = roll.episode(None if seed is None else seed + attempts)
+                episode_return = roll.last_return
                 attempts += 1
                 successes += int(success)
                 ever_reported = ever_reported or reported
@@ -361,16 +363,21 @@ class DemoSet:
                     )
                 if success or not require_success:
                     kept_obs.append(obs)
+                    kept_returns.append(episode_return)
                     if views is not None:
                         kept_views.append(views)
                     bar.update(1)
-                bar.set_postfix(attempts=attempts, success_rate=f"{successes / attempts:.0%}")
+                shown = {"success_rate": f"{successes / attempts:.0%}"} if ever_reported else {}
+                if kept_returns:  # the env's own return of the demos kept so far
+                    shown["return"] = f"{np.mean(kept_returns):.4g}"
+                bar.set_postfix(attempts=attempts, **shown)
         info: dict[str, Any] = {
             "source": "policy",
             "env_id": env.spec.id if env.spec is not None else None,
             "attempts": attempts,
             # "unknown" when the env never reported its success flag: nothing was measured
             "success_rate": successes / attempts if ever_reported else "unknown",
+            "returns": [float(r) for r in kept_returns],  # each kept demo's env return
             "require_success": require_success,
             "success_key": success_key,
             "seed": seed,
@@ -401,6 +408,7 @@ class _Rollout:
         self.policy_obs_key = policy_obs_key
         self.cost_view = cost_view
         self.max_episode_steps = max_episode_steps
+        self.last_return = 0.0  # the env's return of the last episode
 
     def _policy_input(self, obs: Any, info: dict[str, Any]) -> Any:
         if self.policy_obs_key is None:
@@ -423,11 +431,12 @@ class _Rollout:
         frames = [np.array(obs, copy=True)]
         views = [] if self.cost_view is None else [np.array(self.cost_view(self.env), copy=True)]
         success = reported = False
-        steps = 0
+        steps, self.last_return = 0, 0.0
         while True:
             action = self.policy(self._policy_input(obs, info))
-            obs, _, terminated, truncated, info = self.env.step(action)
+            obs, reward, terminated, truncated, info = self.env.step(action)
             steps += 1
+            self.last_return += float(reward)
             frames.append(np.array(obs, copy=True))
             if self.cost_view is not None:
                 views.append(np.array(self.cost_view(self.env), copy=True))

@@ -165,7 +165,8 @@ def build_parser(prog: str = "python -m examples.generate_demos") -> CliParser:
     """Command-line parser of this script; its errors are one line, exit status 2."""
     parser = CliParser(
         prog=prog,
-        description="Record scripted-expert demonstrations of a Meta-World v3 task.",
+        description="Record expert demonstrations: of a Meta-World v3 task by its scripted expert (--task), or "
+        "of any Gymnasium env by your policy (--env with --policy: an SB3 zip or module:function).",
     )
     parser.add_argument("--task", default=None, help="Meta-World v3 task, e.g. basketball-v3 (or --env)")
     parser.add_argument("--env", default=None, help="a registered Gymnasium env id instead of --task, e.g. Reacher-v5")

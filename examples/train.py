@@ -188,8 +188,9 @@ def build_parser(prog: str = "python -m examples.train") -> CliParser:
     parser = CliParser(
         prog=prog,
         description=(
-            "Imitation learning from observation on Meta-World with OT proxy rewards, with or without "
-            "Automatic Discount Scheduling (ADS). Frame counts are environment frames: "
+            "Imitation learning from observation with OT proxy rewards, with or without Automatic Discount "
+            "Scheduling (ADS), on a Meta-World task (--task, demos recorded by its scripted expert) or any "
+            "Gymnasium env with Box states or a render (--env, your demos). Frame counts are environment frames: "
             "frames = agent steps * action repeat (the reference code's convention)."
         ),
         epilog=methods_help(),

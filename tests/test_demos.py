@@ -443,3 +443,19 @@ def test_from_policy_checks_observation_space():
     env.observation_space = gym.spaces.Box(0, 10, (3,), np.float32)
     with pytest.raises(DemoValidationError, match="observation space has shape"):
         DemoSet.from_policy(env, lambda obs: 1, 1, seed=0, progress=False)
+
+
+def test_from_policy_stores_each_demos_return_and_shows_it_without_a_success_flag(capsys):
+    """An env without a success flag: the bar shows the demos' mean return (no '0%' success), and every kept
+    demo's return is in the metadata; saved and loaded with it."""
+    import gymnasium as gym
+
+    env = gym.make("Pendulum-v1", max_episode_steps=5)
+    expected = []
+    for seed in (3, 4):  # the same episodes by hand: the returns from_policy must record
+        env.reset(seed=seed)
+        expected.append(sum(float(env.step(np.zeros(1, np.float32))[1]) for _ in range(5)))
+    demos = DemoSet.from_policy(env, lambda obs: np.zeros(1, np.float32), 2, seed=3, require_success=False)
+    bar = capsys.readouterr().err
+    assert "return=" in bar and "success_rate" not in bar
+    assert demos.metadata["returns"] == pytest.approx(expected) and demos.metadata["success_rate"] == "unknown"
