@@ -125,7 +125,7 @@ def load_minari_demos(
         minari_dataset_id=ds.id,
         minari_episodes=indices,
         obs_key=obs_key,
-        env_id=None if ds.env_spec is None else ds.env_spec.id,
+        env_id=info.get("env_id") if ds.env_spec is None else ds.env_spec.id,  # the demos' own, without env=
     )
     info.update(metadata or {})
     try:
@@ -157,6 +157,18 @@ def _episode_buffer(minari: Any, i: int, obs: np.ndarray, action_space: gym.spac
     )
 
 
+def _env_action_space(env: str | gym.Env | Any | None) -> gym.spaces.Box | None:
+    """The action space of ``env`` (an env, or an id / spec built once here) when it is a Box, else ``None``."""
+    if env is None:
+        return None
+    space = getattr(env, "action_space", None)
+    if space is None:
+        made = gym.make(env)
+        space = made.action_space
+        made.close()
+    return space if isinstance(space, gym.spaces.Box) else None
+
+
 def save_minari_demos(
     demos: DemoSet,
     dataset_id: str,
@@ -180,7 +192,8 @@ def save_minari_demos(
     :param dataset_id: Minari id, ``(namespace/)name-v<version>``; an existing id raises ``FileExistsError``
     :param observation_space: default a Box of the demos' shape and dtype (unbounded floats, full int range),
         or the env's when ``env`` is given
-    :param action_space: a Box whose shape the NaN (float) / 0 (int) actions take; default ``Box(-inf, inf, (1,))``
+    :param action_space: a Box whose shape the NaN (float) / 0 (int) actions take; default the ``env``'s action
+        space when ``env`` is given (and a Box), else ``Box(-inf, inf, (1,))``
     :param env: optional env id / spec / env recorded as the dataset's env (Minari builds it once)
     :param description: dataset description (default: says observation-only)
     :param author: dataset author(s), for Minari's metadata
@@ -191,7 +204,7 @@ def save_minari_demos(
     """
     minari = _import_minari()
     if action_space is None:
-        action_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
+        action_space = _env_action_space(env) or gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
     if not isinstance(action_space, gym.spaces.Box):
         raise TypeError(f"action_space must be a gymnasium Box (observation-only actions), got {action_space}.")
     if observation_space is None and env is None:

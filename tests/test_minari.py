@@ -119,3 +119,20 @@ def test_missing_minari_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "minari", None)
     with pytest.raises(ImportError, match=r"ads-imitation\[minari\]"):
         DemoSet.from_minari("anything-v0")
+
+
+def test_to_minari_takes_the_envs_action_shape_and_keeps_the_demos_env_id():
+    """With ``env=`` the NaN actions have the env's action shape (Pusher-v5: 7), not (1,); without it the
+    DemoSet's own ``env_id`` reads back."""
+    pytest.importorskip("mujoco")
+    env = gym.make("Pusher-v5")
+    obs_shape = env.observation_space.shape
+    rng = np.random.default_rng(1)
+    demos = DemoSet.from_arrays([rng.normal(size=(4, *obs_shape))], metadata={"env_id": "Pusher-v5"})
+    dataset = demos.to_minari("ads/pusher-v0", env=env, author="tests")
+    episode = next(iter(dataset.iterate_episodes([0])))
+    assert episode.actions.shape == (3, 7) and np.isnan(episode.actions).all()
+    env.close()
+    plain = DemoSet.from_arrays([rng.normal(size=(4, 3)).astype(np.float32)], metadata={"env_id": "Toy-v0"})
+    plain.to_minari("ads/plain-v0", author="tests")
+    assert DemoSet.from_minari("ads/plain-v0").metadata["env_id"] == "Toy-v0"
