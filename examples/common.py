@@ -45,6 +45,7 @@ __all__ = [
     "RunDirLocked",
     "UnsafeRunDir",
     "MAX_SEED",
+    "MAX_EVAL_ROWS",
     "REQUIRED_EVAL_FIELDS",
     "CliParser",
     "EvalCsvError",
@@ -96,6 +97,9 @@ EVAL_FIELDS: tuple[str, ...] = (
 
 #: Columns every reader of ``eval.csv`` needs (a file without them is refused, naming the column).
 REQUIRED_EVAL_FIELDS: tuple[str, ...] = ("frames", "success_rate")
+
+#: The most rows an ``eval.csv`` may hold (a reader refuses more at once, before it spends memory on them).
+MAX_EVAL_ROWS = 100_000
 
 #: The largest seed (numpy's seeds lie in ``0 .. 2**32 - 1``).
 MAX_SEED = 2**32 - 1
@@ -211,7 +215,14 @@ def read_eval_csv(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
                     f"{path}: not an eval.csv written by examples.train (no {' or '.join(map(repr, missing))} "
                     f"column; found {found})"
                 )
-            rows = [_parse_row(row, path, reader.line_num) for row in reader]
+            rows = []
+            for row in reader:
+                if len(rows) >= MAX_EVAL_ROWS:
+                    raise EvalCsvError(
+                        f"{path}: more than {MAX_EVAL_ROWS} rows, more evaluations than any run of examples.train "
+                        "makes (a 2M-frame run evaluated every 100 frames has 20000): not an eval.csv it wrote"
+                    )
+                rows.append(_parse_row(row, path, reader.line_num))
         except UnicodeDecodeError:
             raise EvalCsvError(f"{path}: not an eval.csv written by examples.train (not UTF-8 text)") from None
         except csv.Error as err:

@@ -92,6 +92,7 @@ learner, loop). Setup and validation are in :mod:`examples.run_setup`; the progr
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 from collections.abc import Sequence
@@ -489,6 +490,14 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m examples.trai
     except (RunInterrupted, KeyboardInterrupt) as err:  # Ctrl-C: 130, as a shell reports SIGINT
         hint = " ".join(str(err).split()) or "nothing was saved after the last checkpoint"
         parser.exit(130, f"{parser.prog}: interrupted; {hint}\n")
+    except OSError as err:
+        if err.errno != errno.ENOSPC:
+            raise
+        where = f" ({err.filename})" if err.filename else ""
+        parser.fail(  # every file is written atomically: what was saved before is intact
+            f"no space left on the device{where}: free some space under --logdir {args.logdir} (or choose another), "
+            "then continue with --resume from the last checkpoint, which is intact"
+        )
     raise AssertionError("unreachable")
 
 

@@ -498,3 +498,17 @@ def test_the_camera_list_is_the_scenes_own():
     names = tuple(model.camera(i).name for i in range(model.ncam))
     env.close()
     assert set(names) == set(METAWORLD_CAMERAS)
+
+
+def test_a_full_disk_is_one_line_naming_resume(tmp_path, capsys, monkeypatch):
+    import errno
+    import os
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp_path / "runs" / "eval.csv"))
+
+    monkeypatch.setattr(train_cli, "train", full)
+    fails(train_cli.main, ["--task", TASK, "--logdir", str(tmp_path / "runs")], capsys, "no space left", "--resume")
+    monkeypatch.setattr(train_cli, "train", lambda args: (_ for _ in ()).throw(PermissionError("other")))
+    with pytest.raises(PermissionError):  # any other OSError is not dressed up as a full disk
+        train_cli.main(["--task", TASK])

@@ -132,3 +132,15 @@ def test_fraction_arg():
     for bad, message in (("x", "expected a success level in [0, 1]"), ("1.5", "lies in [0, 1]"), ("nan", "[0, 1]")):
         with pytest.raises(argparse.ArgumentTypeError, match=message.replace("[", r"\[").replace("]", r"\]")):
             level(bad)
+
+
+def test_an_eval_csv_longer_than_any_run_writes_is_refused_at_once(tmp_path, monkeypatch):
+    import examples.common as common
+
+    monkeypatch.setattr(common, "MAX_EVAL_ROWS", 50)
+    path = tmp_path / "eval.csv"
+    write_eval_csv(path, [{"frames": i, "success_rate": 0.0} for i in range(51)])
+    with pytest.raises(EvalCsvError, match="more than 50 rows"):
+        common.read_eval_csv(path)
+    write_eval_csv(path, [{"frames": i, "success_rate": 0.0} for i in range(50)])
+    assert len(common.read_eval_csv(path)) == 50
