@@ -235,6 +235,9 @@ def _run_ray(specs: list[SweepRun], jobs: int, address: str | None, report) -> l
         raise SystemExit("--backend ray needs Ray: pip install -e '.[ray]' (or drop --backend ray)") from err
     started_here = not ray.is_initialized()
     if started_here:
+        # Ray starts its workers at niceness 15, behind every ordinary process: a sweep's runs are the work
+        # itself, so a local instance runs them at the niceness of the sweep (a cluster keeps its own setting)
+        os.environ.setdefault("RAY_worker_niceness", "0")
         if address:
             ray.init(address=address, log_to_driver=False)
         else:

@@ -342,3 +342,23 @@ def test_a_running_run_prints_a_live_line_at_each_new_evaluation(tmp_path, monke
     assert result["status"] == "finished"
     assert "door-unlock-v3 ot seed1: 1000 frames, success 0.5, gamma 0.99, k 3 (running)" in out
     assert "door-unlock-v3 ot seed1: 2000 frames" in out and out.count("1000 frames") == 1  # once per evaluation
+
+
+def _niceness(spec) -> dict:
+    import os
+
+    return {"run": spec.name, "status": "finished", "niceness": os.nice(0), "summary": "", "seconds": 0.0}
+
+
+@pytest.mark.slow
+def test_a_local_ray_sweep_runs_its_workers_at_the_sweeps_niceness(tmp_path, monkeypatch):
+    """Ray's default worker niceness is 15: its runs would starve beside any ordinary process on the machine."""
+    pytest.importorskip("ray")
+    import os
+
+    monkeypatch.delenv("RAY_worker_niceness", raising=False)
+    monkeypatch.setattr(sweep, "run_one", _niceness)
+    spec = sweep.SweepRun("t-v3", "ot", 1, 1000, "state", str(tmp_path))
+    (result,) = sweep._run_ray([spec], 1, None, lambda r: r)
+    assert result["niceness"] == os.nice(0)
+    os.environ.pop("RAY_worker_niceness", None)  # set by the sweep for its own Ray instance
