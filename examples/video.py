@@ -422,8 +422,13 @@ def render_final_policy(
         spec = RunSpec.from_config(config["args"], base=base, demos=demos_path)
     except (KeyError, TypeError, TrainError) as err:
         raise VideoError(f"{run / CONFIG_FILE} does not describe an examples.train run ({err}).") from None
-    if spec.env is not None or spec.cost_features is not None:  # nothing a run directory names is imported
+    if spec.env is not None:
         raise VideoError(f"{run} is an --env run: examples.video renders Meta-World runs (--task) only.")
+    if spec.cost_features is not None:  # nothing a run directory names is imported
+        raise VideoError(
+            f"{run} names --cost-features {spec.cost_features}, a function examples.video does not import from a "
+            "run directory: render it in your own code (examples.video.EpisodeRecorder) with that function."
+        )
     if model is not None and not Path(model).is_file():
         raise FileNotFoundError(f"{model} not found: pass an SB3 model zip, or leave --model out for the checkpoint.")
     if model is None and not (run / "checkpoint").is_dir():

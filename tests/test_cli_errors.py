@@ -512,3 +512,11 @@ def test_a_full_disk_is_one_line_naming_resume(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(train_cli, "train", lambda args: (_ for _ in ()).throw(PermissionError("other")))
     with pytest.raises(PermissionError):  # any other OSError is not dressed up as a full disk
         train_cli.main(["--task", TASK])
+
+
+def test_video_names_cost_features_in_a_task_runs_config(saved_run, capsys):
+    """A (hand-edited) --task run naming --cost-features: the message says what is refused, not '--env run'."""
+    config = json.loads((saved_run / "config.json").read_text())
+    config["args"]["cost_features"] = "posix:system"
+    (saved_run / "config.json").write_text(json.dumps(config))
+    fails(video.main, [str(saved_run)], capsys, "names --cost-features posix:system", "does not import")
