@@ -359,7 +359,13 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def _record(self, obs: Any) -> None:
         frame = np.asarray(self.cost_view(self.env) if self.cost_view is not None else obs)
-        _check_finite(frame, f"The frame at step {len(self._frames)} of the episode")
+        where = f"The frame at step {len(self._frames)} of the episode"
+        if self._frames and frame.shape != self._frames[0].shape:
+            raise ValueError(
+                f"{where} has shape {frame.shape}, the episode's first {self._frames[0].shape}: the env (or its cost "
+                "view) must return observations of one shape; check its observation_space and step()."
+            )
+        _check_finite(frame, where)
         self._frames.append(np.array(frame, copy=True))
 
     def register_consumer(self, name: str) -> None:

@@ -308,3 +308,17 @@ def test_env_reward_source_passes_the_envs_own_rewards(demos):
     np.testing.assert_array_equal(ads["costs"], ot_info[INFO_KEY]["costs"])  # the recognizer sees the same costs
     with pytest.raises(ValueError, match="needs the env's reward of each of the 3 steps"):
         env.relabel(np.zeros((4, 2), dtype=np.float32))
+
+
+def test_an_observation_of_another_shape_is_named_at_the_step_that_returned_it(demos):
+    class Shifty(PointReach):
+        def step(self, action):
+            obs, r, term, trunc, info = super().step(action)
+            return (np.append(obs, 0.0) if self.t == 3 else obs), r, term, trunc, info
+
+    env = ADSRewardWrapper(Shifty(horizon=20), demos, on_unclaimed="ignore")
+    env.reset(seed=0)
+    env.step(np.zeros(2, dtype=np.float32))
+    env.step(np.zeros(2, dtype=np.float32))
+    with pytest.raises(ValueError, match=r"step 3 of the episode has shape \(5,\), the episode.s first \(4,\)"):
+        env.step(np.zeros(2, dtype=np.float32))
