@@ -571,3 +571,124 @@ def test_lean_update_learns_the_same_bits(algo_cls, kwargs, monkeypatch):
     monkeypatch.setattr(f"{module}.polyak_update_foreach", polyak_update)
     plain = trained()
     assert len(lean) == len(plain) and all(th.equal(a, b) for a, b in zip(lean, plain, strict=True))
+
+
+# ------------------------------------------------------------------------------------------
+# The fast update against the reference update (reference_update=True: the update as it was)
+# ------------------------------------------------------------------------------------------
+def test_crop_shift_is_the_exact_crop_with_random_shift_draws():
+    from sb3_integration.drq.augment import crop_shift
+
+    x = th.randint(0, 256, (12, 9, 20, 20), dtype=th.uint8)
+    th.manual_seed(5)
+    shifted = random_shift(x, 3)
+    th.manual_seed(5)
+    cropped = crop_shift(x, 3)
+    th.manual_seed(5)
+    shifts = th.randint(0, 7, (12, 2))  # the draws both made
+    assert th.equal(cropped, reference_shift(x, 3, shifts))  # exact, where grid_sample rounds
+    assert th.allclose(shifted, cropped, atol=1e-3)
+    assert cropped.dtype == th.float32 and cropped.is_contiguous(memory_format=th.channels_last)
+    assert th.equal(crop_shift(x, 0), x.float())
+    with pytest.raises(ValueError):
+        crop_shift(x[0], 3)
+    assert RandomShift(4).exact and not RandomShift(4, exact=False).exact
+
+
+def test_channels_last_encoder_forward_is_the_same_arithmetic():
+    """The fast forward (one temporary fewer, the last output reordered before its ReLU) changes no bit of what
+    channels-last convolutions compute, and agrees with the contiguous encoder to float rounding."""
+    space = spaces.Box(0, 255, (9, 32, 32), np.uint8)
+    encoder = DrQEncoder(space, n_filters=8)
+    reference = copy.deepcopy(encoder)
+    obs = th.randint(0, 256, (5, 9, 32, 32), dtype=th.uint8)
+    encoder.to_channels_last()
+    assert all(th.equal(a, b) for a, b in zip(encoder.parameters(), reference.parameters(), strict=True))
+    restated = encoder.convnet((obs.float() / 255.0 - 0.5).contiguous(memory_format=th.channels_last)).flatten(1)
+    assert th.equal(encoder(obs), restated)
+    assert th.allclose(encoder(obs), reference(obs), rtol=1e-5, atol=1e-6)
+
+
+def _trained_params(algo_cls, steps: int, **kwargs) -> tuple[list[th.Tensor], list[th.Tensor]]:
+    """(parameters before, parameters after ``steps`` updates) of a filled model; fixed seeds for the updates."""
+    model = filled_model(algo_cls, **kwargs)
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    th.manual_seed(4)
+    np.random.seed(4)
+    model.train(gradient_steps=steps, batch_size=16)
+    return before, [p.detach().clone() for p in model.policy.parameters()]
+
+
+def _sgd() -> dict:
+    """``SMALL_POLICY`` with plain SGD (a new dict each time: SB3 writes into ``policy_kwargs``)."""
+    return dict(copy.deepcopy(SMALL_POLICY), optimizer_class=th.optim.SGD, optimizer_kwargs={})
+
+
+@pytest.mark.parametrize(
+    ("algo_cls", "kwargs"),
+    [(DrQTD3, {"drqv2_update": True}), (DrQTD3, {}), (DrQSAC, {})],
+    ids=["td3-drqv2", "td3", "sac"],
+)
+def test_fast_update_learns_what_the_reference_update_learns(algo_cls, kwargs):
+    """The fast update (exact crop, channels-last convolutions, multi-tensor optimiser step) against the
+    reference update, from the same seed (so the same weights and batches), ``N`` updates.
+
+    Plain SGD, so that the parameters are a Lipschitz function of the gradients: Adam's first steps are about
+    ``lr * sign(g)``, which turns any rounding difference in a gradient entry near 0 into a jump of ``2 lr``
+    (Adam's own step is the same code in both; its multi-tensor form is checked bit for bit below).
+
+    The bound. Both updates evaluate the same formulas on the same numbers; they differ in the order of the
+    float32 sums inside the convolutions (another oneDNN kernel) and in the shift (the exact crop against
+    ``grid_sample``, whose bilinear weights at pixel centres are off by rounding: 2.4e-4 of a pixel value at
+    32 px, i.e. a relative input change below 1e-6). Two orders of a K-term float32 sum differ by about
+    ``2 sqrt(K) u`` relative to the sum of the terms' magnitudes (Higham and Mary 2019, probabilistic bound;
+    ``u = 2**-24``); the longest sums are the first layer's weight gradients, K = batch * 15 * 15 = 3600.
+    Allowing a factor 100 for cancellation (a gradient entry much smaller than its terms), each update's change
+    agrees to ``r = 100 * 2 * sqrt(3600) * u = 7.2e-4`` of its size, and N updates to ``N * r`` of the total
+    change, per parameter tensor. On top comes the rounding of the parameters themselves: every update adds
+    to each of them with up to two roundings (SGD's step; Polyak's multiply and add) of at most
+    ``u * |theta|`` each, in each of the two runs: ``4 * N * u * max |theta|`` (what the slowly moving target
+    networks show). Measured: at most 5e-7 of the change beyond that rounding. A wrong shift (pad 3 for 4)
+    changes the parameters by 0.4-2.5 times the change itself.
+    """
+    steps, u = 6, 2.0**-24
+    rtol = steps * 100 * 2 * np.sqrt(16 * 15 * 15) * u
+    start, reference = _trained_params(algo_cls, steps, reference_update=True, policy_kwargs=_sgd(), **kwargs)
+    start_fast, fast = _trained_params(algo_cls, steps, policy_kwargs=_sgd(), **kwargs)
+    assert all(th.equal(a, b) for a, b in zip(start, start_fast, strict=True))  # the same weights before
+    for p0, ref, new in zip(start, reference, fast, strict=True):
+        change = (ref - p0).abs().max().item()
+        diff = (new - ref).abs().max().item()
+        assert diff <= rtol * change + 4 * steps * u * ref.abs().max().item(), (diff, change)
+    assert any(not th.equal(a, b) for a, b in zip(start, fast, strict=True))  # it did learn
+
+
+@pytest.mark.parametrize("algo_cls", [DrQTD3, DrQSAC])
+def test_multi_tensor_adam_step_changes_no_bit(algo_cls):
+    """The fast update's only change to Adam, its multi-tensor (foreach) step, learns the same bits."""
+    plain = _trained_params(algo_cls, 6, reference_update=True)[1]
+    multi = dict(copy.deepcopy(SMALL_POLICY), optimizer_kwargs={"foreach": True})
+    foreach = _trained_params(algo_cls, 6, reference_update=True, policy_kwargs=multi)[1]
+    assert all(th.equal(a, b) for a, b in zip(plain, foreach, strict=True))
+
+
+def test_fast_update_settings_and_reference_switch(tmp_path):
+    model = filled_model(DrQTD3, drqv2_update=True)
+    assert not model.reference_update and model.augmentation.exact
+    encoder = model.critic.features_extractor
+    assert encoder.channels_last and model.critic_target.features_extractor.channels_last
+    assert encoder.convnet[0].weight.is_contiguous(memory_format=th.channels_last)
+    model.train(1, 16)
+    assert all(g["foreach"] for opt in (model.actor.optimizer, model.critic.optimizer) for g in opt.param_groups)
+    model.save(tmp_path / "m.zip")
+    loaded = DrQTD3.load(tmp_path / "m.zip", env=DotEnv(), device="cpu")
+    assert not loaded.reference_update and loaded.critic.features_extractor.channels_last
+    assert all(th.equal(a, b) for a, b in zip(model.policy.parameters(), loaded.policy.parameters(), strict=True))
+
+    reference = filled_model(DrQTD3, drqv2_update=True, reference_update=True)
+    reference.train(1, 16)
+    assert not reference.augmentation.exact and not reference.critic.features_extractor.channels_last
+    assert all(g["foreach"] is None for g in reference.critic.optimizer.param_groups)
+    chosen = filled_model(DrQSAC, policy_kwargs=dict(copy.deepcopy(SMALL_POLICY), optimizer_kwargs={"foreach": False}))
+    chosen.train(1, 16)
+    assert all(g["foreach"] is False for g in chosen.critic.optimizer.param_groups)  # the user's choice is kept

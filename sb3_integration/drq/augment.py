@@ -1,4 +1,10 @@
-"""Random-shift augmentation (DrQ-v2): replicate padding, then a per-sample integer shift."""
+"""Random-shift augmentation (DrQ-v2): replicate padding, then a per-sample integer shift.
+
+Two implementations of the same augmentation, drawing the same shifts from the same random numbers:
+:func:`random_shift` resamples with bilinear ``grid_sample`` (DrQ-v2's code; its interpolation weights at
+the pixel centres are off by float rounding, up to ``2**-9`` of a pixel value at 84 px), :func:`crop_shift`
+copies the crop itself (exact, about 3x faster on a CPU, and laid out channels-last for the encoder).
+"""
 
 from __future__ import annotations
 
@@ -36,13 +42,8 @@ def random_shift(
         raise ValueError(f"pad must be >= 0, got {pad}")
     if pad == 0:
         return x
-    n, _, h, w = x.shape
-    if shifts is None:
-        gen_device = generator.device if generator is not None else x.device
-        shifts = th.randint(0, 2 * pad + 1, (n, 2), generator=generator, device=gen_device)
-    shifts = shifts.to(device=x.device, dtype=x.dtype)
-    if shifts.shape != (n, 2):
-        raise ValueError(f"shifts must have shape ({n}, 2), got {tuple(shifts.shape)}")
+    _, _, h, w = x.shape
+    shifts = _draw_shifts(x, pad, generator, shifts).to(dtype=x.dtype)
 
     padded = F.pad(x, (pad, pad, pad, pad), mode="replicate")
     padded_h, padded_w = h + 2 * pad, w + 2 * pad
@@ -57,24 +58,65 @@ def random_shift(
     return F.grid_sample(padded, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
 
+def _draw_shifts(x: th.Tensor, pad: int, generator: th.Generator | None, shifts: th.Tensor | None) -> th.Tensor:
+    """``(N, 2)`` integer shifts ``(shift_x, shift_y)`` in ``[0, 2 * pad]``: ``shifts`` checked, else drawn."""
+    n = x.shape[0]
+    if shifts is None:
+        gen_device = generator.device if generator is not None else x.device
+        shifts = th.randint(0, 2 * pad + 1, (n, 2), generator=generator, device=gen_device)
+    if shifts.shape != (n, 2):
+        raise ValueError(f"shifts must have shape ({n}, 2), got {tuple(shifts.shape)}")
+    return shifts.to(device=x.device, dtype=th.long)
+
+
+def crop_shift(
+    x: th.Tensor,
+    pad: int = 4,
+    generator: th.Generator | None = None,
+    shifts: th.Tensor | None = None,
+) -> th.Tensor:
+    """:func:`random_shift` as an exact crop: the ``H x W`` window at ``(shift_y, shift_x)`` of the
+    replicate-padded image (padding = clamping the indices), float32, in channels-last memory format.
+
+    The same shifts as :func:`random_shift` from the same random numbers; the values are the input's
+    exactly (``random_shift``'s bilinear weights differ from 0 and 1 by float rounding).
+    """
+    if x.dim() != 4:
+        raise ValueError(f"crop_shift expects (N, C, H, W) images, got shape {tuple(x.shape)}")
+    if pad < 0:
+        raise ValueError(f"pad must be >= 0, got {pad}")
+    if pad == 0:
+        return x if th.is_floating_point(x) else x.float()
+    n, _, h, w = x.shape
+    shifts = _draw_shifts(x, pad, generator, shifts)
+    rows = (th.arange(h, device=x.device)[None, :] + shifts[:, 1:2] - pad).clamp_(0, h - 1)  # (N, H)
+    cols = (th.arange(w, device=x.device)[None, :] + shifts[:, 0:1] - pad).clamp_(0, w - 1)  # (N, W)
+    batch = th.arange(n, device=x.device)[:, None, None]
+    # Advanced indices around a slice put the channels last: (N, H, W, C), i.e. channels-last (N, C, H, W).
+    cropped = x[batch, :, rows[:, :, None], cols[:, None, :]].permute(0, 3, 1, 2)
+    return cropped if cropped.dtype == th.float32 else cropped.float()
+
+
 class RandomShift(nn.Module):
-    """``nn.Module`` wrapper of :func:`random_shift` (so hooks can observe it).
+    """``nn.Module`` wrapper of :func:`crop_shift` (``exact=True``) or :func:`random_shift` (so hooks
+    can observe it).
 
     Non-image inputs (anything that is not 4-D) pass through unchanged, so the same algorithm
     class also runs on flat state observations.
     """
 
-    def __init__(self, pad: int = 4):
+    def __init__(self, pad: int = 4, exact: bool = True):
         super().__init__()
         if pad < 0:
             raise ValueError(f"pad must be >= 0, got {pad}")
         self.pad = int(pad)
+        self.exact = bool(exact)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         """A fresh random shift of every image of ``x``; ``x`` as float if not 4-D or ``pad == 0``."""
         if x.dim() != 4 or self.pad == 0:
             return x if th.is_floating_point(x) else x.float()
-        return random_shift(x, self.pad)
+        return crop_shift(x, self.pad) if self.exact else random_shift(x, self.pad)
 
     def extra_repr(self) -> str:
-        return f"pad={self.pad}"
+        return f"pad={self.pad}, exact={self.exact}"

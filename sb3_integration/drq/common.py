@@ -10,6 +10,7 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from torch.nn import functional as F
 
 from sb3_integration.drq.augment import RandomShift
+from sb3_integration.drq.encoder import DrQEncoder
 from sb3_integration.drq.networks import DrQCritic
 from sb3_integration.drq.policies import DrQSACPolicy, DrQTD3Policy
 
@@ -43,6 +44,13 @@ class _DrQAlgorithmMixin(OffPolicyAlgorithm):
     The ``image_pad`` option and the :class:`RandomShift` module (not saved), the policy type
     check, and the pieces of the train step that do not depend on the algorithm: augmenting a
     batch, the TD target with the current discount, the twin-Q regression loss.
+
+    ``reference_update=False`` (the default) runs the fast update: the random shift as an exact crop
+    (:func:`~sb3_integration.drq.augment.crop_shift`), the encoders' convolutions in channels-last memory
+    format (oneDNN's faster kernels on a CPU; the same sums in another order) and Adam's multi-tensor step
+    (the same bits). ``True`` keeps the update as it was before (``grid_sample`` shift, contiguous
+    convolutions, for-loop Adam unless asked otherwise) for equivalence checks and benchmarks;
+    ``tests/test_drq.py`` checks that both learn the same parameters up to float rounding.
     """
 
     _drq_name: ClassVar[str]
@@ -56,22 +64,41 @@ class _DrQAlgorithmMixin(OffPolicyAlgorithm):
         env: Any,
         *args: Any,
         image_pad: int = 4,
+        reference_update: bool = False,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
         # TD3 / SAC take _init_setup_model, OffPolicyAlgorithm does not.
         super().__init__(policy, env, *args, _init_setup_model=False, **kwargs)  # type: ignore[call-arg]
         self.image_pad = int(image_pad)
+        self.reference_update = bool(reference_update)
         if _init_setup_model:
             self._setup_model()
 
     def _setup_model(self) -> None:
-        """SB3's setup, a check that the policy is this algorithm's DrQ policy, the augmentation."""
+        """SB3's setup, a check that the policy is this algorithm's DrQ policy, the augmentation; for
+        the fast update, the encoders' weights in channels-last memory format."""
         super()._setup_model()
         policy = self.policy
         if not isinstance(policy, self._drq_policy_class):
             raise TypeError(f"{self._drq_name} needs a {self._drq_policy_class.__name__}, got {type(policy).__name__}")
-        self.augmentation = RandomShift(getattr(self, "image_pad", 4))
+        fast = not getattr(self, "reference_update", False)
+        self.augmentation = RandomShift(getattr(self, "image_pad", 4), exact=fast)
+        if fast:  # in place: the optimiser keeps the same Parameter objects (only their strides change)
+            for encoder in (self.critic.features_extractor, self.critic_target.features_extractor):
+                if isinstance(encoder, DrQEncoder):
+                    encoder.to_channels_last()
+
+    def _prepare_optimizers(self, optimizers: list[th.optim.Optimizer]) -> None:
+        """Fast update: Adam's (and SGD's) multi-tensor step where the user chose no implementation;
+        the same arithmetic element by element, so the same bits. Set at every ``train`` call, so a
+        model loaded from an older checkpoint (whose optimiser state says ``None``) gets it too."""
+        if getattr(self, "reference_update", False):
+            return
+        for optimizer in optimizers:
+            for group in optimizer.param_groups:
+                if "foreach" in group and group["foreach"] is None and not group.get("fused"):
+                    group["foreach"] = True
 
     def _excluded_save_params(self) -> list[str]:
         """The augmentation is rebuilt from ``image_pad`` on load, not saved."""

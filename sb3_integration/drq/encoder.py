@@ -70,13 +70,28 @@ class DrQEncoder(BaseFeaturesExtractor):
             in_channels = n_filters
         self.convnet = nn.Sequential(*layers)
         self.output_hw = (out_h, out_w)
+        self.channels_last = False
         self.apply(drq_weight_init)
+
+    def to_channels_last(self) -> DrQEncoder:
+        """Convolution weights in channels-last memory format, in place (the same values and Parameter
+        objects): oneDNN's faster CPU kernels; :meth:`forward` then keeps every activation channels-last."""
+        self.to(memory_format=th.channels_last)
+        self.channels_last = True
+        return self
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         """Flattened features ``(N, features_dim)`` of pixel observations in ``[0, 255]``."""
         # The only place where pixels are scaled: [0, 255] -> [-0.5, 0.5].
-        x = observations.float() / 255.0 - 0.5
-        return self.convnet(x).flatten(start_dim=1)
+        if not self.channels_last:
+            x = observations.float() / 255.0 - 0.5
+            return self.convnet(x).flatten(start_dim=1)
+        # The same two roundings on the same values, one temporary fewer; then the last convolution's output
+        # in (N, C, H, W) order before its ReLU, so that the flattening is a view and the gradient reaching
+        # the ReLU has the layout of its output.
+        x = th.div(observations.float().contiguous(memory_format=th.channels_last), 255.0).sub_(0.5)
+        x = self.convnet[:-1](x).contiguous()
+        return self.convnet[-1](x).flatten(start_dim=1)
 
 
 def make_trunk(features_dim: int, feature_dim: int) -> nn.Sequential:

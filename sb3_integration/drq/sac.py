@@ -26,6 +26,7 @@ class DrQSAC(_DrQAlgorithmMixin, SAC):  # type: ignore[misc]  # DrQCritic is no 
 
     :param policy: ``DrQSACPolicy`` (alias ``"DrQPolicy"``) or a subclass.
     :param image_pad: random-shift padding in pixels (4); ``0`` disables augmentation.
+    :param reference_update: ``True`` runs the update as before the fast one, as :class:`DrQTD3`.
     Other parameters as :class:`stable_baselines3.SAC`.
     """
 
@@ -81,6 +82,7 @@ class DrQSAC(_DrQAlgorithmMixin, SAC):  # type: ignore[misc]  # DrQCritic is no 
         if self.ent_coef_optimizer is not None:
             optimizers += [self.ent_coef_optimizer]
         self._update_learning_rate(optimizers)
+        self._prepare_optimizers(optimizers)
 
         ent_coef_losses, ent_coefs = [], []
         actor_losses, critic_losses = [], []

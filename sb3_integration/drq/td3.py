@@ -29,6 +29,9 @@ class DrQTD3(_DrQAlgorithmMixin, TD3):  # type: ignore[misc]  # DrQCritic is no 
         online encoder, next action from the online actor plus clipped noise, target from the
         target critic's trunk and heads on those features, actor loss
         ``-min_i Q_i(s, clip(mu(s) + clipped noise))``.
+    :param reference_update: ``True`` runs the update as before the fast one (``grid_sample`` shift,
+        contiguous convolutions, for-loop Adam), for equivalence checks and benchmarks; the default
+        ``False`` learns the same up to float rounding (see :class:`~sb3_integration.drq.common._DrQAlgorithmMixin`).
     Other parameters as :class:`stable_baselines3.TD3`.
     """
 
@@ -49,10 +52,19 @@ class DrQTD3(_DrQAlgorithmMixin, TD3):  # type: ignore[misc]  # DrQCritic is no 
         *args: Any,
         image_pad: int = 4,
         drqv2_update: bool = False,
+        reference_update: bool = False,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
-        super().__init__(policy, env, *args, image_pad=image_pad, _init_setup_model=False, **kwargs)
+        super().__init__(
+            policy,
+            env,
+            *args,
+            image_pad=image_pad,
+            reference_update=reference_update,
+            _init_setup_model=False,
+            **kwargs,
+        )
         self.drqv2_update = bool(drqv2_update)
         if _init_setup_model:
             self._setup_model()
@@ -103,6 +115,7 @@ class DrQTD3(_DrQAlgorithmMixin, TD3):  # type: ignore[misc]  # DrQCritic is no 
         """
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+        self._prepare_optimizers([self.actor.optimizer, self.critic.optimizer])
 
         critic_only = own_parameters(self.critic, self.actor)  # no weight gradients for them in the actor step
         actor_losses, critic_losses = [], []
