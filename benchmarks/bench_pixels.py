@@ -20,10 +20,15 @@ workers run in parallel). The run has no evaluations (``--eval-freq`` past the e
 half of the frames is collected with random actions (``--learning-starts``), the second half
 trains.
 
+``--updates fast reference`` runs each configuration with the DrQ learner's default (fast) update and with
+``reference_update=True`` (the update as it was before it), alternating for ``--rounds`` rounds on the same
+machine (fast, reference, reference, fast, ...), and reports the median frames per second of each and their
+ratio.
+
 Usage::
 
     python -m benchmarks.bench_pixels [--frames 2000] [--n-envs 1 2] [--cost-encoder identity]
-        [--preset cpu] [--out benchmarks/results/bench_pixels.json]
+        [--preset cpu] [--updates fast [reference]] [--rounds 1] [--out benchmarks/results/bench_pixels.json]
 """
 
 from __future__ import annotations
@@ -39,12 +44,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from stable_baselines3.common.base_class import BaseAlgorithm  # noqa: E402
 from stable_baselines3.common.vec_env import SubprocVecEnv  # noqa: E402
 
 import examples.run_setup as run_setup  # noqa: E402
+import examples.train as train_module  # noqa: E402
 from ads_wrappers.envs.metaworld import MetaWorldWrapper  # noqa: E402
 from ads_wrappers.wrapper import ADSRewardWrapper  # noqa: E402
 from benchmarks.common import machine_info, print_table, recorded_settings, write_json_atomic  # noqa: E402
@@ -116,6 +124,25 @@ def install_timers() -> None:
     run_setup.SubprocVecEnv = functools.partial(SubprocVecEnv, start_method="spawn")
 
 
+_HYPERPARAMS = train_module.hyperparams
+UPDATES = ("fast", "reference")
+
+
+def use_update(update: str) -> None:
+    """Make the runs that follow build their DrQ learner with the ``update`` (``"fast"``, the default, or
+    ``"reference"``: ``reference_update=True``)."""
+    if update not in UPDATES:
+        raise ValueError(f"update must be one of {UPDATES}, got {update!r}")
+
+    def hyperparams(spec: Any, venv: Any) -> dict[str, Any]:
+        params = _HYPERPARAMS(spec, venv)
+        if spec.obs == "pixels":
+            params["reference_update"] = update == "reference"
+        return params
+
+    train_module.hyperparams = hyperparams
+
+
 def run_case(n_envs: int, frames: int, cost_encoder: str, preset: str, demo_dir: Path, seed: int) -> dict[str, Any]:
     """One timed training run; per-part seconds, shares of the wall time and frames per second.
 
@@ -178,25 +205,68 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--preset", choices=("cpu", "paper"), default="cpu")
     parser.add_argument("--demo-dir", type=Path, default=Path("demos"), help="pixel demos (recorded if missing)")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--updates",
+        nargs="+",
+        choices=UPDATES,
+        default=["fast"],
+        help="the DrQ updates to run, in turn (fast: the default; reference: reference_update=True)",
+    )
+    parser.add_argument("--rounds", type=int, default=1, help="rounds of all configurations (order flipped each round)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     return parser
+
+
+def run_rounds(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """Every (envs, update) configuration once per round; the order is reversed every other round."""
+    cases = [(n, update) for n in args.n_envs for update in args.updates]
+    results = []
+    for i in range(args.rounds):
+        for n_envs, update in cases if i % 2 == 0 else cases[::-1]:
+            use_update(update)
+            result = run_case(n_envs, args.frames, args.cost_encoder, args.preset, args.demo_dir, args.seed)
+            results.append({"update": update, "round": i, **result})
+    return results
+
+
+def summary(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Median frames per second of each (envs, update) over the rounds, and the fast update's speed-up."""
+    rows = []
+    for n_envs in sorted({r["n_envs"] for r in results}):
+        medians = {
+            update: float(
+                np.median([r["frames_per_s"] for r in results if r["n_envs"] == n_envs and r["update"] == update])
+            )
+            for update in UPDATES
+            if any(r["n_envs"] == n_envs and r["update"] == update for r in results)
+        }
+        ratio = medians["fast"] / medians["reference"] if len(medians) == 2 else None
+        rows.append({"n_envs": n_envs, "median_frames_per_s": medians, "fast_over_reference": ratio})
+    return rows
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = build_parser().parse_args(argv)
     install_timers()
-    results = [run_case(n, args.frames, args.cost_encoder, args.preset, args.demo_dir, args.seed) for n in args.n_envs]
-    headers = ["envs", "frames/s", *(f"{p} ms/frame" for p in PARTS), *(f"{p} share" for p in PARTS), "other share"]
+    results = run_rounds(args)
+    headers = ["envs", "update", "round", "frames/s", *(f"{p} ms/frame" for p in PARTS)]
+    headers += [*(f"{p} share" for p in PARTS), "other share"]
     rows = [
-        [r["n_envs"], r["frames_per_s"], *(r["ms_per_frame"][p] for p in PARTS), *(r["share"][p] for p in PARTS)]
-        + [r["other_share"]]
+        [r["n_envs"], r["update"], r["round"], r["frames_per_s"], *(r["ms_per_frame"][p] for p in PARTS)]
+        + [*(r["share"][p] for p in PARTS), r["other_share"]]
         for r in results
     ]
     table = print_table(headers, rows)
+    medians = summary(results)
+    for row in medians:
+        ratio = row["fast_over_reference"]
+        extra = f", fast / reference {ratio:.2f}x" if ratio is not None else ""
+        print(f"{row['n_envs']} env(s): median frames/s {row['median_frames_per_s']}{extra}")
     payload = {
         "machine": machine_info(),
         "settings": recorded_settings(args),
         "results": results,
+        "summary": medians,
         "table": table,
     }
     write_json_atomic(args.out, payload)
