@@ -5,9 +5,10 @@ What DrQ-v2 (Yarats et al., 2021) does, and which module holds each piece:
 * ``encoder`` -- :class:`DrQEncoder`: 4 conv layers (32 channels, 3x3, strides 2,1,1,1, ReLU
   after each) on ``obs / 255 - 0.5``; 84x84 input gives ``32 * 35 * 35 = 39200`` features.
   Orthogonal init (ReLU gain for convolutions) as in DrQ-v2.
-* ``augment`` -- ``random_shift`` / :class:`RandomShift`: pad 4 (replicate), then an independent
-  random integer shift per sample, resampled bilinearly with ``grid_sample(align_corners=False)``;
-  identical to a random crop of the padded image.
+* ``augment`` -- ``crop_shift`` / :class:`RandomShift`: pad 4 (replicate), then an independent
+  random integer shift per sample, copied as the crop of the padded image (channels-last);
+  ``random_shift`` resamples the same shifts bilinearly with ``grid_sample(align_corners=False)`` as
+  DrQ-v2 does (equal up to float rounding; the update of ``reference_update=True``).
 * ``networks`` -- :class:`DrQCritic`, :class:`DrQTD3Actor`, :class:`DrQSACActor`. Actor and critic
   each have their own trunk ``Linear -> LayerNorm -> Tanh`` (``feature_dim`` 50; ``encoder``)
   and MLP heads (``net_arch``, ``[1024, 1024]`` by default); twin Q heads.
