@@ -201,9 +201,10 @@ def _load_file(path: Path) -> Mapping[str, torch.Tensor]:
             '(.pth), or weights="imagenet" (examples.train / ads-train: --resnet-weights PATH|imagenet).'
         )
     checkpoint = _safe_load(
-        path, "a torchvision-style ResNet-50 state_dict (.pth) saved with torch.save(model.state_dict(), path), "
-        "e.g. by examples.finetune_encoder"
-    )  # fmt: skip
+        path,
+        "a torchvision-style ResNet-50 state_dict (.pth) saved with torch.save(model.state_dict(), path), "
+        "e.g. by examples.finetune_encoder",
+    )
     if isinstance(checkpoint, Mapping) and isinstance(checkpoint.get("state_dict"), Mapping):
         checkpoint = checkpoint["state_dict"]
     if not isinstance(checkpoint, Mapping):

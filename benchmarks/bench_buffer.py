@@ -90,8 +90,15 @@ def buffer_bytes(buffer: Any) -> tuple[int, int]:
         per_slot = allocated - buffer.frames.nbytes
         used = int(buffer.n_frames.sum()) * frame + per_slot * buffer.size() // buffer.buffer_size
         return allocated, used
-    arrays = [buffer.observations, buffer.next_observations, buffer.actions, buffer.rewards, buffer.dones,
-              buffer.timeouts, buffer.ready]  # fmt: skip
+    arrays = [
+        buffer.observations,
+        buffer.next_observations,
+        buffer.actions,
+        buffer.rewards,
+        buffer.dones,
+        buffer.timeouts,
+        buffer.ready,
+    ]
     allocated = sum(a.nbytes for a in arrays)
     return allocated, allocated * buffer.size() // buffer.buffer_size
 
@@ -174,8 +181,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"\n{args.transitions} transitions ({args.n_envs} env(s), episodes of {args.episode_length} steps) of "
         f"{tuple(space.shape)} uint8 stacks; sample({args.batch}), 3-step returns, median of {args.repeats}"
     )
-    headers = ["buffer", "KB/transition (allocated)", "KB/transition (filled)", "ratio", "GB for 150k",
-               f"sample({args.batch}) ms", "add() us"]  # fmt: skip
+    headers = [
+        "buffer",
+        "KB/transition (allocated)",
+        "KB/transition (filled)",
+        "ratio",
+        "GB for 150k",
+        f"sample({args.batch}) ms",
+        "add() us",
+    ]
     table = print_table(headers, rows)
     payload = {
         "benchmark": "bench_buffer",

@@ -89,12 +89,34 @@ def run_method(method: str, args: argparse.Namespace, logdir: Path) -> dict[str,
     from examples.train import build_parser, train
 
     argv = [
-        "--task", args.task, "--method", method, "--obs", "state", "--frames", str(args.frames),
-        "--seed", str(args.seed), "--logdir", str(logdir), "--demo-dir", str(args.demo_dir),
-        "--num-demos", str(args.num_demos),
-        "--eval-freq", str(args.eval_freq), "--eval-episodes", str(args.eval_episodes),
-        "--checkpoint-freq", "0", "--no-save-buffer", "--no-progress", "--no-video", "--torch-threads", "1",
-    ]  # fmt: skip
+        "--task",
+        args.task,
+        "--method",
+        method,
+        "--obs",
+        "state",
+        "--frames",
+        str(args.frames),
+        "--seed",
+        str(args.seed),
+        "--logdir",
+        str(logdir),
+        "--demo-dir",
+        str(args.demo_dir),
+        "--num-demos",
+        str(args.num_demos),
+        "--eval-freq",
+        str(args.eval_freq),
+        "--eval-episodes",
+        str(args.eval_episodes),
+        "--checkpoint-freq",
+        "0",
+        "--no-save-buffer",
+        "--no-progress",
+        "--no-video",
+        "--torch-threads",
+        "1",
+    ]
     if args.learning_starts is not None:
         argv += ["--learning-starts", str(args.learning_starts)]
     parsed = build_parser().parse_args(argv)
@@ -160,10 +182,17 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         f"(evaluations of {args.eval_episodes} episodes every {args.eval_freq} frames included)"
     )
     table = print_table(
-        ["method", "segment (frames)", "wall s / 100k frames", "relabel", "recognizer", "relabel (run)",
-         "recognizer (run)"],
+        [
+            "method",
+            "segment (frames)",
+            "wall s / 100k frames",
+            "relabel",
+            "recognizer",
+            "relabel (run)",
+            "recognizer (run)",
+        ],
         rows,
-    )  # fmt: skip
+    )
     payload = {
         "benchmark": "bench_cost",
         "task": args.task,

@@ -169,22 +169,52 @@ def train_byol(args: argparse.Namespace) -> tuple[Path, dict[str, Any]]:
     byol_path = args.work_dir / f"byol-{args.size}px-{args.byol_steps}steps-seed{args.seed}.pth"
     demo_file = args.demos or args.work_dir / f"{args.task}-{args.size}px.npz"
     t0 = time.perf_counter()
-    finetune([
-        "--demos", str(demo_file), "--out", str(byol_path), "--steps", str(args.byol_steps),
-        "--batch-size", str(args.byol_batch_size), "--img-size", str(args.size), "--lr", str(args.byol_lr),
-        "--hidden-dim", str(args.byol_hidden_dim), "--seed", str(args.seed), "--init", args.byol_init,
-        "--crop-min-scale", str(args.byol_crop_min_scale), "--flip-prob", str(args.byol_flip_prob),
-        "--device", "cpu", "--overwrite", "--keep-checkpoint",
-    ])  # fmt: skip
+    finetune(
+        [
+            "--demos",
+            str(demo_file),
+            "--out",
+            str(byol_path),
+            "--steps",
+            str(args.byol_steps),
+            "--batch-size",
+            str(args.byol_batch_size),
+            "--img-size",
+            str(args.size),
+            "--lr",
+            str(args.byol_lr),
+            "--hidden-dim",
+            str(args.byol_hidden_dim),
+            "--seed",
+            str(args.seed),
+            "--init",
+            args.byol_init,
+            "--crop-min-scale",
+            str(args.byol_crop_min_scale),
+            "--flip-prob",
+            str(args.byol_flip_prob),
+            "--device",
+            "cpu",
+            "--overwrite",
+            "--keep-checkpoint",
+        ]
+    )
     ckpt = checkpoint_path(byol_path)
     losses = torch.load(ckpt, weights_only=True)["losses"]
     ckpt.unlink()
     info = {
-        "steps": args.byol_steps, "batch_size": args.byol_batch_size, "img_size": args.size, "lr": args.byol_lr,
-        "hidden_dim": args.byol_hidden_dim, "init": args.byol_init, "crop_min_scale": args.byol_crop_min_scale,
-        "flip_prob": args.byol_flip_prob, "seconds": time.perf_counter() - t0,
-        "loss_first_10": float(np.mean(losses[:10])), "loss_last_10": float(np.mean(losses[-10:])),
-    }  # fmt: skip
+        "steps": args.byol_steps,
+        "batch_size": args.byol_batch_size,
+        "img_size": args.size,
+        "lr": args.byol_lr,
+        "hidden_dim": args.byol_hidden_dim,
+        "init": args.byol_init,
+        "crop_min_scale": args.byol_crop_min_scale,
+        "flip_prob": args.byol_flip_prob,
+        "seconds": time.perf_counter() - t0,
+        "loss_first_10": float(np.mean(losses[:10])),
+        "loss_last_10": float(np.mean(losses[-10:])),
+    }
     return byol_path, info
 
 

@@ -58,9 +58,21 @@ def make_model(optimizer_kwargs: dict[str, Any] | None = None, transitions: int 
     policy_kwargs: dict[str, Any] = {"net_arch": [256, 256]}
     if optimizer_kwargs:
         policy_kwargs["optimizer_kwargs"] = optimizer_kwargs
-    model = algo("MlpPolicy", _Shapes(), batch_size=256, learning_rate=3e-4, policy_kwargs=policy_kwargs, n_steps=3,
-                seed=0, policy_delay=1, target_policy_noise=0.1, target_noise_clip=0.3, buffer_size=transitions,
-                learning_starts=0, device="cpu")  # fmt: skip
+    model = algo(
+        "MlpPolicy",
+        _Shapes(),
+        batch_size=256,
+        learning_rate=3e-4,
+        policy_kwargs=policy_kwargs,
+        n_steps=3,
+        seed=0,
+        policy_delay=1,
+        target_policy_noise=0.1,
+        target_noise_clip=0.3,
+        buffer_size=transitions,
+        learning_starts=0,
+        device="cpu",
+    )
     rng = np.random.default_rng(0)
     for i in range(transitions):
         obs, nxt = rng.standard_normal((2, 1, OBS)).astype(np.float32)
@@ -132,9 +144,19 @@ def sbx_ms_per_step(steps: int) -> float | None:
         from sbx import TD3 as SbxTD3
     except ImportError:
         return None
-    model = SbxTD3("MlpPolicy", _Shapes(), batch_size=256, learning_rate=3e-4, policy_kwargs={"net_arch": [256, 256]},
-                   seed=0, policy_delay=1, target_policy_noise=0.1, target_noise_clip=0.3, buffer_size=5000,
-                   learning_starts=0)  # fmt: skip
+    model = SbxTD3(
+        "MlpPolicy",
+        _Shapes(),
+        batch_size=256,
+        learning_rate=3e-4,
+        policy_kwargs={"net_arch": [256, 256]},
+        seed=0,
+        policy_delay=1,
+        target_policy_noise=0.1,
+        target_noise_clip=0.3,
+        buffer_size=5000,
+        learning_starts=0,
+    )
     rng = np.random.default_rng(0)
     for i in range(5000):
         obs, nxt = rng.standard_normal((2, 1, OBS)).astype(np.float32)
@@ -177,7 +199,7 @@ def measure_variants(steps: int, rounds: int) -> dict[str, dict[str, Any]]:
             "ms_per_step_rounds": times[name],
             "bit_identical": bool(th.equal(params[name], reference)),
             "max_abs_diff": float((params[name] - reference).abs().max()),
-        }  # fmt: skip
+        }
         for name, _, _ in VARIANTS
     }
 
@@ -208,9 +230,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if sbx is not None:
         label = f"SBX TD3 (JAX, its own Adam; {args.steps} steps in one compiled loop)"
         print(f"| {label} | {sbx:.2f} | {base / sbx:.2f}x | - |")
-    result = {"steps": args.steps, "rounds": args.rounds, "parts_s_per_step": parts, "update_variants": variants,
-              "sbx_ms_per_step": sbx,
-              "torch": th.__version__, "created": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
+    result = {
+        "steps": args.steps,
+        "rounds": args.rounds,
+        "parts_s_per_step": parts,
+        "update_variants": variants,
+        "sbx_ms_per_step": sbx,
+        "torch": th.__version__,
+        "created": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
     atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
     return result
 

@@ -85,8 +85,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         code = f"import json; from benchmarks.bench_memory import measure; print(json.dumps(measure({dim})))"
         out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
         results[name] = json.loads(out.strip().splitlines()[-1])
-    rows = [[n, r["float32_copy_mb"], r["peak_above_start_mb"], r["peak_above_start_mb"] / r["float32_copy_mb"]]
-            for n, r in results.items()]  # fmt: skip
+    rows = [
+        [n, r["float32_copy_mb"], r["peak_above_start_mb"], r["peak_above_start_mb"] / r["float32_copy_mb"]]
+        for n, r in results.items()
+    ]
     table = print_table(["features", "one float32 copy (MB)", "peak above start (MB)", "copies"], rows)
     payload = {"machine": machine_info(), "demos": [N_DEMOS, LENGTH], "results": results, "table": table}
     write_json_atomic(args.out, payload)

@@ -163,13 +163,38 @@ def run_case(n_envs: int, frames: int, cost_encoder: str, preset: str, demo_dir:
             weights = ["--resnet-weights", str(path)]
         train_main(
             [
-                "--task", "door-unlock-v3", "--method", "ot-ads", "--obs", "pixels", "--seed", str(seed),
-                "--frames", str(frames), "--learning-starts", str(frames // 2), "--n-envs", str(n_envs),
-                "--cost-encoder", cost_encoder, "--preset", preset, "--eval-freq", str(10 * frames),
-                "--checkpoint-freq", "0", "--no-save-buffer", "--no-progress", "--logdir", logdir,
-                "--demo-dir", str(demo_dir), "--fast-render", *weights,
+                "--task",
+                "door-unlock-v3",
+                "--method",
+                "ot-ads",
+                "--obs",
+                "pixels",
+                "--seed",
+                str(seed),
+                "--frames",
+                str(frames),
+                "--learning-starts",
+                str(frames // 2),
+                "--n-envs",
+                str(n_envs),
+                "--cost-encoder",
+                cost_encoder,
+                "--preset",
+                preset,
+                "--eval-freq",
+                str(10 * frames),
+                "--checkpoint-freq",
+                "0",
+                "--no-save-buffer",
+                "--no-progress",
+                "--logdir",
+                logdir,
+                "--demo-dir",
+                str(demo_dir),
+                "--fast-render",
+                *weights,
             ]
-        )  # fmt: skip
+        )
     wall = _TOTALS["wall"]
     steps = _TOTALS["num_timesteps"]
     workers: list[dict[str, float]] = _TOTALS["workers"]  # type: ignore[assignment]
@@ -199,9 +224,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--frames", type=int, default=2000, help="frames per run (half random, half training)")
     parser.add_argument("--n-envs", type=int, nargs="+", default=[1, 2])
     parser.add_argument(
-        "--cost-encoder", choices=("identity", "resnet50"), default="identity",
+        "--cost-encoder",
+        choices=("identity", "resnet50"),
+        default="identity",
         help="identity needs no weights; resnet50 runs with random weights (same cost as ImageNet's)",
-    )  # fmt: skip
+    )
     parser.add_argument("--preset", choices=("cpu", "paper"), default="cpu")
     parser.add_argument("--demo-dir", type=Path, default=Path("demos"), help="pixel demos (recorded if missing)")
     parser.add_argument("--seed", type=int, default=1)

@@ -54,8 +54,21 @@ def build(method: str, backend: str, args: argparse.Namespace, demo_dir: Path) -
     from examples.train import build_parser
     from sb3_integration import ADSCallback
 
-    argv = ["--task", args.task, "--obs", "state", "--method", method, "--num-demos", "10", "--demo-dir",
-            str(demo_dir), "--no-progress", "--seed", str(args.seed)]  # fmt: skip
+    argv = [
+        "--task",
+        args.task,
+        "--obs",
+        "state",
+        "--method",
+        method,
+        "--num-demos",
+        "10",
+        "--demo-dir",
+        str(demo_dir),
+        "--no-progress",
+        "--seed",
+        str(args.seed),
+    ]
     spec = resolve_args(build_parser().parse_args(argv))
     demos, demo_path = load_demos(spec)
     venv, eval_env = make_envs(spec, demos, demo_path, make_encoder(spec, "cpu"), "cpu", 0)
@@ -69,9 +82,13 @@ def build(method: str, backend: str, args: argparse.Namespace, demo_dir: Path) -
         algo_class, params = SbxTD3, sbx_params(params)
     model = algo_class(policy, venv, seed=spec.seed, device="cpu", verbose=0, **params)
     callback = ADSCallback(
-        eval_env=eval_env, eval_freq=args.steps, n_eval_episodes=args.eval_episodes, frames_per_step=spec.action_repeat,
-        learner_reward=extra_reward, **spec.method_spec.callback_kwargs(),
-    )  # fmt: skip
+        eval_env=eval_env,
+        eval_freq=args.steps,
+        n_eval_episodes=args.eval_episodes,
+        frames_per_step=spec.action_repeat,
+        learner_reward=extra_reward,
+        **spec.method_spec.callback_kwargs(),
+    )
     return model, callback, spec.action_repeat
 
 

@@ -81,18 +81,20 @@ def ceiling_fractions(data: Mapping[str, Mapping[str, Mapping[int, Rows]]], reps
                 half = None
                 if level > 0:
                     half = float(np.median([frames_to_threshold(runs[s], level) for s in sorted(runs)]))
-                cells.append({
-                    "task": task,
-                    "method": method,
-                    "ceiling": ceiling,
-                    "seeds": len(runs),
-                    "ceiling_seeds": len(env),
-                    "ceiling_mean": float(env_mean.mean()),
-                    "ceiling_final": float(env_final.mean()),
-                    "mean_fraction": _cell(ratio_ci(_scores(runs, mean_success), env_mean, reps)),
-                    "final_fraction": _cell(ratio_ci(_scores(runs, final_success), env_final, reps)),
-                    "frames_to_half": half,
-                })  # fmt: skip
+                cells.append(
+                    {
+                        "task": task,
+                        "method": method,
+                        "ceiling": ceiling,
+                        "seeds": len(runs),
+                        "ceiling_seeds": len(env),
+                        "ceiling_mean": float(env_mean.mean()),
+                        "ceiling_final": float(env_final.mean()),
+                        "mean_fraction": _cell(ratio_ci(_scores(runs, mean_success), env_mean, reps)),
+                        "final_fraction": _cell(ratio_ci(_scores(runs, final_success), env_final, reps)),
+                        "frames_to_half": half,
+                    }
+                )
     return cells
 
 

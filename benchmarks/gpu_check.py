@@ -255,8 +255,13 @@ def _eval_rate(path: Path, learning_starts_frames: int, eval_freq: int) -> dict[
     first, last = rows[0], rows[-1]
     seconds = last["wall_time_s"] - first["wall_time_s"]
     frames = last["frames"] - first["frames"]
-    return {"ok": seconds > 0, "frames_per_s": frames / seconds, "from_frames": first["frames"],
-            "to_frames": last["frames"], "seconds_measured": seconds}  # fmt: skip
+    return {
+        "ok": seconds > 0,
+        "frames_per_s": frames / seconds,
+        "from_frames": first["frames"],
+        "to_frames": last["frames"],
+        "seconds_measured": seconds,
+    }
 
 
 def check_pixels(device: str, quick: bool, budget: float) -> dict[str, Any]:
@@ -269,12 +274,41 @@ def check_pixels(device: str, quick: bool, budget: float) -> dict[str, Any]:
     size = ["--img-size", "32", "--cost-view-size", "32", "--hidden", "32,32", "--batch-size", "16"] if quick else []
     with tempfile.TemporaryDirectory(prefix="gpu_check_pixels.") as tmp:
         argv = [
-            sys.executable, "-m", "examples.train", "--task", "door-unlock-v3", "--method", "ot-ads", "--obs",
-            "pixels", "--fast-render", "--cost-encoder", "identity", "--device", device, "--frames", str(frames),
-            "--learning-starts", str(starts), "--eval-freq", str(freq), "--eval-episodes", "1",
-            "--checkpoint-freq", "0", "--no-save-buffer", "--no-video", "--no-progress",
-            "--num-demos", "2" if quick else "10", "--demo-dir", f"{tmp}/demos", "--logdir", f"{tmp}/runs", *size,
-        ]  # fmt: skip
+            sys.executable,
+            "-m",
+            "examples.train",
+            "--task",
+            "door-unlock-v3",
+            "--method",
+            "ot-ads",
+            "--obs",
+            "pixels",
+            "--fast-render",
+            "--cost-encoder",
+            "identity",
+            "--device",
+            device,
+            "--frames",
+            str(frames),
+            "--learning-starts",
+            str(starts),
+            "--eval-freq",
+            str(freq),
+            "--eval-episodes",
+            "1",
+            "--checkpoint-freq",
+            "0",
+            "--no-save-buffer",
+            "--no-video",
+            "--no-progress",
+            "--num-demos",
+            "2" if quick else "10",
+            "--demo-dir",
+            f"{tmp}/demos",
+            "--logdir",
+            f"{tmp}/runs",
+            *size,
+        ]
         env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
         started = time.perf_counter()
         try:
@@ -285,8 +319,13 @@ def check_pixels(device: str, quick: bool, budget: float) -> dict[str, Any]:
             status, tail = "timeout", (raw.decode(errors="replace") if isinstance(raw, bytes) else raw)[-800:]
         seconds = time.perf_counter() - started
         eval_csv = Path(tmp) / "runs" / "door-unlock-v3" / "ot-ads" / "seed1" / "eval.csv"
-        out: dict[str, Any] = {"frames": frames, "learning_starts_frames": starts, "eval_freq": freq,
-                               "exit": status, "seconds": seconds}  # fmt: skip
+        out: dict[str, Any] = {
+            "frames": frames,
+            "learning_starts_frames": starts,
+            "eval_freq": freq,
+            "exit": status,
+            "seconds": seconds,
+        }
         if eval_csv.is_file():
             out.update(_eval_rate(eval_csv, starts, freq))
         else:
@@ -321,8 +360,10 @@ def _summary(name: str, r: dict[str, Any]) -> str:
             for m in ("euclidean", "cosine")
         )
     if name == "encoder":
-        return (f"feature gap {r['feature_max_gap_over_peak']:.1e}, cosine cost gap {r['cosine_cost_max_abs']:.1e}, "
-                f"{r['frames_per_s_device']:.0f} frames/s (cpu {r['frames_per_s_cpu']:.0f})")  # fmt: skip
+        return (
+            f"feature gap {r['feature_max_gap_over_peak']:.1e}, cosine cost gap {r['cosine_cost_max_abs']:.1e}, "
+            f"{r['frames_per_s_device']:.0f} frames/s (cpu {r['frames_per_s_cpu']:.0f})"
+        )
     if name == "drq":
         return f"{r['updates_per_s']:.1f} updates/s (batch {r['batch_size']}, {r['net_arch']})"
     return f"{r['frames_per_s']:.0f} frames/s" if "frames_per_s" in r else str(r.get("exit"))
@@ -359,12 +400,20 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     if torch.cuda.is_available():
         info["cuda_device"] = torch.cuda.get_device_name(0)
         info["cuda"] = torch.version.cuda
-    rows = [[name, "ok" if r.get("ok") else "FAIL", f"{r['part_seconds']:.0f}", _summary(name, r)]
-            for name, r in results.items()]  # fmt: skip
+    rows = [
+        [name, "ok" if r.get("ok") else "FAIL", f"{r['part_seconds']:.0f}", _summary(name, r)]
+        for name, r in results.items()
+    ]
     print(f"\ngpu_check on {device}{' (quick)' if args.quick else ''}:")
     table = print_table(["part", "result", "s", "numbers"], rows)
-    payload = {"device": device, "quick": args.quick, "budget_s": args.budget, "machine": info,
-               "results": results, "table": table}  # fmt: skip
+    payload = {
+        "device": device,
+        "quick": args.quick,
+        "budget_s": args.budget,
+        "machine": info,
+        "results": results,
+        "table": table,
+    }
     out = args.out or RESULTS / f"gpu_check_{device.replace(':', '')}{'_quick' if args.quick else ''}.json"
     write_json_atomic(out, payload)
     print(out)

@@ -37,10 +37,17 @@ def convert(path: Path, task: str, out: Path, max_frames: int) -> Path:
         rec = json.loads(line)
         if rec["frames"] > max_frames:
             break
-        rows.append({
-            "frames": rec["frames"], "agent_steps": rec["step"], "success_rate": rec["success"],
-            "gamma": rec["gamma"], "k": rec["k"], "grasp_rate": rec.get("grasp"), "near_object_rate": rec.get("near"),
-        })  # fmt: skip
+        rows.append(
+            {
+                "frames": rec["frames"],
+                "agent_steps": rec["step"],
+                "success_rate": rec["success"],
+                "gamma": rec["gamma"],
+                "k": rec["k"],
+                "grasp_rate": rec.get("grasp"),
+                "near_object_rate": rec.get("near"),
+            }
+        )
     directory = run_path(out, task, method, seed)
     write_eval_csv(directory / "eval.csv", rows)
     write_json(

@@ -58,8 +58,18 @@ def placement(data: Data, study: Data, reference: str = "ot-ads", reps: int = 20
                 scores = sorted(_scores(study[task][method], frames).tolist())
                 score = mean_success(rows)
                 rank = sum(s < score for s in scores) + 0.5 * sum(s == score for s in scores)
-                runs.append({"task": task, "method": method, "seed": seed, "frames": frames, "score": score,
-                             "study_scores": scores, "rank": rank, "of": len(scores)})  # fmt: skip
+                runs.append(
+                    {
+                        "task": task,
+                        "method": method,
+                        "seed": seed,
+                        "frames": frames,
+                        "score": score,
+                        "study_scores": scores,
+                        "rank": rank,
+                        "of": len(scores),
+                    }
+                )
     improvement = []
     for task, frames in sorted(budgets.items()):
         methods = study[task]
@@ -71,9 +81,18 @@ def placement(data: Data, study: Data, reference: str = "ot-ads", reps: int = 20
             if not (len(ref[task]) and len(oth[task])):  # no study evaluation up to these frames
                 continue
             est, low, high = probability_of_improvement(ref, oth, reps=reps)
-            improvement.append({"task": task, "frames": frames, "reference": reference, "other": other,
-                                "seeds": [len(ref[task]), len(oth[task])], "estimate": est, "low": low,
-                                "high": high})  # fmt: skip
+            improvement.append(
+                {
+                    "task": task,
+                    "frames": frames,
+                    "reference": reference,
+                    "other": other,
+                    "seeds": [len(ref[task]), len(oth[task])],
+                    "estimate": est,
+                    "low": low,
+                    "high": high,
+                }
+            )
     return {"runs": runs, "improvement": improvement}
 
 
@@ -81,16 +100,22 @@ def placement_markdown(result: Mapping[str, Any], study_name: str) -> list[str]:
     """The report section for :func:`placement` (empty when no run matches the study)."""
     if not result["runs"]:
         return []
-    lines = ["", f"Your runs beside the committed study `{study_name}` (mean success over the evaluations up "
-             "to your run's frames; the study's runs cut at the same frames):", ""]  # fmt: skip
+    lines = [
+        "",
+        f"Your runs beside the committed study `{study_name}` (mean success over the evaluations up "
+        "to your run's frames; the study's runs cut at the same frames):",
+        "",
+    ]
     lines += [
         "| task | method | seed | frames | yours | study seeds (sorted) | beats |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in result["runs"]:
         study = ", ".join(f"{s:.2f}" for s in r["study_scores"]) or "no study evaluation up to these frames"
-        lines.append(f"| {r['task']} | {r['method']} | {r['seed']} | {r['frames']} | {r['score']:.2f} | {study} | "
-                     f"{r['rank']:g} of {r['of']} |")  # fmt: skip
+        lines.append(
+            f"| {r['task']} | {r['method']} | {r['seed']} | {r['frames']} | {r['score']:.2f} | {study} | "
+            f"{r['rank']:g} of {r['of']} |"
+        )
     for c in result["improvement"]:
         p, seeds = c["estimate"], f"{c['seeds'][0]} x {c['seeds'][1]} seeds, up to {c['frames']} frames"
         lines += [

@@ -69,9 +69,16 @@ from examples.common import CliParser, RunInfo, find_runs, fraction_arg, int_arg
 from examples.runs import Rows, Run, group_runs, load_runs, seed_rows
 
 __all__ = [
-    "ReportError", "build_parser", "collect", "cost_shares", "failed_runs", "load_study", "main", "run_media",
+    "ReportError",
+    "build_parser",
+    "collect",
+    "cost_shares",
+    "failed_runs",
+    "load_study",
+    "main",
+    "run_media",
     "summarise",
-]  # fmt: skip
+]
 
 #: sub-goal rates: the task's real stages (``ads_wrappers.envs.metaworld_subgoals``), then Meta-World's own
 #: flags (blank on the tasks where they are on by construction: :func:`examples.runs.meaningful_rows`)
@@ -129,8 +136,11 @@ def load_study(directories: Sequence[str | Path]) -> list[Run]:
 
 def failed_runs(runs: Sequence[Run]) -> list[dict]:
     """The runs that diverged (``failed.json``): they stay in every number, with the evaluations they reached."""
-    return [{"task": r.task, "method": r.method, "seed": r.seed, "last_frames": int(r.rows[-1]["frames"])}
-            for r in runs if r.failed]  # fmt: skip
+    return [
+        {"task": r.task, "method": r.method, "seed": r.seed, "last_frames": int(r.rows[-1]["frames"])}
+        for r in runs
+        if r.failed
+    ]
 
 
 def short_runs(runs: Sequence[Run]) -> list[dict]:
@@ -181,8 +191,15 @@ def cost_shares(data: dict) -> list[dict]:
                     shares.append((last["relabel_s"] / wall, last["recognizer_s"] / wall))
             if shares:
                 relabel, recognizer = np.mean(shares, axis=0)
-                out.append({"task": task, "method": method, "seeds": len(shares), "relabel_share": float(relabel),
-                            "recognizer_share": float(recognizer)})  # fmt: skip
+                out.append(
+                    {
+                        "task": task,
+                        "method": method,
+                        "seeds": len(shares),
+                        "relabel_share": float(relabel),
+                        "recognizer_share": float(recognizer),
+                    }
+                )
     return out
 
 
@@ -449,8 +466,10 @@ def _run_lists(summary: dict) -> list[str]:
     if summary.get("failed"):
         title = "Runs that diverged (`failed.json`); their evaluations up to then count in every number above:"
         lines += ["", title, ""]
-        lines += [f"* {f['task']} {f['method']} seed {f['seed']}: last evaluation at {f['last_frames']} frames"
-                  for f in summary["failed"]]  # fmt: skip
+        lines += [
+            f"* {f['task']} {f['method']} seed {f['seed']}: last evaluation at {f['last_frames']} frames"
+            for f in summary["failed"]
+        ]
     if summary.get("cost_shares"):
         title = "Share of the wall-clock (whole run, mean over seeds) in reward relabelling and in the recognizer:"
         lines += ["", title, ""]
@@ -483,17 +502,23 @@ def build_parser() -> CliParser:
     )
     parser.add_argument("--out", type=Path, default=None, help="where to write (default: the first directory)")
     parser.add_argument(
-        "--reference", nargs="+", default=None, metavar="METHOD",
+        "--reference",
+        nargs="+",
+        default=None,
+        metavar="METHOD",
         help="method compared against every other one (default ot-ads); more methods: each against those not "
         "compared yet (e.g. ot-ads gaifo-ads; the first one places --compare's runs)",
-    )  # fmt: skip
+    )
     success_level = fraction_arg("a success level")
     parser.add_argument("--threshold", type=success_level, default=0.5, help="success level for 'frames to reach'")
     parser.add_argument("--reps", type=int_arg(1), default=2000, help="bootstrap resamples")
     parser.add_argument(
-        "--compare", type=Path, default=None, metavar="STUDY_DIR",
+        "--compare",
+        type=Path,
+        default=None,
+        metavar="STUDY_DIR",
         help="also place each run among the seeds of this committed study (same task and method, same frames)",
-    )  # fmt: skip
+    )
     return parser
 
 

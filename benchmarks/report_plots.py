@@ -33,9 +33,15 @@ CURVES = {
 
 #: columns drawn on [0, 1]: success and every rate or fraction of the report's scores
 RATES = (
-    "success_rate", "subgoal_reach_rate", "subgoal_grasp_rate", "subgoal_move_rate", "near_object_rate",
-    "grasp_rate", "demo_progress", "prefix_fraction",
-)  # fmt: skip
+    "success_rate",
+    "subgoal_reach_rate",
+    "subgoal_grasp_rate",
+    "subgoal_move_rate",
+    "near_object_rate",
+    "grasp_rate",
+    "demo_progress",
+    "prefix_fraction",
+)
 
 
 def score_key(methods: dict) -> str:

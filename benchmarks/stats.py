@@ -118,9 +118,11 @@ def probability_of_improvement(
     samples = np.empty(reps)
     for r in range(reps):
         samples[r] = np.mean(
-            [_pairwise_improvement(a[rng.integers(0, len(a), len(a))], b[rng.integers(0, len(b), len(b))])
-             for a, b in zip(xs, ys)]
-        )  # fmt: skip
+            [
+                _pairwise_improvement(a[rng.integers(0, len(a), len(a))], b[rng.integers(0, len(b), len(b))])
+                for a, b in zip(xs, ys)
+            ]
+        )
     alpha = (1.0 - confidence) / 2.0
     low, high = np.quantile(samples, [alpha, 1.0 - alpha], method="lower")
     return estimate, float(low), float(high)

@@ -93,10 +93,26 @@ def run_state(spec: SweepRun) -> tuple[str, int]:
 def command(spec: SweepRun, state: str) -> list[str]:
     """The ``examples.train`` command line of a run in the given state."""
     cmd = [
-        sys.executable, "-m", "examples.train", "--env" if spec.gym_env else "--task", spec.task,
-        "--method", spec.method, "--seed", str(spec.seed), "--frames", str(spec.frames), "--obs", spec.obs,
-        "--logdir", str(spec.logdir), "--torch-threads", "1", "--no-progress", *spec.extra,
-    ]  # fmt: skip
+        sys.executable,
+        "-m",
+        "examples.train",
+        "--env" if spec.gym_env else "--task",
+        spec.task,
+        "--method",
+        spec.method,
+        "--seed",
+        str(spec.seed),
+        "--frames",
+        str(spec.frames),
+        "--obs",
+        spec.obs,
+        "--logdir",
+        str(spec.logdir),
+        "--torch-threads",
+        "1",
+        "--no-progress",
+        *spec.extra,
+    ]
     if state == "resume":
         cmd.append("--resume")
     elif state == "restart":
@@ -147,8 +163,12 @@ def run_one(spec: SweepRun, progress_every: float = PROGRESS_EVERY_S) -> dict:
         return {"run": spec.name, "status": "skipped", "frames": frames, "summary": _summary(spec), "seconds": 0.0}
     if state == "failed":
         reason = json.loads((spec.directory / FAILED_FILE).read_text()).get("reason", "")
-        return {"run": spec.name, "status": f"failed earlier at {frames} frames ({FAILED_FILE}: {reason})",
-                "summary": _summary(spec), "seconds": 0.0}  # fmt: skip
+        return {
+            "run": spec.name,
+            "status": f"failed earlier at {frames} frames ({FAILED_FILE}: {reason})",
+            "summary": _summary(spec),
+            "seconds": 0.0,
+        }
     spec.directory.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONUNBUFFERED="1")
     env[DIE_WITH_PARENT_ENV] = str(os.getpid())  # the run ends when the sweep dies, however it dies
@@ -164,8 +184,14 @@ def run_one(spec: SweepRun, progress_every: float = PROGRESS_EVERY_S) -> dict:
             process.wait()
             raise
     status = "finished" if code == 0 else f"failed (exit {code}, see {spec.directory / 'sweep.log'})"
-    return {"run": spec.name, "status": status, "state": state, "summary": _summary(spec),
-            "seconds": round(time.time() - started, 1), "frames_trained": spec.frames - frames}  # fmt: skip
+    return {
+        "run": spec.name,
+        "status": status,
+        "state": state,
+        "summary": _summary(spec),
+        "seconds": round(time.time() - started, 1),
+        "frames_trained": spec.frames - frames,
+    }
 
 
 class Progress:
@@ -356,8 +382,11 @@ def main(argv: Sequence[str] | None = None) -> list[dict]:
 
     def report(result: dict) -> dict:
         progress.record(result)
-        print(f"[{progress.done}/{total}] {result['run']}: {result['status']} in {result['seconds']} s "
-              f"({result['summary']}){progress.eta()}", flush=True)  # fmt: skip
+        print(
+            f"[{progress.done}/{total}] {result['run']}: {result['status']} in {result['seconds']} s "
+            f"({result['summary']}){progress.eta()}",
+            flush=True,
+        )
         return result
 
     if backend == "ray":

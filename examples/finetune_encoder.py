@@ -47,9 +47,20 @@ __all__ = ["build_parser", "checkpoint_path", "cli", "load_frames", "main", "sav
 CHECKPOINT_FORMAT = 1
 #: options that must be equal to resume a checkpoint (anything else would change the result)
 RESUME_KEYS = (
-    "demos", "steps", "batch_size", "img_size", "lr", "weight_decay", "seed", "init", "hidden_dim",
-    "projection_dim", "tau", "crop_min_scale", "flip_prob",
-)  # fmt: skip
+    "demos",
+    "steps",
+    "batch_size",
+    "img_size",
+    "lr",
+    "weight_decay",
+    "seed",
+    "init",
+    "hidden_dim",
+    "projection_dim",
+    "tau",
+    "crop_min_scale",
+    "flip_prob",
+)
 
 
 def build_parser(prog: str = "python -m examples.finetune_encoder") -> CliParser:
@@ -129,10 +140,27 @@ def main(argv: list[str] | None = None, prog: str = "python -m examples.finetune
     model, optimizer, generator = _build(parser, args, device)
     start, losses = _resume(parser, args, ckpt, config, model, optimizer, generator, device)
     t0 = time.perf_counter()
-    _loop(args, frames, model, optimizer, generator, start, losses, lambda done: save_checkpoint(ckpt, {
-        "format": CHECKPOINT_FORMAT, "config": config, "step": done, "losses": losses,
-        "model": model.state_dict(), "optimizer": optimizer.state_dict(), "generator": generator.get_state(),
-    }))  # fmt: skip
+    _loop(
+        args,
+        frames,
+        model,
+        optimizer,
+        generator,
+        start,
+        losses,
+        lambda done: save_checkpoint(
+            ckpt,
+            {
+                "format": CHECKPOINT_FORMAT,
+                "config": config,
+                "step": done,
+                "losses": losses,
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "generator": generator.get_state(),
+            },
+        ),
+    )
     weights = {k: v.detach().cpu() for k, v in model.encoder.state_dict().items()}  # torchvision keys, no fc
     atomic_write(out, lambda f: torch.save(weights, f))
     if not args.keep_checkpoint:
@@ -218,9 +246,15 @@ def _build(
 
 
 def _resume(
-    parser: argparse.ArgumentParser, args: argparse.Namespace, ckpt: Path, config: dict[str, Any], model: BYOL,
-    optimizer: torch.optim.Optimizer, generator: torch.Generator, device: torch.device,
-) -> tuple[int, list[float]]:  # fmt: skip
+    parser: argparse.ArgumentParser,
+    args: argparse.Namespace,
+    ckpt: Path,
+    config: dict[str, Any],
+    model: BYOL,
+    optimizer: torch.optim.Optimizer,
+    generator: torch.Generator,
+    device: torch.device,
+) -> tuple[int, list[float]]:
     """With ``--resume`` and a checkpoint of the same options: its step and losses, the state restored."""
     if not args.resume:
         return 0, []
@@ -241,9 +275,15 @@ def _resume(
 
 
 def _loop(
-    args: argparse.Namespace, frames: torch.Tensor, model: BYOL, optimizer: torch.optim.Optimizer,
-    generator: torch.Generator, start: int, losses: list[float], checkpoint: Callable[[int], Any],
-) -> None:  # fmt: skip
+    args: argparse.Namespace,
+    frames: torch.Tensor,
+    model: BYOL,
+    optimizer: torch.optim.Optimizer,
+    generator: torch.Generator,
+    start: int,
+    losses: list[float],
+    checkpoint: Callable[[int], Any],
+) -> None:
     """BYOL steps ``start`` .. ``--steps`` (losses appended), a checkpoint every ``--checkpoint-every``."""
     crop_scale = (args.crop_min_scale, 1.0)
     bar = tqdm(range(start, args.steps), initial=start, total=args.steps, desc="BYOL", disable=args.no_progress)

@@ -271,15 +271,28 @@ def record_gym_demos(args: argparse.Namespace, parser: CliParser) -> DemoSet:
     except ValueError as err:
         parser.fail(err)
     required = _reports_success(env, args.seed) if args.require_success is None else args.require_success
-    meta = {"task": args.env, "obs_type": args.obs, "action_repeat": args.action_repeat, "suite": "gymnasium",
-            "env_kwargs": kwargs, "policy": args.policy}  # fmt: skip
+    meta = {
+        "task": args.env,
+        "obs_type": args.obs,
+        "action_repeat": args.action_repeat,
+        "suite": "gymnasium",
+        "env_kwargs": kwargs,
+        "policy": args.policy,
+    }
     if pixels is not None:
         meta.update(img_size=pixels[0], frame_stack=pixels[1])
     try:
         demos = DemoSet.from_policy(
-            env, policy, args.num_demos, max_attempts=args.max_attempts, require_success=required, seed=args.seed,
-            progress=not args.no_progress, metadata=meta, policy_obs_key="state" if pixels else None,
-        )  # fmt: skip
+            env,
+            policy,
+            args.num_demos,
+            max_attempts=args.max_attempts,
+            require_success=required,
+            seed=args.seed,
+            progress=not args.no_progress,
+            metadata=meta,
+            policy_obs_key="state" if pixels else None,
+        )
     except AttemptsExhaustedError as err:
         parser.fail(f"{attempts_summary(err)}: raise --max-attempts (default 5 x --num-demos) or lower --num-demos.")
     except (DemoCollectionError, ValueError) as err:

@@ -271,9 +271,11 @@ def reacher_expert(obs: np.ndarray) -> np.ndarray:
     q1, q2 = np.arctan2(sin_q[0], cos_q[0]), np.arctan2(sin_q[1], cos_q[1])
     error = -np.asarray(obs[8:10], dtype=np.float64)  # target - fingertip
     l1, l2 = 0.1, 0.11
-    jac = np.array([
-        [-l1 * np.sin(q1) - l2 * np.sin(q1 + q2), -l2 * np.sin(q1 + q2)],
-        [l1 * np.cos(q1) + l2 * np.cos(q1 + q2), l2 * np.cos(q1 + q2)],
-    ])  # fmt: skip
+    jac = np.array(
+        [
+            [-l1 * np.sin(q1) - l2 * np.sin(q1 + q2), -l2 * np.sin(q1 + q2)],
+            [l1 * np.cos(q1) + l2 * np.cos(q1 + q2), l2 * np.cos(q1 + q2)],
+        ]
+    )
     torque = 100.0 * jac.T @ error - 0.2 * np.asarray(obs[6:8], dtype=np.float64)  # ends 0.025 from the target (mean)
     return np.clip(torque, -1.0, 1.0).astype(np.float32)

@@ -239,12 +239,19 @@ def _summary(data: Groups, methods: Sequence[str] | None) -> str:
             agg = aggregate(seeds, "success_rate")
             gammas = [r["gamma"] for r in last if r.get("gamma") is not None]
             ks = [r["k"] for r in last if r.get("k") is not None]
-            writer.writerow([
-                task, method, len(seeds), min(int(r["frames"]) for r in last),
-                f"{np.mean(final):.4f}" if final else "", f"{np.std(final):.4f}" if final else "",
-                f"{agg['mean'].max():.4f}" if agg["mean"].size else "",
-                f"{np.mean(gammas):.6f}" if gammas else "", f"{np.mean(ks):.2f}" if ks else "",
-            ])  # fmt: skip
+            writer.writerow(
+                [
+                    task,
+                    method,
+                    len(seeds),
+                    min(int(r["frames"]) for r in last),
+                    f"{np.mean(final):.4f}" if final else "",
+                    f"{np.std(final):.4f}" if final else "",
+                    f"{agg['mean'].max():.4f}" if agg["mean"].size else "",
+                    f"{np.mean(gammas):.6f}" if gammas else "",
+                    f"{np.mean(ks):.2f}" if ks else "",
+                ]
+            )
     return buf.getvalue()
 
 

@@ -116,9 +116,12 @@ def resumed_run(
     """The model and callback loaded from ``checkpoint``, and the evaluations logged up to it."""
     try:
         model, ads_callback = load_run(
-            checkpoint, model, eval_env=eval_env, trust=spec.trust_checkpoint,
+            checkpoint,
+            model,
+            eval_env=eval_env,
+            trust=spec.trust_checkpoint,
             callback_kwargs=None if extra_reward is None else {"learner_reward": extra_reward},
-        )  # fmt: skip
+        )
     except CheckpointError as err:
         raise TrainError(f"--resume: cannot load the checkpoint {checkpoint}: {err}") from None
     check_same_ads_settings(spec, checkpoint, ads_callback, eval_env)

@@ -234,9 +234,14 @@ def _learner_hyperparams(spec: RunSpec) -> dict[str, Any]:
     else:
         buffer_size = 150_000 if spec.preset == "paper" else _PIXEL_CPU["buffer_size"]
     return spec.method_spec.learner_entry.preset(
-        spec.total_steps, spec.action_repeat, buffer_size=buffer_size, learning_starts=spec.learning_starts,
-        hidden=spec.hidden, lr=spec.lr, batch_size=spec.batch_size,
-    )  # fmt: skip
+        spec.total_steps,
+        spec.action_repeat,
+        buffer_size=buffer_size,
+        learning_starts=spec.learning_starts,
+        hidden=spec.hidden,
+        lr=spec.lr,
+        batch_size=spec.batch_size,
+    )
 
 
 def hyperparams(spec: RunSpec, venv: Any) -> dict[str, Any]:

@@ -470,15 +470,18 @@ def main(argv: Sequence[str] | None = None) -> Path:
     parser = CliParser(prog="python -m examples.video", description=main.__doc__)
     parser.add_argument("run", type=Path, help="an examples.train run directory")
     parser.add_argument(
-        "--model", type=Path, default=None,
+        "--model",
+        type=Path,
+        default=None,
         help="an SB3 model zip to play instead of RUN/checkpoint's weights (needs --trust-checkpoint)",
-    )  # fmt: skip
+    )
     parser.add_argument("--out", type=Path, default=None, help="GIF path (default RUN/final_policy.gif)")
     parser.add_argument("--size", type=int_arg(16), default=128, help="panel side in pixels")
     parser.add_argument(
-        "--trust-checkpoint", action="store_true",
+        "--trust-checkpoint",
+        action="store_true",
         help="allow unpickling --model (an SB3 zip can run any code its author put in it)",
-    )  # fmt: skip
+    )
     args = parser.parse_args(argv)
     try:
         path = render_final_policy(args.run, args.model, args.out, args.size, trust=args.trust_checkpoint)

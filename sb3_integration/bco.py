@@ -343,8 +343,9 @@ class BCO(OffPolicyAlgorithm):
         warmup = self.num_timesteps + 1 if self.n_bco_updates == 0 else 0
         return super()._sample_action(warmup, action_noise, n_envs)
 
-    def collect_rollouts(self, env, callback, train_freq, replay_buffer, action_noise=None, learning_starts=0,
-                         log_interval=None) -> RolloutReturn:  # fmt: skip
+    def collect_rollouts(
+        self, env, callback, train_freq, replay_buffer, action_noise=None, learning_starts=0, log_interval=None
+    ) -> RolloutReturn:
         if self._update_due():  # SB3 skipped train() (gated while no episode had ended) or a resumed run
             self._bco_update()
         target = int(self._total_timesteps)

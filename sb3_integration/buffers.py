@@ -149,9 +149,8 @@ class ADSReplayBuffer(NStepReplayBuffer):
         self.info_key = info_key
         #: the run's reward scale (its only holder): fitted by the first ended episode unless fixed
         self.scale = (
-            reward_scale if isinstance(reward_scale, RewardScale)
-            else RewardScale(reward_scale_target, reward_scale)
-        )  # fmt: skip
+            reward_scale if isinstance(reward_scale, RewardScale) else RewardScale(reward_scale_target, reward_scale)
+        )
         #: ``ready[slot, env]``: the slot holds a relabelled transition that may be sampled.
         self.ready = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
         #: transitions of each env's running episode added so far (uncapped).
@@ -276,8 +275,15 @@ class ADSReplayBuffer(NStepReplayBuffer):
         self.episode_lengths[:] = 0
 
     #: per-slot arrays (leading axes ``(buffer_size, n_envs)``), re-laid out by :meth:`enlarge`
-    _slot_arrays: tuple[str, ...] = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts",
-                                     "ready")  # fmt: skip
+    _slot_arrays: tuple[str, ...] = (
+        "observations",
+        "next_observations",
+        "actions",
+        "rewards",
+        "dones",
+        "timeouts",
+        "ready",
+    )
 
     def enlarge(self, buffer_size: int) -> None:
         """More slots (``buffer_size // n_envs``, e.g. a resumed run given more frames); transitions kept in order.

@@ -463,8 +463,11 @@ class ADSCallback(BaseCallback):
                 record(key, float(score))
         if self.reward_scale is not None:
             record("ads/reward_scale", float(self.reward_scale))
-        training = {"ads/proxy_reward_mean": self._proxy_returns, "rollout/ep_env_rew_mean": self._env_returns,
-                    "rollout/ep_success_rate": self._successes}  # fmt: skip
+        training = {
+            "ads/proxy_reward_mean": self._proxy_returns,
+            "rollout/ep_env_rew_mean": self._env_returns,
+            "rollout/ep_success_rate": self._successes,
+        }
         if self.update_mode == "episodes":
             training.update({"ads/env_reward_mean": self._env_returns, "ads/env_success_rate": self._successes})
         for key, window in training.items():

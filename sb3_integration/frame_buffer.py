@@ -158,8 +158,9 @@ class ADSFrameReplayBuffer(ADSReplayBuffer):
                 "use ADSReplayBuffer for other observations."
             )
         pos = self.pos
-        starts = np.array([self.n_frames[e] < k or not np.array_equal(obs[e], self._last_stack(e))
-                           for e in range(self.n_envs)])  # fmt: skip
+        starts = np.array(
+            [self.n_frames[e] < k or not np.array_equal(obs[e], self._last_stack(e)) for e in range(self.n_envs)]
+        )
         new_ids = self.n_frames + np.where(starts, k, 0)  # id of each column's newest next_obs frame
         will_be_full = self.full or pos == self.buffer_size - 1
         oldest = (pos + 1) % self.buffer_size if will_be_full else 0

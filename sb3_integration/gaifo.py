@@ -121,8 +121,9 @@ class GAIfOReward:
         reward_batch: int = 1024,
     ) -> None:
         if int(batch_size) < 1 or not learning_rate > 0 or gp_weight < 0:
-            raise ValueError(f"need batch_size >= 1, learning_rate > 0, gp_weight >= 0 ({batch_size}, "
-                             f"{learning_rate}, {gp_weight})")  # fmt: skip
+            raise ValueError(
+                f"need batch_size >= 1, learning_rate > 0, gp_weight >= 0 ({batch_size}, {learning_rate}, {gp_weight})"
+            )
         self.hidden = tuple(int(h) for h in hidden)
         self.learning_rate, self.batch_size = float(learning_rate), int(batch_size)
         self.gp_weight, self.reward_batch = float(gp_weight), int(reward_batch)
@@ -176,8 +177,10 @@ class GAIfOReward:
         """float32 ``(B, d)`` features of ``observations (B, *obs_shape)``, with no gradient to the learner."""
         if self.model is None:
             raise RuntimeError("GAIfOReward: call attach(model) first")
-        obs = th.as_tensor(np.asarray(observations) if not isinstance(observations, th.Tensor) else observations,
-                           device=self.model.device)  # fmt: skip
+        obs = th.as_tensor(
+            np.asarray(observations) if not isinstance(observations, th.Tensor) else observations,
+            device=self.model.device,
+        )
         with th.no_grad():
             critic = getattr(self.model.policy, "critic", None)
             if isinstance(critic, DrQCritic):
@@ -260,8 +263,10 @@ class GAIfOReward:
         self.n_steps = int(state.get("n_steps", 0))
 
     def __repr__(self) -> str:
-        return (f"GAIfOReward(hidden={self.hidden}, learning_rate={self.learning_rate}, batch_size={self.batch_size}, "
-                f"gp_weight={self.gp_weight})")  # fmt: skip
+        return (
+            f"GAIfOReward(hidden={self.hidden}, learning_rate={self.learning_rate}, batch_size={self.batch_size}, "
+            f"gp_weight={self.gp_weight})"
+        )
 
 
 def gaifo_reward(expert_observations: Sequence[np.ndarray], hidden: Sequence[int] | None = None) -> GAIfOReward:

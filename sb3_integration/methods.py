@@ -299,9 +299,13 @@ register_reward("ot", "OT proxy rewards", "Sec. 2.2, App. A.2")
 register_reward("goal", "goal-only rewards r_t = -c(o_t, o^e_T)", "App. C.2")
 register_reward("lis", "LIS rewards (1 if the frame is in the LIS, else 0)", "App. C.3")
 register_reward(
-    "gaifo", "GAIfO rewards log D - log(1 - D) of a discriminator on single observations (learner-side)",
-    "Sec. 5.1, App. A.2; with a schedule: App. C.1", source="none", reward_scale=1.0, learner_reward=gaifo_reward,
-)  # fmt: skip
+    "gaifo",
+    "GAIfO rewards log D - log(1 - D) of a discriminator on single observations (learner-side)",
+    "Sec. 5.1, App. A.2; with a schedule: App. C.1",
+    source="none",
+    reward_scale=1.0,
+    learner_reward=gaifo_reward,
+)
 
 register_reward(
     "env",
@@ -310,33 +314,52 @@ register_reward(
     reward_scale=1.0,
 )
 register_learner(
-    "bco", "BCO(alpha): inverse dynamics model + behavioural cloning (sb3_integration.bco)", "Sec. 5.1, App. A.2",
-    algorithm=BCO, policy=BCOPolicy, preset=bco_preset, takes_demos=True,
-)  # fmt: skip
+    "bco",
+    "BCO(alpha): inverse dynamics model + behavioural cloning (sb3_integration.bco)",
+    "Sec. 5.1, App. A.2",
+    algorithm=BCO,
+    policy=BCOPolicy,
+    preset=bco_preset,
+    takes_demos=True,
+)
 register_schedule(
     "", "", "", "Sec. 5.2, App. A.2", lambda m: (ConstantGamma(0.99), "fixed discount 0.99 (the baseline)")
 )
 register_schedule(
-    "ads", "ads", "ads", "Sec. 4.2",
+    "ads",
+    "ads",
+    "ads",
+    "Sec. 4.2",
     lambda m: (ADSGamma("reference"), "ADS, gamma = alpha ** (1/k); reference rule, updated at evaluations"),
-)  # fmt: skip
+)
 register_schedule(
-    "ads-paper", "ads-paper", "ads-paper", "Sec. 4.2, Algorithm 1",
+    "ads-paper",
+    "ads-paper",
+    "ads-paper",
+    "Sec. 4.2, Algorithm 1",
     lambda m: (ADSGamma("paper"), "ADS, gamma = alpha ** (1/k); paper rule, updated every episode"),
-)  # fmt: skip
+)
 register_schedule("gamma<G>", r"gamma(\d*\.?\d+)", "gamma0.9", "Sec. 5.3", _constant)
 register_schedule("exp<N>", rf"exp{_FRAMES}", "exp500k", "Sec. 5.3", _exp)
 register_schedule("trunc-linear<N>", rf"trunc-linear{_FRAMES}", "trunc-linear1m", "App. C.4", _trunc_linear)
 register_schedule(
-    "trunc-k", "trunc-k", "trunc-k", "App. C.4",
+    "trunc-k",
+    "trunc-k",
+    "trunc-k",
+    "App. C.4",
     lambda m: (RecognizerTruncation("reference"), "demos truncated to the recognizer's k, gamma 0.99"),
-)  # fmt: skip
+)
 register_schedule("tiers<N>", rf"tiers{_FRAMES}", "tiers250k", "App. C.5", _tiers)
 register_schedule(
-    "tiers-k", "tiers-k", "tiers-k", "App. C.5",
-    lambda m: (RecognizerTiers("reference"), "demos truncated to 25/50/75/100 % of T, next tier when k "
-               "passes the current one, gamma 0.99"),
-)  # fmt: skip
+    "tiers-k",
+    "tiers-k",
+    "tiers-k",
+    "App. C.5",
+    lambda m: (
+        RecognizerTiers("reference"),
+        "demos truncated to 25/50/75/100 % of T, next tier when k passes the current one, gamma 0.99",
+    ),
+)
 
 
 def _join(reward: str, suffix: str) -> str:

@@ -35,9 +35,14 @@ def record(num_demos: int, seed: int = 0, env_id: str = "Reacher-v5") -> DemoSet
     env = gym.make(env_id)
     try:
         return DemoSet.from_policy(
-            env, reacher_expert, num_demos, require_success=False, seed=seed, progress=False,
+            env,
+            reacher_expert,
+            num_demos,
+            require_success=False,
+            seed=seed,
+            progress=False,
             metadata={"expert": "examples.zoo.reacher_demos.reacher_expert"},
-        )  # fmt: skip
+        )
     finally:
         env.close()
 
