@@ -11,7 +11,7 @@ resolves the YAML's strings with the Zoo's own hooks:
   resolved there); ``replay_buffer_kwargs: {n_steps: 3}`` as usual;
 * ``callback: [{sb3_integration.zoo.ADSZooCallback: {rule: reference, alpha: 0.2, lam: 0.9, ...}}]`` ->
   :class:`ADSZooCallback`, an :class:`~sb3_integration.callback.ADSCallback` built from plain YAML
-  values that makes its own ADS evaluation env for the reference rule and writes ``ads_state.json``
+  values that makes its own ADS evaluation env for the reference rule and writes ``ads_summary.json``
   into the Zoo's run directory when training ends.
 
 Importing this module (``--gym-packages sb3_integration.zoo``) registers ``ADS/MetaWorld-v0``
@@ -55,12 +55,13 @@ __all__ = [
     "ADSZooCallback",
     "ADSZooReplayBuffer",
     "ADSZooWrapper",
-    "STATE_FILE",
+    "SUMMARY_FILE",
     "register_ads_tuning",
     "register_envs",
 ]
 
-STATE_FILE = "ads_state.json"
+#: the run's ADS summary (k, gamma, counters: for reading, never resumed from; a checkpoint's is ads_state.json)
+SUMMARY_FILE = "ads_summary.json"
 #: ADS's own tunable knobs: Optuna parameter name -> (recognizer keyword, low, high, log scale)
 ADS_KNOBS: dict[str, tuple[str, float, float, bool]] = {
     "ads_alpha": ("alpha", 0.05, 0.5, True),
@@ -194,7 +195,7 @@ class ADSZooCallback(ADSCallback):
     :param fixed_gamma: a constant discount instead (the OT baseline); k is still tracked
     :param frames_per_step: env frames per agent step (action repeat), for schedules in frames
     :param success_key: info key of the env's success flag
-    :param save_path: directory for ``ads_state.json`` (default: the Zoo's run directory)
+    :param save_path: directory for ``ads_summary.json`` (default: the Zoo's run directory)
     :param verbose: 1 prints every change of k
     :param recognizer_kwargs: other keywords of :class:`~ads_wrappers.progress.ProgressRecognizer`
     """
@@ -274,12 +275,12 @@ class ADSZooCallback(ADSCallback):
         super()._on_training_end()
         directory = self.save_path or _first(self.model.get_env().get_attr("run_dir", indices=0))
         if directory is not None:
-            path = Path(directory) / STATE_FILE
+            path = Path(directory) / SUMMARY_FILE
             text = json.dumps(self.summary(), indent=2, sort_keys=True)
             atomic_write(path, lambda f: f.write(text.encode()))
 
     def summary(self) -> dict[str, Any]:
-        """k, gamma, counters, last evaluation and what the replay buffer holds (``ads_state.json``)."""
+        """k, gamma, counters, last evaluation and what the replay buffer holds (``ads_summary.json``)."""
         buf = self.model.replay_buffer
         ready = buf.rewards[buf.ready]
         return {

@@ -17,7 +17,7 @@ yaml = pytest.importorskip("yaml")
 from stable_baselines3 import TD3  # noqa: E402
 
 from ads_wrappers.demos import DemoSet  # noqa: E402
-from sb3_integration.zoo import STATE_FILE  # noqa: E402
+from sb3_integration.zoo import SUMMARY_FILE  # noqa: E402
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "zoo"
 ENV = "Reacher-v5"
@@ -65,7 +65,7 @@ def test_zoo_trains_td3_with_ads_rewards_and_reference_updates(tmp_path, demos_p
              "-f", str(tmp_path / "logs"), "--eval-freq", "150", "--eval-episodes", "1")  # fmt: skip
     assert not [w for w in caught if "no consumer" in str(w.message)]  # the Zoo's EvalCallback env included
     run = _run_dir(tmp_path)
-    state = json.loads((run / STATE_FILE).read_text())
+    state = json.loads((run / SUMMARY_FILE).read_text())
     buffer = state["buffer"]
     assert buffer["n_ready"] == 300 and buffer["n_relabelled_episodes"] == 6  # 6 Reacher episodes of 50 steps
     assert buffer["ready_nonzero_rewards"] > 250 and buffer["reward_scale"] is not None  # OT rewards, not zeros
@@ -84,7 +84,7 @@ def test_zoo_paper_rule_updates_from_training_episodes(tmp_path, demos_path, mon
     conf = _config(tmp_path, demos_path, rule="paper", alpha=0.3, lam=0.8)
     _zoo(monkeypatch, "-conf", str(conf), "--gym-packages", "sb3_integration.zoo", "-n", "200",
          "-f", str(tmp_path / "logs"))  # fmt: skip
-    state = json.loads((_run_dir(tmp_path) / STATE_FILE).read_text())
+    state = json.loads((_run_dir(tmp_path) / SUMMARY_FILE).read_text())
     assert state["update_mode"] == "episodes" and state["n_evals"] == 0
     assert state["n_updates"] == state["n_train_episodes"] == 4
     assert state["recognizer_kwargs"] == {"rule": "paper", "alpha": 0.3, "lam": 0.8}
@@ -104,7 +104,7 @@ def test_zoo_optimize_tunes_ads_alpha_and_lambda(tmp_path, demos_path, monkeypat
     trials = pd.read_csv(report)
     assert len(trials) == 2 and {"params_ads_alpha", "params_ads_lam"} <= set(trials.columns)
     assert trials["state"].eq("COMPLETE").all() and np.isfinite(trials["value"]).all()
-    last = json.loads((tmp_path / "last_trial" / STATE_FILE).read_text())  # the second trial's callback
+    last = json.loads((tmp_path / "last_trial" / SUMMARY_FILE).read_text())  # the second trial's callback
     assert last["recognizer_kwargs"]["alpha"] == pytest.approx(trials["params_ads_alpha"].iloc[-1])
     assert last["recognizer_kwargs"]["lam"] == pytest.approx(trials["params_ads_lam"].iloc[-1])
     assert last["recognizer_kwargs"]["alpha"] != 0.2  # not the YAML's value
@@ -130,7 +130,7 @@ def test_zoo_metaworld_yaml_runs_with_env_kwargs(tmp_path, monkeypatch):
     _zoo(monkeypatch, "--env", env_id, "-conf", str(conf), "--gym-packages", "sb3_integration.zoo", "-n", "128",
          "-f", str(tmp_path / "logs"), "--eval-env-kwargs", "task:'reach-v3'", "obs_type:'state'")  # fmt: skip
     (run,) = (tmp_path / "logs" / "td3").glob("ADS-MetaWorld-v0_*")
-    state = json.loads((run / STATE_FILE).read_text())
+    state = json.loads((run / SUMMARY_FILE).read_text())
     assert state["demo_horizon"] == 63 and state["n_evals"] == 2 and state["n_updates"] == 2
     assert state["buffer"]["n_relabelled_episodes"] == 2 and state["buffer"]["ready_nonzero_rewards"] > 100
     assert state["gamma"] == pytest.approx(0.2 ** (1 / state["k"]))
