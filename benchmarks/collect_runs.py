@@ -23,7 +23,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ads_wrappers.atomic import atomic_write
-from examples.common import FAILED_FILE, LOCK_FILE, find_runs
+from examples.common import FAILED_FILE, LOCK_FILE, STOPPED_AT_SUCCESS_KEY, find_runs
 from examples.monitor import EVAL_FILE, GAMMA_K_FILE, find_checkpoint, read_train_state
 from examples.run_dir import CONFIG_FILE, shareable_config
 
@@ -47,7 +47,7 @@ def finished(directory: Path) -> bool:
         frames = int(state.get("frames", 0))
     except (OSError, ValueError, KeyError, TypeError):
         return False  # no readable config or checkpoint state (yet): not a finished run
-    return frames >= budget or state.get("stopped_at_success") is not None  # --stop-at-success ended it
+    return frames >= budget or state.get(STOPPED_AT_SUCCESS_KEY) is not None  # --stop-at-success ended it
 
 
 def _being_written(directory: Path) -> bool:

@@ -38,6 +38,7 @@ from pathlib import Path
 from examples.common import (
     DIE_WITH_PARENT_ENV,
     FAILED_FILE,
+    STOPPED_AT_SUCCESS_KEY,
     CliParser,
     EvalCsvError,
     frames_arg,
@@ -83,7 +84,7 @@ def run_state(spec: SweepRun) -> tuple[str, int]:
     if state_file.is_file():
         state = json.loads(state_file.read_text())
         frames = int(state.get("frames", 0))
-        stopped = state.get("stopped_at_success") is not None  # --stop-at-success reached: done before --frames
+        stopped = state.get(STOPPED_AT_SUCCESS_KEY) is not None  # --stop-at-success reached: done before --frames
         return ("done" if frames >= spec.frames or stopped else "resume"), frames
     if (spec.directory / "config.json").exists() or (spec.directory / "eval.csv").exists():
         return "restart", 0

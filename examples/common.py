@@ -46,6 +46,7 @@ __all__ = [
     "UnsafeRunDir",
     "MAX_SEED",
     "MAX_EVAL_ROWS",
+    "STOPPED_AT_SUCCESS_KEY",
     "REQUIRED_EVAL_FIELDS",
     "CliParser",
     "EvalCsvError",
@@ -97,6 +98,9 @@ EVAL_FIELDS: tuple[str, ...] = (
 
 #: Columns every reader of ``eval.csv`` needs (a file without them is refused, naming the column).
 REQUIRED_EVAL_FIELDS: tuple[str, ...] = ("frames", "success_rate")
+
+#: ``train_state.json``'s key, present when ``--stop-at-success`` ended the run (its value: the success level)
+STOPPED_AT_SUCCESS_KEY = "stopped_at_success"
 
 #: The most rows an ``eval.csv`` may hold (a reader refuses more at once, before it spends memory on them).
 MAX_EVAL_ROWS = 100_000

@@ -31,7 +31,7 @@ from ads_wrappers.atomic import open_no_follow
 from sb3_integration.callback import ADSCallback
 from sb3_integration.persistence import CheckpointError, save_run
 
-from .common import EVAL_FIELDS, atomic_write_text, write_eval_csv, write_json
+from .common import EVAL_FIELDS, STOPPED_AT_SUCCESS_KEY, atomic_write_text, write_eval_csv, write_json
 from .run_spec import RunSpec
 from .video import FinalEvalVideo
 
@@ -337,7 +337,7 @@ class RunMonitor(BaseCallback):
             "wall_time_s": self.wall_time(),
             "eval_rows": len(self.rows),
             "time": time.strftime("%Y-%m-%d %H:%M:%S"),
-            **({"stopped_at_success": self.spec.stop_at_success} if self.stopped_at is not None else {}),
+            **({STOPPED_AT_SUCCESS_KEY: self.spec.stop_at_success} if self.stopped_at is not None else {}),
         }
         path = save_checkpoint(self.directory, self.model, self.ads, self.spec.save_buffer, state)
         self.last_checkpoint_frames = self.frames
