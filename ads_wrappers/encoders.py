@@ -26,6 +26,8 @@ IMAGENET_V1_FILENAME = "resnet50-0676ba61.pth"
 """File name of torchvision's ``ResNet50_Weights.IMAGENET1K_V1`` checkpoint in the torch hub cache."""
 
 RESNET50_FEATURE_CHANNELS = 2048
+RESNET50_WIDTH = 64
+"""Channels of ResNet-50's ``conv1`` (its layers have 1, 2, 4, 8 times as many, ``layer4`` outputs 32 times)."""
 _LAYERS = (3, 4, 6, 3)
 _STRIDE = 32
 
@@ -233,6 +235,14 @@ def _safe_load(path: Path, expected: str) -> Any:
         ) from e
 
 
+def resnet50_width(state_dict: Mapping[str, Any]) -> int:
+    """The width (``conv1``'s output channels) of a ResNet-50 state_dict: 64 for torchvision's, and for a
+    state_dict without ``conv1.weight`` (whose keys :meth:`ResNet50Trunk.load_torchvision_state_dict` then
+    rejects)."""
+    conv1 = _trunk_keys(state_dict).get("conv1.weight")
+    return int(conv1.shape[0]) if isinstance(conv1, torch.Tensor) and conv1.dim() == 4 else RESNET50_WIDTH
+
+
 def _trunk_keys(state_dict: Mapping[str, Any]) -> dict[str, Any]:
     """Drop ``fc.*`` and a DataParallel ``module.`` prefix."""
     out = {}
@@ -291,16 +301,25 @@ class ResNet50Trunk(nn.Module):
     Initialised as torchvision does (Kaiming-normal convolutions, unit/zero BatchNorm affine). It is
     the network that :mod:`ads_wrappers.byol` fine-tunes; its ``state_dict()`` loads into
     :class:`ResNet50Encoder` and into ``torchvision.models.resnet50`` (``strict=False`` for ``fc``).
+
+    :param width: ``conv1``'s channels, 64 (ResNet-50); the layers scale with it (``layer4`` outputs
+        ``32 * width`` channels, :attr:`feature_channels`). The same keys at a smaller width make weights
+        files of a few hundred kilobytes, for tests of the loading code.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, width: int = RESNET50_WIDTH) -> None:
         super().__init__()
-        self.conv1 = nn.Conv2d(3, 64, kernel_size=7, stride=2, padding=3, bias=False)
-        self.bn1 = nn.BatchNorm2d(64)
+        if int(width) < 1:
+            raise ValueError(f"width must be >= 1, got {width}")
+        self.width = int(width)
+        self.feature_channels = self.width * 8 * Bottleneck.expansion
+        self.conv1 = nn.Conv2d(3, self.width, kernel_size=7, stride=2, padding=3, bias=False)
+        self.bn1 = nn.BatchNorm2d(self.width)
         self.relu = nn.ReLU(inplace=True)
         self.maxpool = nn.MaxPool2d(kernel_size=3, stride=2, padding=1)
-        inplanes = 64
-        for i, (planes, blocks) in enumerate(zip((64, 128, 256, 512), _LAYERS), start=1):
+        inplanes = self.width
+        for i, blocks in enumerate(_LAYERS, start=1):
+            planes = self.width * 2 ** (i - 1)
             setattr(self, f"layer{i}", _make_layer(inplanes, planes, blocks, stride=1 if i == 1 else 2))
             inplanes = planes * Bottleneck.expansion
         _init_weights(self)
@@ -316,8 +335,8 @@ class ResNet50Trunk(nn.Module):
         ``fc.*`` entries and a DataParallel ``module.`` prefix are ignored; missing BatchNorm
         ``num_batches_tracked`` counters (absent from the original ImageNet checkpoint) are allowed.
 
-        :param state_dict: e.g. ``torchvision.models.resnet50(...).state_dict()``.
-        :raises RuntimeError: when keys or shapes do not match a ResNet-50.
+        :param state_dict: e.g. ``torchvision.models.resnet50(...).state_dict()`` (of this trunk's width).
+        :raises RuntimeError: when keys or shapes do not match a ResNet-50 of this width.
         """
         trunk = _trunk_keys(state_dict)
         own = self.state_dict()
@@ -358,6 +377,9 @@ class ResNet50Encoder(ResNet50Trunk):
     :param device: device to put the module on.
     :param progress: show the download progress bar for ``weights="imagenet"``.
     :param pool: average the ``layer4`` map over space (``(B, 2048)`` output) instead of flattening it.
+    :param width: the trunk's width for ``weights=None`` (default 64: ResNet-50); a weights file brings its
+        own (:func:`resnet50_width`: torchvision's and R3M's are 64), and an explicit width it does not have
+        is refused as a shape mismatch.
     """
 
     def __init__(
@@ -367,26 +389,32 @@ class ResNet50Encoder(ResNet50Trunk):
         device: torch.device | str = "cpu",
         progress: bool = True,
         pool: bool = False,
+        width: int | None = None,
     ) -> None:
-        super().__init__()
+        state = self._read_weights(weights, progress)
+        if width is None:
+            width = RESNET50_WIDTH if state is None else resnet50_width(state)
+        super().__init__(width)
         self.channels_last = channels_last
         self.pool = bool(pool)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
-        self._load_weights(weights, progress)
+        if state is not None:
+            self.load_torchvision_state_dict(state)
         self.requires_grad_(False)
         self.to(device)
         self.eval()
 
-    def _load_weights(self, weights: str | os.PathLike[str] | None, progress: bool) -> None:
+    def _read_weights(self, weights: str | os.PathLike[str] | None, progress: bool) -> Mapping[str, Any] | None:
+        """The state_dict ``weights`` names (called before the modules exist); ``None`` (warns): random."""
         if weights is None:
             warnings.warn(
                 "ResNet50Encoder(weights=None) is randomly initialised: use it for tests only; pass "
                 'weights="imagenet" or a checkpoint path for meaningful OT costs.',
                 stacklevel=3,
             )
-            return
-        self.load_torchvision_state_dict(resnet50_state_dict(weights, progress=progress))
+            return None
+        return resnet50_state_dict(weights, progress=progress)
 
     def train(self, mode: bool = True) -> ResNet50Encoder:
         """Kept for nn.Module compatibility: the encoder always stays in eval mode."""
@@ -402,12 +430,13 @@ class ResNet50Encoder(ResNet50Trunk):
         """Feature size for one frame stack.
 
         :param obs_shape: ``(3k, H, W)`` or ``(H, W, 3k)``.
-        :return: ``2048 * ceil(H / 32) * ceil(W / 32)`` (2048 with ``pool=True``).
+        :return: ``C * ceil(H / 32) * ceil(W / 32)`` (``C`` with ``pool=True``), ``C`` =
+            :attr:`feature_channels` (2048 for ResNet-50).
         """
         _, height, width = self._chw(tuple(obs_shape))
         if self.pool:
-            return RESNET50_FEATURE_CHANNELS
-        return RESNET50_FEATURE_CHANNELS * -(-height // _STRIDE) * -(-width // _STRIDE)
+            return self.feature_channels
+        return self.feature_channels * -(-height // _STRIDE) * -(-width // _STRIDE)
 
     def _is_channels_last(self, shape: tuple[int, ...]) -> bool:
         """Channel layout of a ``(B, ...)`` batch shape, following the rule in the class docstring."""
@@ -513,14 +542,14 @@ class R3MEncoder(ResNet50Encoder):
     ) -> None:
         super().__init__(weights, channels_last=channels_last, device=device, progress=progress, pool=pool)
 
-    def _load_weights(self, weights: str | os.PathLike[str] | None, progress: bool) -> None:
+    def _read_weights(self, weights: str | os.PathLike[str] | None, progress: bool) -> Mapping[str, Any] | None:
         del progress
         if weights is None or (isinstance(weights, str) and weights.lower() == "imagenet"):
             raise ValueError(
                 f"R3MEncoder needs the path of R3M's model.pt, got weights={weights!r} (examples.train / "
                 "ads-train: --cost-encoder r3m --resnet-weights /path/to/model.pt)."
             )
-        self.load_torchvision_state_dict(r3m_state_dict(weights))
+        return r3m_state_dict(weights)
 
 
 _ENCODERS = {"identity": IdentityEncoder, "resnet50": ResNet50Encoder, "r3m": R3MEncoder}

@@ -38,7 +38,7 @@ from ads_wrappers.atomic import atomic_write, check_writable_file
 from ads_wrappers.byol import BYOL, VIEW1, VIEW2, augment, target_decay
 from ads_wrappers.demo_checks import DemoValidationError
 from ads_wrappers.demos import DemoSet
-from ads_wrappers.encoders import ResNet50Trunk, WeightsUnavailableError, resnet50_state_dict
+from ads_wrappers.encoders import ResNet50Trunk, WeightsUnavailableError, resnet50_state_dict, resnet50_width
 
 from .common import CliParser, seed_arg
 
@@ -231,15 +231,19 @@ def _build(
 ) -> tuple[BYOL, torch.optim.Optimizer, torch.Generator]:
     """BYOL around a ResNet-50 trunk (``--init``), its optimizer and the generator of batches and views."""
     torch.manual_seed(args.seed)
-    trunk = ResNet50Trunk()  # torchvision's initialisation: the "random" start
-    if args.init != "random":
+    if args.init == "random":
+        trunk = ResNet50Trunk()  # torchvision's initialisation: the "random" start
+    else:
         try:
-            trunk.load_torchvision_state_dict(resnet50_state_dict(args.init, progress=not args.no_progress))
+            state = resnet50_state_dict(args.init, progress=not args.no_progress)
+            trunk = ResNet50Trunk(width=resnet50_width(state))  # the file's width (64: ResNet-50)
+            trunk.load_torchvision_state_dict(state)
         except WeightsUnavailableError as err:
             _error(parser, f"--init imagenet: {err} For this command: --init random or --init /path/to/resnet50.pth.")
         except (FileNotFoundError, RuntimeError) as err:
             _error(parser, f"--init: {err}")
-    model = BYOL(trunk, hidden_dim=args.hidden_dim, projection_dim=args.projection_dim).to(device)
+    model = BYOL(trunk, trunk.feature_channels, hidden_dim=args.hidden_dim, projection_dim=args.projection_dim)
+    model.to(device)
     model.train()
     optimizer = torch.optim.AdamW(model.online_parameters(), lr=args.lr, weight_decay=args.weight_decay)
     return model, optimizer, torch.Generator(device=device).manual_seed(args.seed)

@@ -1,7 +1,12 @@
-"""examples.finetune_encoder end to end on a tiny synthetic demo set: output, resume, atomicity, errors."""
+"""examples.finetune_encoder end to end on a tiny synthetic demo set: output, resume, atomicity, errors.
+
+The command fine-tunes a ResNet-50 trunk of width 4 here (:data:`WIDTH`: the same keys and code, 1/256 of the
+weights): a full one writes 94 MB per weights file and 280 MB per checkpoint, 2 GB for this module.
+"""
 
 from __future__ import annotations
 
+import functools
 import sys
 from pathlib import Path
 
@@ -17,6 +22,16 @@ from examples import finetune_encoder
 from examples.finetune_encoder import checkpoint_path, main
 
 SIZE = 32
+#: The trunk's width in these tests (ResNet-50: 64): every file the command writes is a few hundred kilobytes.
+WIDTH = 4
+
+
+@pytest.fixture(scope="module", autouse=True)
+def small_trunk():
+    """The command's ``--init random`` trunk at :data:`WIDTH` (an ``--init`` file brings its own width)."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(finetune_encoder, "ResNet50Trunk", functools.partial(ResNet50Trunk, width=WIDTH))
+        yield
 
 
 def _views(rng: np.random.Generator, length: int) -> np.ndarray:
@@ -50,7 +65,7 @@ def _usage_error(capsys, argv: list[str]) -> str:
 
 
 def _trunk_state() -> dict[str, torch.Tensor]:
-    return ResNet50Trunk().state_dict()
+    return ResNet50Trunk(width=WIDTH).state_dict()
 
 
 @pytest.fixture(scope="module")
@@ -70,11 +85,12 @@ def test_output_is_a_torchvision_resnet50_state_dict(uninterrupted):
     assert {k: v.shape for k, v in state.items()} == {k: v.shape for k, v in _trunk_state().items()}
     assert not any(k.startswith("fc.") for k in state)
     torch.manual_seed(0)  # the seed's random initialisation, which training moved
-    assert not torch.equal(state["layer4.2.conv3.weight"], ResNet50Trunk().state_dict()["layer4.2.conv3.weight"])
+    assert not torch.equal(state["layer4.2.conv3.weight"], _trunk_state()["layer4.2.conv3.weight"])
     assert not checkpoint_path(uninterrupted).exists()  # removed once the weights are written
     assert sorted(p.name for p in uninterrupted.parent.iterdir()) == ["byol.pth"]  # no temporaries left
     encoder = ResNet50Encoder(weights=uninterrupted)
-    assert encoder.encode(np.zeros((2, SIZE, SIZE, 3), np.uint8)).shape == (2, 2048)
+    assert encoder.width == WIDTH  # the file's width
+    assert encoder.encode(np.zeros((2, SIZE, SIZE, 3), np.uint8)).shape == (2, 32 * WIDTH)
 
 
 class _ImageEnv(gym.Env):
@@ -190,7 +206,7 @@ def test_final_write_is_atomic(demo_file, tmp_path, monkeypatch):
 
 def test_init_from_imagenet_file_and_path(demo_file, tmp_path, monkeypatch):
     torch.manual_seed(123)
-    start = ResNet50Trunk().state_dict()  # stands in for the ImageNet weights: random values, no download
+    start = _trunk_state()  # stands in for the ImageNet weights: random values, no download
     hub = tmp_path / "hub"
     (hub / "checkpoints").mkdir(parents=True)
     torch.save(start, hub / "checkpoints" / IMAGENET_V1_FILENAME)

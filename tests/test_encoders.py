@@ -37,6 +37,17 @@ def encoder() -> ResNet50Encoder:
     return _random_encoder()
 
 
+#: The width of the trunks whose weights the tests write to files (ResNet-50: 64). The loading code is the
+#: same at every width; a width-4 file is 0.4 MB where a ResNet-50's is 94 MB.
+SMALL_WIDTH = 4
+
+
+@pytest.fixture(scope="module")
+def small() -> ResNet50Encoder:
+    """A randomly initialised encoder of :data:`SMALL_WIDTH`: the weights the file tests save and load."""
+    return _random_encoder(width=SMALL_WIDTH)
+
+
 # Float32 convolutions of the same frames in another batch size (or on another CPU) use other kernels, which
 # sum each output's K products in another order: that moves it by about eps32 * sqrt(K) of the layer's output
 # scale (rounding errors add like a random walk; eps32 * K is the worst case), and the errors of the network's
@@ -200,24 +211,27 @@ def test_encode_chunks_match_one_batch(encoder):
 
 
 # ---------------------------------------------------------------------- weights
-def test_weights_file_round_trip_exact(encoder, tmp_path):
+def test_weights_file_round_trip_exact(small, tmp_path):
     x = _frames(2, 32, seed=5)
-    torch.save(encoder.state_dict(), tmp_path / "w.pth")
+    torch.save(small.state_dict(), tmp_path / "w.pth")
     loaded = ResNet50Encoder(weights=tmp_path / "w.pth")
-    assert torch.equal(loaded(x), encoder(x))
+    assert loaded.width == SMALL_WIDTH and loaded.output_dim((32, 32, 3)) == 32 * SMALL_WIDTH
+    assert torch.equal(loaded(x), small(x))
     torch.manual_seed(1)
     with pytest.warns(UserWarning):
-        other = ResNet50Encoder(weights=None)
-    assert not torch.equal(other(x), encoder(x))
+        other = ResNet50Encoder(weights=None, width=SMALL_WIDTH)
+    assert not torch.equal(other(x), small(x))
+    with pytest.raises(RuntimeError, match="size mismatch"):  # a file is refused at a width it does not have
+        ResNet50Encoder(weights=tmp_path / "w.pth", width=64)
 
 
-def test_weights_checkpoint_dict_with_fc_and_module_prefix(encoder, tmp_path):
-    state = {f"module.{k}": v for k, v in encoder.state_dict().items()}
-    state["module.fc.weight"], state["module.fc.bias"] = torch.zeros(1000, 2048), torch.zeros(1000)
+def test_weights_checkpoint_dict_with_fc_and_module_prefix(small, tmp_path):
+    state = {f"module.{k}": v for k, v in small.state_dict().items()}
+    state["module.fc.weight"], state["module.fc.bias"] = torch.zeros(10, 32 * SMALL_WIDTH), torch.zeros(10)
     torch.save({"state_dict": state, "epoch": 90}, tmp_path / "ckpt.pth")
     loaded = ResNet50Encoder(weights=str(tmp_path / "ckpt.pth"))
     x = _frames(1, 32, seed=6)
-    assert torch.equal(loaded(x), encoder(x))
+    assert torch.equal(loaded(x), small(x))
 
 
 def test_weights_without_num_batches_tracked(encoder, tmp_path):
@@ -235,8 +249,8 @@ def test_weights_missing_file(tmp_path):
         ResNet50Encoder(weights=tmp_path / "nothere.pth")
 
 
-def test_weights_wrong_state_dict(encoder, tmp_path):
-    state = dict(encoder.state_dict())
+def test_weights_wrong_state_dict(small, tmp_path):
+    state = dict(small.state_dict())
     del state["layer4.2.bn3.running_var"]
     state["layer5.0.conv1.weight"] = torch.zeros(1)
     torch.save(state, tmp_path / "bad.pth")
@@ -303,13 +317,13 @@ def test_imagenet_via_torchvision_weights_api(encoder, hub_dir, monkeypatch):
     assert torch.equal(loaded(x), encoder(x))
 
 
-def test_imagenet_from_hub_cache_without_torchvision(encoder, hub_dir, monkeypatch):
+def test_imagenet_from_hub_cache_without_torchvision(small, hub_dir, monkeypatch):
     (hub_dir / "checkpoints").mkdir(parents=True)
-    torch.save(encoder.state_dict(), hub_dir / "checkpoints" / IMAGENET_V1_FILENAME)
+    torch.save(small.state_dict(), hub_dir / "checkpoints" / IMAGENET_V1_FILENAME)  # the cached file is read
     monkeypatch.setitem(sys.modules, "torchvision", None)
     loaded = ResNet50Encoder(weights="imagenet")
     x = _frames(1, 32, seed=8)
-    assert torch.equal(loaded(x), encoder(x))
+    assert torch.equal(loaded(x), small(x))
 
 
 def _torchvision():
@@ -351,12 +365,15 @@ def test_make_encoder():
 
 
 # ---------------------------------------------------------------------- pooling, R3M
-def test_pooled_output_is_the_spatial_mean(encoder, tmp_path):
-    torch.save(encoder.state_dict(), tmp_path / "w.pth")
-    pooled = ResNet50Encoder(weights=tmp_path / "w.pth", pool=True)
+def test_pooled_output_is_the_spatial_mean(encoder, small, tmp_path):
     x = _frames(3, 64, seed=11)
-    assert pooled.output_dim((64, 64, 3)) == 2048 and pooled.encode(x).shape == (3, 2048)
-    expected = encoder(x).view(3, 2048, 2, 2).mean(dim=(2, 3))
+    assert encoder.output_dim((64, 64, 3)) == 2048 * 2 * 2  # ResNet-50's own sizes: flattened and pooled
+    assert _random_encoder(pool=True).output_dim((64, 64, 3)) == 2048
+    torch.save(small.state_dict(), tmp_path / "w.pth")
+    pooled = ResNet50Encoder(weights=tmp_path / "w.pth", pool=True)
+    channels = 32 * SMALL_WIDTH
+    assert pooled.output_dim((64, 64, 3)) == channels and pooled.encode(x).shape == (3, channels)
+    expected = small(x).view(3, channels, 2, 2).mean(dim=(2, 3))
     torch.testing.assert_close(pooled(x), expected)
 
 
@@ -364,18 +381,19 @@ def _fake_r3m_checkpoint(encoder: ResNet50Encoder, path, prefix: str = "module.c
     """R3M's model.pt layout: {"r3m": DataParallel state_dict of convnet + language heads, "optimizer": ...}."""
     state = {f"{prefix}{k}": v.clone() for k, v in encoder.state_dict().items()}
     state["module.lang_enc.modelgenerator.weight"] = torch.zeros(4, 4)
-    state["module.lang_rew.0.weight"] = torch.zeros(1024, 2048 * 2 + 768)
-    state["module.lang_rew.0.bias"] = torch.zeros(1024)
+    state["module.lang_rew.0.weight"] = torch.zeros(8, 8)
+    state["module.lang_rew.0.bias"] = torch.zeros(8)
     optimizer = {"state": {}, "param_groups": [{"lr": 1e-4, "params": [0, 1]}]}
     torch.save({"r3m": state, "optimizer": optimizer}, path)
 
 
-def test_r3m_loads_the_convnet_and_pools(encoder, tmp_path):
+def test_r3m_loads_the_convnet_and_pools(small, tmp_path):
+    encoder = small
     _fake_r3m_checkpoint(encoder, tmp_path / "model.pt")
     r3m = make_encoder("r3m", weights=tmp_path / "model.pt")
     assert isinstance(r3m, R3MEncoder) and r3m.pool
     x = _frames(2, 64, stack=3, seed=12)  # frame stacks: the newest frame is encoded, as for ResNet50Encoder
-    assert r3m.output_dim(x.shape[1:]) == 2048
+    assert r3m.output_dim(x.shape[1:]) == 32 * SMALL_WIDTH
     expected = encoder.trunk(encoder.preprocess(x)).mean(dim=(2, 3))
     torch.testing.assert_close(r3m(x), expected)
     np.testing.assert_allclose(
@@ -387,7 +405,8 @@ def test_r3m_loads_the_convnet_and_pools(encoder, tmp_path):
     assert torch.equal(R3MEncoder(weights=str(tmp_path / "plain.pt"))(x), r3m(x))
 
 
-def test_r3m_errors_name_the_flag_and_the_problem(encoder, tmp_path):
+def test_r3m_errors_name_the_flag_and_the_problem(small, tmp_path):
+    encoder = small
     with pytest.raises(FileNotFoundError, match="nothere.pt.*--cost-encoder r3m --resnet-weights"):
         R3MEncoder(weights=tmp_path / "nothere.pt")
     with pytest.raises(ValueError, match="--resnet-weights /path/to/model.pt"):

@@ -30,9 +30,13 @@ def _error(capsys, tmp_path: Path, *extra: str) -> str:
     return capsys.readouterr().err
 
 
+#: The width of the trunks written to files here (ResNet-50: 64; the loading code is the same at every width).
+WIDTH = 4
+
+
 def _fake_r3m(path: Path) -> dict[str, torch.Tensor]:
     torch.manual_seed(3)
-    state = ResNet50Trunk().state_dict()
+    state = ResNet50Trunk(width=WIDTH).state_dict()
     heads = {"module.lang_rew.0.weight": torch.zeros(2, 2), "module.lang_enc.bias": torch.zeros(2)}
     torch.save({"r3m": {**{f"module.convnet.{k}": v for k, v in state.items()}, **heads}}, path)
     return state
@@ -46,14 +50,14 @@ def test_r3m_from_the_cli(tmp_path):
     assert isinstance(encoder, R3MEncoder)
     assert all(torch.equal(encoder.state_dict()[k], v) for k, v in state.items())
     frames = np.random.default_rng(0).integers(0, 256, (2, 32, 32, 3), dtype=np.uint8)
-    assert encoder.encode(frames).shape == (2, 2048)
+    assert encoder.encode(frames).shape == (2, 32 * WIDTH)
     state_args = _args("--obs", "state", "--cost-encoder", "r3m", "--resnet-weights", str(tmp_path / "model.pt"))
     assert state_args.uses_cost_view  # R3M on state runs compares renders, as resnet50 does
 
 
 def test_resnet50_with_a_local_file_from_the_cli(tmp_path):
     torch.manual_seed(4)
-    torch.save(ResNet50Trunk().state_dict(), tmp_path / "byol.pth")
+    torch.save(ResNet50Trunk(width=WIDTH).state_dict(), tmp_path / "byol.pth")
     encoder = make_encoder(_args("--obs", "pixels", "--resnet-weights", str(tmp_path / "byol.pth")), "cpu")
     assert type(encoder) is ResNet50Encoder and not encoder.pool
 
