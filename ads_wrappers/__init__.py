@@ -55,6 +55,8 @@ _EXPORTS: dict[str, str] = {
     "TieredTruncation": "schedules",
     "RecognizerTiers": "schedules",
     "schedule_from_spec": "schedules",
+    "frames_to_steps": "frames",
+    "steps_to_frames": "frames",
 }
 __all__ = sorted(_EXPORTS)
 __version__ = "0.1.0"

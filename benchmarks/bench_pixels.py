@@ -54,6 +54,7 @@ from stable_baselines3.common.vec_env import SubprocVecEnv  # noqa: E402
 import examples.run_setup as run_setup  # noqa: E402
 import examples.train as train_module  # noqa: E402
 from ads_wrappers.envs.metaworld import MetaWorldWrapper  # noqa: E402
+from ads_wrappers.frames import steps_to_frames  # noqa: E402
 from ads_wrappers.wrapper import ADSRewardWrapper  # noqa: E402
 from benchmarks.common import machine_info, print_table, recorded_settings, write_json_atomic  # noqa: E402
 from examples.train import main as train_main  # noqa: E402
@@ -205,7 +206,7 @@ def run_case(n_envs: int, frames: int, cost_encoder: str, preset: str, demo_dir:
         "update": _TOTALS["train"] - _TOTALS["sampling"],
         "sampling": _TOTALS["sampling"],
     }
-    frames_done = steps * 2  # action repeat 2
+    frames_done = steps_to_frames(steps, 2)  # action repeat 2
     in_loop = sum(seconds.values()) if n_envs == 1 else seconds["update"] + seconds["sampling"]
     return {
         "n_envs": n_envs,

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from ads_wrappers.frames import steps_to_frames
 from benchmarks.common import machine_info, print_table, recorded_settings, write_json_atomic
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_run_speed.json"
@@ -135,7 +136,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             seconds[name]["wall"].append(wall)
             seconds[name]["cpu"].append(cpu)
         print(f"round {r + 1}/{args.rounds}: " + ", ".join(f"{n} {seconds[n]['wall'][-1]:.1f} s" for n in names))
-    frames = args.steps * frames_per_step
+    frames = steps_to_frames(args.steps, frames_per_step)
     per_100k = {n: {c: float(np.mean(v)) / frames * 1e5 for c, v in seconds[n].items()} for n in names}
     first = names[0]
     print(f"\n{args.task}, state, default preset, {args.rounds} x {args.steps} agent steps per variant\n")

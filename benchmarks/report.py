@@ -54,6 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from ads_wrappers.atomic import atomic_write_text, check_writable_file
+from ads_wrappers.frames import steps_to_frames
 from benchmarks.ceiling import ceiling_fractions, ceiling_markdown
 from benchmarks.placement import placement, placement_markdown
 from benchmarks.report_plots import plot_curves, plot_profile, score_key
@@ -143,6 +144,14 @@ def failed_runs(runs: Sequence[Run]) -> list[dict]:
     ]
 
 
+def _planned_frames(config: dict) -> int | None:
+    """The frames a ``config.json`` planned (its agent steps times its action repeat); ``None`` if it says none."""
+    try:
+        return steps_to_frames(config.get("total_agent_steps"), config.get("frames_per_agent_step"))
+    except (TypeError, ValueError):  # missing, not whole numbers, or out of range
+        return None
+
+
 def short_runs(runs: Sequence[Run]) -> list[dict]:
     """The runs whose last evaluation comes before the frames their ``config.json`` planned (cut short, or not
     finished yet), diverged runs aside; ``stopped_at_success`` is the level of those ``--stop-at-success`` ended on
@@ -150,9 +159,9 @@ def short_runs(runs: Sequence[Run]) -> list[dict]:
     out = []
     for r in runs:
         config = r.config or {}
-        planned = config.get("total_agent_steps", 0) * config.get("frames_per_agent_step", 0)
+        planned = _planned_frames(config)
         last = int(r.rows[-1]["frames"])
-        if r.failed or not isinstance(planned, int) or last >= planned:
+        if r.failed or planned is None or last >= planned:
             continue
         level = (config.get("args") or {}).get("stop_at_success")
         success = r.rows[-1].get("success_rate")

@@ -28,6 +28,7 @@ from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoard
 from tqdm.auto import tqdm
 
 from ads_wrappers.atomic import open_no_follow
+from ads_wrappers.frames import frames_to_steps, steps_to_frames
 from sb3_integration.callback import ADSCallback
 from sb3_integration.persistence import CheckpointError, save_run
 
@@ -232,7 +233,7 @@ class RunMonitor(BaseCallback):
     @property
     def frames(self) -> int:
         """Environment frames so far (agent steps * action repeat)."""
-        return int(self.model.num_timesteps) * self.action_repeat
+        return steps_to_frames(int(self.model.num_timesteps), self.action_repeat)
 
     def wall_time(self) -> float:
         """Seconds of training, including those before a resume."""
@@ -259,7 +260,7 @@ class RunMonitor(BaseCallback):
         """Arm the video recorder when the ADSCallback's next evaluation is the run's last one."""
         if self.video is None or self.video.armed:
             return
-        next_eval, total = self.ads.next_eval_step, self.total_frames // self.action_repeat
+        next_eval, total = self.ads.next_eval_step, frames_to_steps(self.total_frames, self.action_repeat)
         if next_eval is None or total >= next_eval + self.ads.eval_freq:
             return
         if next_eval <= total or self.ads.eval_at_end:  # the scheduled one, or the end-of-training one, is last

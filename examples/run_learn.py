@@ -17,6 +17,7 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import CallbackList
 
+from ads_wrappers.frames import steps_to_frames
 from ads_wrappers.wrapper import NonFiniteActionError
 from sb3_integration.callback import ADSCallback
 from sb3_integration.guards import DivergedError, DivergenceGuard, first_non_finite
@@ -126,7 +127,7 @@ def resumed_run(
         raise TrainError(f"--resume: cannot load the checkpoint {checkpoint}: {err}") from None
     check_same_ads_settings(spec, checkpoint, ads_callback, eval_env)
     model.set_random_seed(env_seed(spec.seed, 1, start_steps))
-    frames_done = int(model.num_timesteps) * spec.action_repeat
+    frames_done = steps_to_frames(int(model.num_timesteps), spec.action_repeat)
     eval_path = checkpoint.parent / EVAL_FILE
     rows = [r for r in read_rows(eval_path) if r["frames"] <= frames_done]
     write_eval_csv(eval_path, rows)
@@ -170,7 +171,7 @@ def learn_run(
         if diverged is None:
             raise
         monitor.close_progress_bar()
-        frames = int(model.num_timesteps) * spec.action_repeat
+        frames = steps_to_frames(int(model.num_timesteps), spec.action_repeat)
         write_json(directory / FAILED_FILE, {"reason": str(diverged), "frames": frames})
         raise RunFailed(f"{directory}: {diverged}") from None
     except KeyboardInterrupt:

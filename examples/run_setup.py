@@ -27,6 +27,7 @@ from ads_wrappers import ADSRewardWrapper
 from ads_wrappers.demos import DemoSet
 from ads_wrappers.encoders import IdentityEncoder, R3MEncoder, ResNet50Encoder, WeightsUnavailableError
 from ads_wrappers.envs.metaworld import make_metaworld_env, metaworld_cost_view, metaworld_state_view
+from ads_wrappers.frames import frames_to_steps
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.drq import DrQSAC, DrQSACPolicy, DrQTD3, DrQTD3Policy
 from sb3_integration.frame_buffer import ADSFrameReplayBuffer
@@ -265,7 +266,7 @@ def hyperparams(spec: RunSpec, venv: Any) -> dict[str, Any]:
     if spec.lr is not None:
         params["learning_rate"] = spec.lr
     if spec.learning_starts is not None:
-        params["learning_starts"] = spec.learning_starts // spec.action_repeat
+        params["learning_starts"] = frames_to_steps(spec.learning_starts, spec.action_repeat)
     if spec.train_freq is not None:
         params["train_freq"] = spec.train_freq
     if spec.gradient_steps is not None:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, fields
@@ -26,6 +25,7 @@ from ads_wrappers.envs.metaworld_subgoals import subgoals_for
 from ads_wrappers.envs.metaworld_tasks import task_spec
 from ads_wrappers.envs.mujoco_render import METAWORLD_CAMERAS
 from ads_wrappers.episodes import DEFAULT_SUBGOAL_KEYS
+from ads_wrappers.frames import frames_to_steps
 from ads_wrappers.progress import check_alpha
 from ads_wrappers.subgoals import SubGoal
 from sb3_integration.methods import Method, UnknownMethodError
@@ -312,13 +312,13 @@ class RunSpec:
 
     @property
     def total_steps(self) -> int:
-        """The budget in agent steps (``--frames`` are environment frames)."""
-        return math.ceil(self.frames / self.action_repeat)
+        """The budget in agent steps (``--frames`` are environment frames; rounded up, :func:`frames_to_steps`)."""
+        return frames_to_steps(self.frames, self.action_repeat)
 
     @property
     def eval_freq_steps(self) -> int:
-        """Agent steps between evaluations."""
-        return max(1, self.eval_freq // self.action_repeat)
+        """Agent steps between evaluations (``--eval-freq`` frames, rounded up as the budget)."""
+        return frames_to_steps(self.eval_freq, self.action_repeat)
 
     # ------------------------------------------------------------------ config.json
     def as_dict(self, relative_to: Path | None = None) -> dict[str, Any]:

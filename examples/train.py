@@ -99,6 +99,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from ads_wrappers.frames import steps_to_frames
 from sb3_integration.callback import ADSCallback
 from sb3_integration.methods import Method, methods_help
 
@@ -435,19 +436,20 @@ def _train(spec: RunSpec, device: str, directory: Path, saved_config: dict | Non
     total_steps = spec.total_steps
     if total_steps <= model.num_timesteps:
         if spec.progress:
-            done = model.num_timesteps * spec.action_repeat
+            done = steps_to_frames(model.num_timesteps, spec.action_repeat)
             print(f"{directory}: already at {done} frames (>= --frames {spec.frames}).", file=sys.stderr)
         return directory
     video = FinalEvalVideo(eval_env, demos, directory / VIDEO_FILE) if spec.video else None
     wall_s = start_state.get("wall_time_s", 0.0)
-    monitor = RunMonitor(ads_callback, directory, spec, total_steps * spec.action_repeat, rows, wall_s, video)
+    total_frames = steps_to_frames(total_steps, spec.action_repeat)
+    monitor = RunMonitor(ads_callback, directory, spec, total_frames, rows, wall_s, video)
     learn_run(spec, model, ads_callback, monitor, total_steps, resumed=checkpoint is not None)
     venv.close()
     eval_env.close()
     if spec.progress:
         last = rows[-1] if rows else {}
         print(
-            f"{directory}: {model.num_timesteps * spec.action_repeat} frames; last evaluation: success "
+            f"{directory}: {steps_to_frames(model.num_timesteps, spec.action_repeat)} frames; last evaluation: success "
             f"{last.get('success_rate')}, gamma {last.get('gamma', float('nan')):.4f}, k {last.get('k')}"
             + (f" (stopped: success reached --stop-at-success {spec.stop_at_success})" if monitor.stopped_at else ""),
             file=sys.stderr,
@@ -458,7 +460,7 @@ def _train(spec: RunSpec, device: str, directory: Path, saved_config: dict | Non
 def _note_seed_frames(spec: RunSpec, params: dict[str, Any]) -> None:
     """Say so when the preset's random seed frames take a quarter of the budget or more (a short run on a
     short-horizon env), and how to change them."""
-    seed_frames = int(params.get("learning_starts", 0)) * spec.action_repeat
+    seed_frames = steps_to_frames(int(params.get("learning_starts", 0)), spec.action_repeat)
     if spec.progress and spec.learning_starts is None and seed_frames >= 0.25 * spec.frames:
         print(
             f"note: --preset {spec.preset} collects {seed_frames} frames with random actions before it learns, "

@@ -76,6 +76,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import RolloutReturn, Schedule, TrainFreq, TrainFrequencyUnit
 from torch import nn
 
+from ads_wrappers.frames import frames_to_steps
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.drq import DrQEncoder
 
@@ -466,7 +467,7 @@ def bco_preset(
     frames = learning_starts if learning_starts is not None else 4000
     net_arch = list(hidden or [256, 256])
     return {
-        "pre_demo_steps": max(1, frames // action_repeat),
+        "pre_demo_steps": max(1, frames_to_steps(frames, action_repeat)),
         "alpha": 0.5,
         "learning_rate": lr if lr is not None else 1e-4,
         "batch_size": batch_size if batch_size is not None else 256,

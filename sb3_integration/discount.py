@@ -26,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
+from ads_wrappers.frames import steps_to_frames
 from ads_wrappers.progress import ProgressRecognizer
 from ads_wrappers.schedules import ADSGamma, ConstantGamma, Schedule, TrainingProgress, check_gamma, schedule_from_spec
 
@@ -172,7 +173,7 @@ class DiscountController:
         recognizer = self.recognizer
         return TrainingProgress(
             steps=steps,
-            frames=steps * self.frames_per_step,
+            frames=steps_to_frames(steps, self.frames_per_step),
             k=self.k,
             demo_horizon=self._find_demo_horizon(model.get_env() if model is not None else None),
             recognizer_gamma=None if recognizer is None else float(recognizer.gamma),

@@ -30,7 +30,8 @@ keyword                  value        source
 =======================  ===========  ==================================================================
 
 ``learning_starts`` is in agent steps (SB3 counts calls to ``env.step``), i.e. frames divided by
-the action repeat: pass ``action_repeat`` if the environment repeats actions differently.
+the action repeat and rounded up (:func:`ads_wrappers.frames.frames_to_steps`): pass ``action_repeat``
+if the environment repeats actions differently.
 
 For SAC (not in the paper) the same Table 1 values are used where they apply; the TD3-only keys
 (noises, policy delay) are dropped and ``ent_coef="auto_0.1"`` (learned temperature starting at
@@ -51,6 +52,8 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.noise import NormalActionNoise
+
+from ads_wrappers.frames import frames_to_steps
 
 __all__ = [
     "TABLE1",
@@ -169,7 +172,7 @@ def drq_hyperparams(
         "tau": TABLE1["critic_soft_update_rate"],
         "train_freq": DRQV2_DEFAULTS["update_every_steps"],
         "gradient_steps": 1,
-        "learning_starts": DRQV2_DEFAULTS["num_seed_frames"] // int(action_repeat),
+        "learning_starts": frames_to_steps(DRQV2_DEFAULTS["num_seed_frames"], int(action_repeat)),
         "policy_kwargs": {"net_arch": [TABLE1["hidden_dim"], TABLE1["hidden_dim"]]},
     }
     if obs == "pixels":
@@ -232,7 +235,7 @@ def cpu_state_preset(
         # time per TD3 update (1.00x-1.08x over three measurements; python -m benchmarks.bench_learner)
         "policy_kwargs": {"net_arch": [256, 256], "optimizer_kwargs": {"foreach": True}},
         "learning_rate": CPU_STATE_LEARNING_RATE,
-        "learning_starts": CPU_STATE_SEED_FRAMES // int(action_repeat),
+        "learning_starts": frames_to_steps(CPU_STATE_SEED_FRAMES, int(action_repeat)),
         "train_freq": CPU_STATE_TRAIN_FREQ,
     }
     policy_kwargs = overrides.pop("policy_kwargs", None) or {}

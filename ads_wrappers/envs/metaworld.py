@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 import os
 from collections import deque
 from collections.abc import Callable
@@ -41,6 +40,7 @@ from metaworld.env_dict import ALL_V3_ENVIRONMENTS  # noqa: E402
 from ads_wrappers.envs import _EXPORTS  # noqa: E402
 from ads_wrappers.envs.metaworld_tasks import DEFAULT_CAMERA, DEFAULT_EPISODE_LENGTH, check_task, task_spec  # noqa: E402
 from ads_wrappers.envs.mujoco_render import CameraRenderer, apply_fast_render, check_camera  # noqa: E402
+from ads_wrappers.frames import frames_to_steps  # noqa: E402
 
 __all__ = [name for name, module in _EXPORTS.items() if module == "metaworld"]  # from the one list
 
@@ -161,7 +161,7 @@ class MetaWorldWrapper(gym.Wrapper):
         self.camera = settings.camera
         self.episode_length = int(settings.episode_length)
         self.action_repeat = int(settings.action_repeat)
-        self.max_agent_steps = math.ceil(self.episode_length / self.action_repeat)
+        self.max_agent_steps = frames_to_steps(self.episode_length, self.action_repeat)
         self.img_size = int(settings.img_size)
         self.frame_stack = int(settings.frame_stack)
         self.cost_view_size = int(settings.cost_view_size)
