@@ -9,6 +9,11 @@ the kernel frees an unnamed file when its last descriptor closes. Where ``O_TMPF
 a kill can leave that one behind, and the next write of the same destination removes it. On any
 error an existing destination is left untouched.
 
+JSON files are written by :func:`atomic_write_json` only, with one rule for what is not JSON already
+(:func:`json_plain`): numpy scalars and arrays become numbers and lists, paths strings, tuples lists;
+anything else raises a ``TypeError`` that names the file and the key path (never a ``repr`` string in
+the file, which no reader could rebuild).
+
 >>> import tempfile
 >>> with tempfile.TemporaryDirectory() as folder:
 ...     target = atomic_write_text(Path(folder) / "note.txt", "hello")
@@ -25,9 +30,11 @@ import os
 import shutil
 import stat
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO, Any
+
+import numpy as np
 
 try:
     import fcntl
@@ -41,6 +48,8 @@ __all__ = [
     "atomic_write_text",
     "check_writable_file",
     "fsync_dir",
+    "json_plain",
+    "json_text",
     "open_no_follow",
     "remove_stale_temporaries",
 ]
@@ -221,10 +230,63 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def atomic_write_json(path: str | os.PathLike[str], payload: Any, **dump_kwargs: Any) -> Path:
-    """:func:`atomic_write` of a JSON document (``indent=2`` unless given)."""
-    dump_kwargs.setdefault("indent", 2)
-    return atomic_write_text(path, json.dumps(payload, **dump_kwargs))
+_JSON_SCALARS = (str, int, float, bool, type(None))
+
+
+def json_plain(value: Any, where: str = "") -> Any:
+    """``value`` as plain JSON values: dicts, lists, str, int, float, bool and ``None``.
+
+    Numpy scalars become Python numbers (``.item()``), numpy arrays lists, ``os.PathLike`` objects strings
+    and tuples lists; dict keys must be str, int, float, bool or ``None`` (as :func:`json.dumps` takes them).
+
+    :param where: the key path of ``value`` in the document (for the error)
+    :raises TypeError: for anything else, naming its key path (e.g. ``hyperparameters.policy_kwargs``)
+    """
+    if isinstance(value, _JSON_SCALARS):
+        return value
+    if isinstance(value, Mapping):
+        out = {}
+        for key, item in value.items():
+            if isinstance(key, np.generic):
+                key = key.item()
+            if not isinstance(key, _JSON_SCALARS):
+                raise TypeError(f"{where or 'the document'} has a key of type {type(key).__name__}: {key!r:.80}")
+            out[key] = json_plain(item, f"{where}.{key}" if where else str(key))
+        return out
+    if isinstance(value, list | tuple):
+        return [json_plain(item, f"{where}[{i}]") for i, item in enumerate(value)]
+    if isinstance(value, np.ndarray):
+        return json_plain(value.tolist(), where)
+    if isinstance(value, np.generic):
+        return json_plain(value.item(), where)
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    raise TypeError(
+        f"cannot write a {type(value).__name__} as JSON at {where or 'the top level'} ({value!r:.80}): "
+        "record it as str, a number, bool, None, a list or a dict"
+    )
+
+
+def json_text(payload: Any, *, indent: int | None = 2, sort_keys: bool = False) -> str:
+    """The JSON text :func:`atomic_write_json` writes (:func:`json_plain`'s values; a final newline when
+    indented)."""
+    text = json.dumps(json_plain(payload), indent=indent, sort_keys=sort_keys)
+    return text + "\n" if indent is not None else text
+
+
+def atomic_write_json(
+    path: str | os.PathLike[str], payload: Any, *, indent: int | None = 2, sort_keys: bool = False
+) -> Path:
+    """:func:`atomic_write` of a JSON document: every JSON file the library writes goes through here.
+
+    :raises TypeError: naming ``path`` and the key path of a value that is not JSON (:func:`json_plain`);
+        nothing is written then
+    """
+    try:
+        text = json_text(payload, indent=indent, sort_keys=sort_keys)
+    except TypeError as err:
+        raise TypeError(f"{path}: {err}") from None
+    return atomic_write_text(path, text)
 
 
 def open_no_follow(path: str | os.PathLike[str], truncate: bool = False) -> IO[str]:

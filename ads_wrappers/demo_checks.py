@@ -6,32 +6,23 @@ match with an environment's ``Box`` observation space, and JSON-serialisable met
 
 from __future__ import annotations
 
-import json
-import os
 from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from ads_wrappers.atomic import json_text
+
 
 class DemoValidationError(ValueError):
     """Raised when demos are malformed or do not match the environment; the message names the fix."""
 
 
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, os.PathLike):
-        return os.fspath(value)
-    raise TypeError(f"object of type {type(value).__name__} is not JSON serialisable")
-
-
 def metadata_json(metadata: Mapping[str, Any]) -> str:
-    """``metadata`` as the JSON text a demo file stores (sorted keys; numpy values and paths converted)."""
-    return json.dumps(metadata, default=_json_default, sort_keys=True)
+    """``metadata`` as the JSON text a demo file stores: one line, sorted keys, the one JSON rule of
+    :func:`~ads_wrappers.atomic.json_plain` (numpy values and paths converted, anything else refused)."""
+    return json_text(metadata, indent=None, sort_keys=True)
 
 
 def check_metadata(metadata: Mapping[str, Any]) -> None:

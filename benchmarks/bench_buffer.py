@@ -31,8 +31,9 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from ads_wrappers.atomic import atomic_write_json
 from ads_wrappers.contract import INFO_KEY
-from benchmarks.common import machine_info, print_table, recorded_settings, write_json_atomic
+from benchmarks.common import machine_info, print_table, recorded_settings
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.frame_buffer import ADSFrameReplayBuffer
 
@@ -198,7 +199,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "results": results,
         "table": table,
     }
-    path = write_json_atomic(args.out, payload)
+    path = atomic_write_json(args.out, payload)
     print(f"wrote {path}")
     return payload
 

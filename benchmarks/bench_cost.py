@@ -31,7 +31,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from benchmarks.common import machine_info, print_table, write_json_atomic
+from ads_wrappers.atomic import atomic_write_json
+from benchmarks.common import machine_info, print_table
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_cost.json"
 CANDIDATES = ("ot", "ot-ads", "gaifo", "gaifo-ads", "bco")
@@ -206,7 +207,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "results": results,
         "table": table,
     }
-    write_json_atomic(args.out, payload)
+    atomic_write_json(args.out, payload)
     print(args.out)
     return payload
 

@@ -39,7 +39,8 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.utils import polyak_update
 
-from benchmarks.common import machine_info, print_table, recorded_settings, write_json_atomic
+from ads_wrappers.atomic import atomic_write_json
+from benchmarks.common import machine_info, print_table, recorded_settings
 from sb3_integration.drq import DrQTD3, DrQTD3Policy
 from sb3_integration.drq.common import _min_q
 from sb3_integration.td3_update import no_grad_for, own_parameters, polyak_update_foreach
@@ -254,7 +255,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "results": results,
         "table": table,
     }
-    write_json_atomic(args.out, payload)
+    atomic_write_json(args.out, payload)
     print(f"wrote {args.out}")
     return payload
 

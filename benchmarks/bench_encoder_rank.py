@@ -34,10 +34,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from ads_wrappers.atomic import atomic_write_json
 from ads_wrappers.demos import DemoSet
 from ads_wrappers.encoders import R3MEncoder, ResNet50Encoder
 
-from .common import machine_info, print_table, recorded_settings, write_json_atomic
+from .common import machine_info, print_table, recorded_settings
 
 DEFAULT_OUT = Path("benchmarks/results/bench_encoder_rank.json")
 WINDOWS = (0, 2, 5)
@@ -277,7 +278,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "machine": machine_info(),
         "argv": recorded_settings(args),
     }
-    write_json_atomic(args.out, payload)
+    atomic_write_json(args.out, payload)
     print(f"\nwrote {args.out}")
     return payload
 

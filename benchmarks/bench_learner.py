@@ -22,7 +22,6 @@ of one run.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from pathlib import Path
@@ -36,7 +35,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
-from ads_wrappers.atomic import atomic_write_text
+from ads_wrappers.atomic import atomic_write_json
 from sb3_integration.td3_update import LeanTD3, no_grad_for, own_parameters, polyak_update_foreach
 
 OBS, ACT = 39, 4
@@ -239,7 +238,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "torch": th.__version__,
         "created": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
-    atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
+    atomic_write_json(args.out, result)
     return result
 
 

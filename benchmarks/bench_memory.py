@@ -78,7 +78,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.bench_memory", description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     args = parser.parse_args(argv)
-    from benchmarks.common import machine_info, print_table, write_json_atomic
+    from ads_wrappers.atomic import atomic_write_json
+    from benchmarks.common import machine_info, print_table
 
     results = {}
     for name, dim in CASES.items():  # one fresh process per case: ru_maxrss only grows
@@ -91,7 +92,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ]
     table = print_table(["features", "one float32 copy (MB)", "peak above start (MB)", "copies"], rows)
     payload = {"machine": machine_info(), "demos": [N_DEMOS, LENGTH], "results": results, "table": table}
-    write_json_atomic(args.out, payload)
+    atomic_write_json(args.out, payload)
     print(f"wrote {args.out}")
     return payload
 

@@ -43,7 +43,8 @@ from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from ads_wrappers import ADSRewardWrapper
-from benchmarks.common import best_time, machine_info, print_table, recorded_settings, write_json_atomic
+from ads_wrappers.atomic import atomic_write_json
+from benchmarks.common import best_time, machine_info, print_table, recorded_settings
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.callback import ADSCallback
 
@@ -327,7 +328,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "sample_micro_us": [dict(zip(["buffer", "size", "batch", "us"], row, strict=True)) for row in micro],
         "table": table,
     }
-    path = write_json_atomic(args.out, payload)
+    path = atomic_write_json(args.out, payload)
     print(f"wrote {path}")
     return payload
 

@@ -53,10 +53,11 @@ from stable_baselines3.common.vec_env import SubprocVecEnv  # noqa: E402
 
 import examples.run_setup as run_setup  # noqa: E402
 import examples.train as train_module  # noqa: E402
+from ads_wrappers.atomic import atomic_write_json  # noqa: E402
 from ads_wrappers.envs.metaworld import MetaWorldWrapper  # noqa: E402
 from ads_wrappers.frames import steps_to_frames  # noqa: E402
 from ads_wrappers.wrapper import ADSRewardWrapper  # noqa: E402
-from benchmarks.common import machine_info, print_table, recorded_settings, write_json_atomic  # noqa: E402
+from benchmarks.common import machine_info, print_table, recorded_settings  # noqa: E402
 from examples.train import main as train_main  # noqa: E402
 from sb3_integration.drq import DrQSAC, DrQTD3  # noqa: E402
 from sb3_integration.frame_buffer import ADSFrameReplayBuffer  # noqa: E402
@@ -297,7 +298,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "summary": medians,
         "table": table,
     }
-    write_json_atomic(args.out, payload)
+    atomic_write_json(args.out, payload)
     print(f"wrote {args.out}")
     return payload
 

@@ -31,10 +31,11 @@ import ot as pot
 import ot.batch as pot_batch
 import torch
 
+from ads_wrappers.atomic import atomic_write_json
 from ads_wrappers.costs import pairwise_costs
 from ads_wrappers.ot import OTRewarder
 from ads_wrappers.progress import ProgressRecognizer
-from benchmarks.common import best_time, machine_info, print_table, write_json_atomic
+from benchmarks.common import best_time, machine_info, print_table
 from benchmarks.naive import naive_reference_table, naive_update, per_demo_pot_relabel
 
 T, N_DEMOS, N_EVAL = 88, 10, 10
@@ -184,7 +185,7 @@ def main(argv: list[str] | None = None) -> dict:
         ],
     )
     payload = {"rows": rows, "table": table, "machine": machine_info(), "T": T, "num_demos": N_DEMOS}
-    write_json_atomic(args.out, payload)
+    atomic_write_json(args.out, payload)
     return payload
 
 

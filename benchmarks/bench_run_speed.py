@@ -33,8 +33,9 @@ from typing import Any
 
 import numpy as np
 
+from ads_wrappers.atomic import atomic_write_json
 from ads_wrappers.frames import steps_to_frames
-from benchmarks.common import machine_info, print_table, recorded_settings, write_json_atomic
+from benchmarks.common import machine_info, print_table, recorded_settings
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_run_speed.json"
 XLA_ONE_THREAD = "--xla_cpu_multi_thread_eigen=false"  # XLA's CPU kernels on the calling thread
@@ -149,7 +150,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "machine": machine_info(),
         "created": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
-    write_json_atomic(args.out, result)
+    atomic_write_json(args.out, result)
     return result
 
 

@@ -26,7 +26,6 @@ Usage::
 
 from __future__ import annotations
 
-import json
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -34,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from ads_wrappers.atomic import atomic_write_text
+from ads_wrappers.atomic import atomic_write_json
 from benchmarks.ceiling import CEILING
 from examples.common import CliParser, fraction_arg, frames_arg
 from examples.runs import load_runs, seed_values
@@ -102,7 +101,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[str, Any]]:
         print(f"| {task} | {b['seeds']} | {b['last_frames']:,} | {b['final_success']:.2f} | {frames} | {b['rule']} |")
     out = args.out or args.pilot / "budgets.json"
     settings = {"level": args.level, "tolerance": args.tolerance, "cap": args.cap, "pilot": str(args.pilot)}
-    atomic_write_text(out, json.dumps({"rule": settings, "budgets": result}, indent=2) + "\n")
+    atomic_write_json(out, {"rule": settings, "budgets": result})
     print(out, file=sys.stderr)
     return result
 

@@ -11,8 +11,6 @@ from typing import Any
 
 import torch
 
-from ads_wrappers.atomic import atomic_write_json
-
 
 def best_time(fn: Callable[[], Any], repeats: int, min_time: float = 0.0) -> tuple[float, Any]:
     """Smallest wall time of ``repeats`` calls (the least disturbed by other load) and the last result."""
@@ -47,11 +45,6 @@ def print_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     text = "\n".join(lines)
     print(text)
     return text
-
-
-def write_json_atomic(path: str | os.PathLike[str], payload: dict[str, Any]) -> Path:
-    """Write JSON atomically (temporary file + ``os.replace``: never half-written)."""
-    return atomic_write_json(path, payload, default=float)
 
 
 REPO = Path(__file__).resolve().parents[1]

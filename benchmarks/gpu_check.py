@@ -55,7 +55,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from benchmarks.common import machine_info, print_table, write_json_atomic
+from ads_wrappers.atomic import atomic_write_json
+from benchmarks.common import machine_info, print_table
 
 RESULTS = Path(__file__).resolve().parent / "results"
 PARTS = ("sinkhorn", "encoder", "drq", "pixels")
@@ -415,7 +416,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "table": table,
     }
     out = args.out or RESULTS / f"gpu_check_{device.replace(':', '')}{'_quick' if args.quick else ''}.json"
-    write_json_atomic(out, payload)
+    atomic_write_json(out, payload)
     print(out)
     return payload
 

@@ -31,9 +31,10 @@ from typing import Any
 
 import numpy as np
 
+from ads_wrappers.atomic import atomic_write_json
 from ads_wrappers.envs import expert_policy, make_metaworld_env
 from ads_wrappers.envs.metaworld_subgoals import METAWORLD_SUBGOALS, subgoals_for
-from benchmarks.common import machine_info, print_table, recorded_settings, write_json_atomic
+from benchmarks.common import machine_info, print_table, recorded_settings
 
 DEFAULT_OUT = Path("benchmarks/results/subgoals.json")
 LEGACY: tuple[str, ...] = ("near_object", "grasp_success")
@@ -220,7 +221,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             for task, res in results.items()
         },
     }
-    write_json_atomic(args.out, payload)
+    atomic_write_json(args.out, payload)
     print(f"\nwrote {args.out} ({payload['seconds']:.0f} s)")
     return payload
 

@@ -44,7 +44,6 @@ replace the other. Everything is written atomically; the bootstrap is seeded, so
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -53,7 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ads_wrappers.atomic import atomic_write_text, check_writable_file
+from ads_wrappers.atomic import atomic_write_json, atomic_write_text, check_writable_file
 from ads_wrappers.frames import steps_to_frames
 from benchmarks.ceiling import ceiling_fractions, ceiling_markdown
 from benchmarks.placement import placement, placement_markdown
@@ -581,7 +580,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         summary["placement"] = placement(data, study, references[0], args.reps)
         markdown += "\n".join(placement_markdown(summary["placement"], str(args.compare))) + "\n"
     atomic_write_text(out / "report.md", markdown)
-    atomic_write_text(out / "report.json", json.dumps(summary, indent=2, default=float) + "\n")
+    atomic_write_json(out / "report.json", summary)
     profile = plot_profile(data, out, reps=min(args.reps, 1000))
     paths = [out / "report.md", out / "report.json", *plot_curves(data, out), *([profile] if profile else [])]
     print(markdown)

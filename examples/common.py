@@ -24,7 +24,6 @@ import argparse
 import csv
 import fcntl
 import io
-import json
 import math
 import os
 import re
@@ -34,7 +33,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, NoReturn
 
-from ads_wrappers.atomic import atomic_write_bytes, atomic_write_text, open_no_follow
+from ads_wrappers.atomic import atomic_write_bytes, atomic_write_json, atomic_write_text, open_no_follow
 from ads_wrappers.schedules import parse_frames
 
 __all__ = [
@@ -61,7 +60,6 @@ __all__ = [
     "frames_arg",
     "fraction_arg",
     "int_arg",
-    "json_ready",
     "read_eval_csv",
     "refuse_links",
     "seed_arg",
@@ -117,22 +115,13 @@ def run_path(logdir: str | os.PathLike[str], task: str, method: str, seed: int) 
 
 
 def write_json(path: str | os.PathLike[str], obj: Any) -> Path:
-    """Write ``obj`` as indented JSON, atomically."""
-    return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n")
+    """A run directory's JSON file (``config.json``, ``train_state.json``, ``failed.json``): the one writer,
+    :func:`~ads_wrappers.atomic.atomic_write_json`, with sorted keys.
 
-
-def json_ready(obj: Any) -> Any:
-    """``obj`` as :func:`write_json` writes it, read back (arrays as lists, paths as strings, other objects as
-    their ``repr``): what a ``config.json`` written before learner settings were data holds for them."""
-    return json.loads(json.dumps(obj, default=_json_default))
-
-
-def _json_default(value: Any) -> Any:
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    return repr(value)
+    :raises TypeError: naming the file and the key of a value that is not JSON (numpy values and paths are
+        converted; nothing is written as its ``repr``)
+    """
+    return atomic_write_json(path, obj, sort_keys=True)
 
 
 def _format(value: Any) -> str:

@@ -22,7 +22,9 @@ True
 
 from __future__ import annotations
 
+import json
 import math
+import os
 from collections.abc import Mapping
 from typing import Any
 
@@ -32,10 +34,17 @@ from stable_baselines3.common.noise import NormalActionNoise
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.frame_buffer import ADSFrameReplayBuffer
 
-from .common import json_ready
 from .run_spec import RunSpec, TrainError
 
-__all__ = ["CLASSES", "SETTINGS_FORMAT", "SettingsError", "learner_settings", "rebuild", "record"]
+__all__ = [
+    "CLASSES",
+    "SETTINGS_FORMAT",
+    "SettingsError",
+    "as_written_before_format_2",
+    "learner_settings",
+    "rebuild",
+    "record",
+]
 
 #: ``config.json``'s ``"hyperparameters_format"`` of settings recorded as data (absent before: ``repr`` strings)
 SETTINGS_FORMAT = 2
@@ -45,6 +54,19 @@ CLASSES: dict[str, type] = {f"{c.__module__}:{c.__qualname__}": c for c in (ADSR
 
 #: settings that follow a flag that may change on resume (``--frames``): the larger of the record and today's
 _GROWS_WITH_FRAMES = ("buffer_size",)
+
+
+def as_written_before_format_2(params: Mapping[str, Any]) -> Any:
+    """``params`` as versions before format 2 wrote them into ``config.json`` and read back: arrays as lists,
+    paths as strings, any other object as its ``repr``. Only to compare such a record with today's settings;
+    nothing is written this way any more (:func:`~ads_wrappers.atomic.atomic_write_json` refuses objects)."""
+
+    def old_default(value: Any) -> Any:
+        if hasattr(value, "tolist"):
+            return value.tolist()
+        return str(value) if isinstance(value, os.PathLike) else repr(value)
+
+    return json.loads(json.dumps(params, default=old_default))
 
 
 class SettingsError(ValueError):
@@ -133,7 +155,7 @@ def learner_settings(spec: RunSpec, today: dict[str, Any], saved_config: Mapping
             if key in params and key in today:
                 params[key] = max(int(params[key]), int(today[key]))
         return params
-    rendered = json_ready(today)  # what versions before format 2 wrote: repr strings for the objects
+    rendered = as_written_before_format_2(today)
     old, new = dict(recorded or {}), {k: v for k, v in rendered.items() if k not in _GROWS_WITH_FRAMES}
     diffs = _differences({k: v for k, v in old.items() if k not in _GROWS_WITH_FRAMES}, new)
     if diffs:

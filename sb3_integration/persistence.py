@@ -48,7 +48,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from ads_wrappers.atomic import atomic_write
+from ads_wrappers.atomic import atomic_write, atomic_write_json
 from ads_wrappers.scale import RewardScale
 from sb3_integration.callback import ADSCallback
 from sb3_integration.jax_weights import JaxWeightsError, is_jax_model, jax_weights, load_jax_weights
@@ -114,8 +114,7 @@ def save_run(
     state["format"] = _FORMAT
     state["num_timesteps"] = int(model.num_timesteps)
     state["reward_scale"] = buffer.scale.state_dict()
-    text = json.dumps(state, indent=1, default=_json_default).encode()
-    atomic_write(path / STATE_FILE, lambda f: f.write(text))
+    atomic_write_json(path / STATE_FILE, state, indent=1)
     files = [WEIGHTS_FILE, STATE_FILE] + [BUFFER_FILE] * save_replay_buffer + [MODEL_FILE] * export_sb3_zip
     manifest = {
         "format": _FORMAT,
@@ -131,21 +130,10 @@ def save_run(
         "replay_buffer": bool(save_replay_buffer),
         "files": files,
     }
-    manifest_text = json.dumps(manifest, indent=2, default=_json_default).encode()
-    atomic_write(path / MANIFEST_FILE, lambda f: f.write(manifest_text))
+    atomic_write_json(path / MANIFEST_FILE, manifest)
     for legacy in (LEGACY_STATE_FILE, LEGACY_BUFFER_FILE):
         (path / legacy).unlink(missing_ok=True)  # an older format's pickles must not outlive this save
     return path
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.integer | np.bool_):
-        return value.item()
-    if isinstance(value, np.floating):
-        return float(value)
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"cannot save {type(value).__name__} in {STATE_FILE}: {value!r}")
 
 
 def _model_weights(model: BaseAlgorithm) -> dict[str, Any]:

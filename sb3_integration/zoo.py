@@ -22,7 +22,6 @@ to the Zoo's Optuna samplers (:func:`register_ads_tuning`).
 
 from __future__ import annotations
 
-import json
 import os
 import weakref
 from collections.abc import Callable, Sequence
@@ -42,7 +41,7 @@ from stable_baselines3.common.vec_env import (
     sync_envs_normalization,
 )
 
-from ads_wrappers.atomic import atomic_write
+from ads_wrappers.atomic import atomic_write_json
 from ads_wrappers.demos import DemoSet
 from ads_wrappers.ot import OTRewarder
 from ads_wrappers.wrapper import ADSRewardWrapper
@@ -276,8 +275,7 @@ class ADSZooCallback(ADSCallback):
         directory = self.save_path or _first(self.model.get_env().get_attr("run_dir", indices=0))
         if directory is not None:
             path = Path(directory) / SUMMARY_FILE
-            text = json.dumps(self.summary(), indent=2, sort_keys=True)
-            atomic_write(path, lambda f: f.write(text.encode()))
+            atomic_write_json(path, self.summary(), sort_keys=True)
 
     def summary(self) -> dict[str, Any]:
         """k, gamma, counters, last evaluation and what the replay buffer holds (``ads_summary.json``)."""

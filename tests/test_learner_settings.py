@@ -8,8 +8,14 @@ import numpy as np
 import pytest
 from stable_baselines3.common.noise import NormalActionNoise
 
-from examples.common import json_ready
-from examples.learner_settings import SETTINGS_FORMAT, SettingsError, learner_settings, rebuild, record
+from examples.learner_settings import (
+    SETTINGS_FORMAT,
+    SettingsError,
+    as_written_before_format_2,
+    learner_settings,
+    rebuild,
+    record,
+)
 from examples.run_spec import TrainError
 from sb3_integration.buffers import ADSReplayBuffer
 from tests.test_train_cli import TASK, _state_args, train_main
@@ -93,7 +99,9 @@ def test_resume_trains_with_the_recorded_settings_not_todays(tmp_path, monkeypat
 def test_older_records_resume_only_when_todays_settings_render_the_same():
     spec = type("Spec", (), {"preset": "cpu"})()
     today = {"learning_rate": 3e-4, "replay_buffer_class": ADSReplayBuffer, "buffer_size": 1000}
-    old = {"hyperparameters": {**json_ready(today), "buffer_size": 500}}  # repr strings, as versions before 2
+    old = {
+        "hyperparameters": {**as_written_before_format_2(today), "buffer_size": 500}
+    }  # repr strings, as versions before 2
     assert learner_settings(spec, today, old) is today  # the same learner (the buffer follows --frames)
     old["hyperparameters"]["learning_rate"] = 1e-4
     with pytest.raises(TrainError, match=r"learning_rate: recorded 0.0001, today 0.0003.*version of the library"):
