@@ -47,3 +47,15 @@ def test_the_docs_quote_the_committed_run_count(doc: str):
     n = len(committed_runs())
     counts = {int(m) for m in re.findall(rf"\b(\d+) of {PLANNED}\b", (ROOT / doc).read_text())}
     assert counts == {n}, f"{doc} says {sorted(counts)} of {PLANNED} study runs, {n} are committed"
+
+
+def test_the_readme_is_a_front_door():
+    """At most 200 lines: the two commands, the results opening with the env-reward ceiling, and links (to
+    files that exist) for the rest."""
+    text = (ROOT / "README.md").read_text()
+    assert len(text.splitlines()) <= 200
+    assert "bash scripts/install.sh && bash scripts/main_job.sh\n.venv/bin/python -m pytest\n" in text
+    assert text.split("\n## Results\n", 1)[1].lstrip().startswith("**The ceiling first")
+    targets = {m for m in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", text) if not m.startswith("http")}
+    assert {"docs/results.md", "docs/quickstart.md", "CITATION.cff"} <= targets
+    assert not [t for t in sorted(targets) if not (ROOT / t).exists()]
