@@ -44,7 +44,6 @@ replace the other. Everything is written atomically; the bootstrap is seeded, so
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -53,7 +52,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ads_wrappers.atomic import atomic_write_text, check_writable_file
+from ads_wrappers.atomic import atomic_write_json, atomic_write_text, check_writable_file
+from ads_wrappers.frames import steps_to_frames
 from benchmarks.ceiling import ceiling_fractions, ceiling_markdown
 from benchmarks.placement import placement, placement_markdown
 from benchmarks.report_plots import plot_curves, plot_profile, score_key
@@ -143,6 +143,14 @@ def failed_runs(runs: Sequence[Run]) -> list[dict]:
     ]
 
 
+def _planned_frames(config: dict) -> int | None:
+    """The frames a ``config.json`` planned (its agent steps times its action repeat); ``None`` if it says none."""
+    try:
+        return steps_to_frames(config.get("total_agent_steps"), config.get("frames_per_agent_step"))
+    except (TypeError, ValueError):  # missing, not whole numbers, or out of range
+        return None
+
+
 def short_runs(runs: Sequence[Run]) -> list[dict]:
     """The runs whose last evaluation comes before the frames their ``config.json`` planned (cut short, or not
     finished yet), diverged runs aside; ``stopped_at_success`` is the level of those ``--stop-at-success`` ended on
@@ -150,9 +158,9 @@ def short_runs(runs: Sequence[Run]) -> list[dict]:
     out = []
     for r in runs:
         config = r.config or {}
-        planned = config.get("total_agent_steps", 0) * config.get("frames_per_agent_step", 0)
+        planned = _planned_frames(config)
         last = int(r.rows[-1]["frames"])
-        if r.failed or not isinstance(planned, int) or last >= planned:
+        if r.failed or planned is None or last >= planned:
             continue
         level = (config.get("args") or {}).get("stop_at_success")
         success = r.rows[-1].get("success_rate")
@@ -572,7 +580,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         summary["placement"] = placement(data, study, references[0], args.reps)
         markdown += "\n".join(placement_markdown(summary["placement"], str(args.compare))) + "\n"
     atomic_write_text(out / "report.md", markdown)
-    atomic_write_text(out / "report.json", json.dumps(summary, indent=2, default=float) + "\n")
+    atomic_write_json(out / "report.json", summary)
     profile = plot_profile(data, out, reps=min(args.reps, 1000))
     paths = [out / "report.md", out / "report.json", *plot_curves(data, out), *([profile] if profile else [])]
     print(markdown)
