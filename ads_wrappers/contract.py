@@ -154,7 +154,10 @@ def make_payload(
     costs: np.ndarray,
     demo_lengths: np.ndarray,
 ) -> ADSPayload:
-    """Build a validated payload, converting to the contract's dtypes (``episode_length = len(rewards)``).
+    """Build a payload, converting to the contract's dtypes (``episode_length = len(rewards)``).
+
+    It is not validated here: the consumer validates it once, where it reads it (:func:`check_payload`; in
+    Stable-Baselines3 the ``ADSCallback``'s episode accounting, or the ``ADSReplayBuffer`` without one).
 
     :param rewards: unscaled reward of each transition
     :param demo_index: matched demo
@@ -171,7 +174,7 @@ def make_payload(
         "demo_lengths": np.asarray(demo_lengths, dtype=np.int64),
         "episode_length": int(rewards.shape[0]),
     }
-    return check_payload(payload)
+    return payload  # type: ignore[return-value]
 
 
 # tokens of the wrappers of this process that wait for a consumer (weak: a dropped wrapper leaves)

@@ -1,9 +1,12 @@
 """What ``examples.train`` writes while it learns: progress bar, ``eval.csv``, logs and checkpoints.
 
-* :class:`RunMonitor` -- an SB3 callback: progress bar (stderr), one ``eval.csv`` row and ``eval/*``
-  log entries after each evaluation of the :class:`~sb3_integration.callback.ADSCallback`, a
-  checkpoint every ``--checkpoint-freq`` frames, ``last_eval.gif`` of the final evaluation
-  (:mod:`examples.video`) and ``gamma_k.png`` at the end of training;
+* :class:`RunMonitor` -- the children of the run's :class:`~sb3_integration.callback.ADSCallback`
+  (``callback_after_eval``), each told of every evaluation with its
+  :class:`~sb3_integration.evaluation.EvalResult` and given the callback's hooks after the callback's own
+  work, so their order does not matter: :class:`ProgressBar` (stderr), :class:`EvalLog` (one ``eval.csv``
+  row and ``eval/*`` log entries per evaluation, ``--stop-at-success``, ``gamma_k.png`` at the end),
+  :class:`Checkpoints` (every ``--checkpoint-freq`` frames) and the final evaluation's ``last_eval.gif``
+  (:class:`~examples.video.FinalEvalVideo`);
 * :func:`make_logger` -- SB3 logger writing ``progress.csv`` (continued on ``--resume`` by
   :class:`ResumableCSVOutputFormat`) and TensorBoard events, nothing on stdout;
 * :func:`save_checkpoint` / :func:`find_checkpoint` / :func:`clean_stale_checkpoints` -- ``checkpoint/``
@@ -23,12 +26,12 @@ from pathlib import Path
 from typing import Any
 
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
 from tqdm.auto import tqdm
 
 from ads_wrappers.atomic import open_no_follow
 from sb3_integration.callback import ADSCallback
+from sb3_integration.evaluation import EvalEventCallback, EvalResult
 from sb3_integration.persistence import CheckpointError, save_run
 
 from .common import EVAL_FIELDS, STOPPED_AT_SUCCESS_KEY, atomic_write_text, write_eval_csv, write_json
@@ -38,7 +41,10 @@ from .video import FinalEvalVideo
 __all__ = [
     "CHECKPOINT_DIR",
     "EVAL_FILE",
+    "Checkpoints",
+    "EvalLog",
     "NoFollowCSVOutputFormat",
+    "ProgressBar",
     "TRAIN_STATE_FILE",
     "ResumableCSVOutputFormat",
     "RunMonitor",
@@ -187,12 +193,188 @@ def _remove(path: Path) -> None:
 
 
 # --------------------------------------------------------------------------------------------------
-# The callback
+# The ADSCallback's children
 # --------------------------------------------------------------------------------------------------
-class RunMonitor(BaseCallback):
-    """Progress bar, ``eval.csv`` / ``eval/*`` logs after each ADSCallback evaluation, checkpoints.
+class ProgressBar(EvalEventCallback):
+    """The progress bar (stderr): frames, and the last evaluation's success (or return), gamma and k.
 
-    :param ads_callback: the run's ADSCallback (evaluations are read from it)
+    :param spec: the run (:class:`~examples.run_spec.RunSpec`)
+    :param total_frames: the frame budget
+    """
+
+    def __init__(self, spec: RunSpec, total_frames: int) -> None:
+        super().__init__()
+        self.spec, self.total_frames = spec, int(total_frames)
+        self.action_repeat = int(spec.action_repeat)
+        self.pbar: tqdm | None = None
+
+    def _on_training_start(self) -> None:
+        self.pbar = tqdm(
+            total=self.total_frames,
+            initial=int(self.model.num_timesteps) * self.action_repeat,
+            unit="frame",
+            unit_scale=True,
+            dynamic_ncols=True,
+            disable=not self.spec.progress,
+            desc=f"{self.spec.task} {self.spec.method} seed{self.spec.seed}",
+            smoothing=0.05,
+            file=sys.stderr,
+        )
+
+    def _on_step(self) -> bool:
+        if self.pbar is not None:
+            self.pbar.update(int(self.model.num_timesteps) * self.action_repeat - self.pbar.n)
+        return True
+
+    def _on_eval(self, result: EvalResult) -> bool:
+        if self.pbar is not None:
+            score = {}
+            if result.success_rate is not None:
+                score = {"success": f"{result.success_rate:.2f}"}
+            else:  # an env that reports no success: its return
+                score = {"return": f"{result.env_reward_mean:.1f}"}
+            self.pbar.set_postfix(**score, gamma=f"{result.gamma:.4f}", k=result.k, refresh=False)
+        return True
+
+    def close(self) -> None:
+        """Close the progress bar (also after an interruption)."""
+        if self.pbar is not None:
+            self.pbar.close()
+            self.pbar = None
+
+    def _on_training_end(self) -> None:
+        self._on_step()
+        self.close()
+
+
+class EvalLog(EvalEventCallback):
+    """One ``eval.csv`` row and ``eval/*`` log entries per evaluation; ``--stop-at-success``; ``gamma_k.png``.
+
+    :param directory: the run directory
+    :param spec: the run (:class:`~examples.run_spec.RunSpec`)
+    :param rows: ``eval.csv`` rows so far (appended to)
+    :param wall_offset: wall time of the run before this process (resume)
+    """
+
+    def __init__(self, directory: Path, spec: RunSpec, rows: list[dict[str, Any]], wall_offset: float) -> None:
+        super().__init__()
+        self.directory, self.spec, self.rows = directory, spec, rows
+        self.wall_offset = float(wall_offset)
+        self.started = time.time()
+        #: frames of the evaluation whose success reached ``--stop-at-success`` (``None``: not stopped)
+        self.stopped_at: int | None = None
+
+    def wall_time(self) -> float:
+        """Seconds of training, including those before a resume."""
+        return self.wall_offset + time.time() - self.started
+
+    def row(self, result: EvalResult) -> dict[str, Any]:
+        """The ``eval.csv`` row of ``result``."""
+        rates = result.rates
+        return {
+            "frames": result.step * int(self.spec.action_repeat),
+            "agent_steps": result.step,
+            "success_rate": result.success_rate,
+            "env_reward_mean": result.env_reward_mean,
+            "proxy_reward_mean": result.proxy_reward_mean,
+            "gamma": result.gamma,
+            "k": result.k,
+            "wall_time_s": round(self.wall_time(), 3),
+            "near_object_rate": rates.get("near_object_rate"),
+            "grasp_rate": rates.get("grasp_success_rate"),
+            "horizon": result.horizon,  # agent steps of training episodes (empty: the task's full horizon)
+            "relabel_s": round(result.relabel_s, 4),  # cumulative, also logged as time/relabel_s
+            "recognizer_s": round(result.recognizer_s, 4),
+            "demo_progress": result.demo_progress,
+            "prefix_fraction": result.prefix_fraction,
+            **{key: rates.get(key) for key in EVAL_FIELDS if key.startswith("subgoal_")},
+        }
+
+    def _on_eval(self, result: EvalResult) -> bool:
+        row = self.row(result)
+        self.rows.append(row)
+        write_eval_csv(self.directory / EVAL_FILE, self.rows)
+        timers = ("wall_time_s", "relabel_s", "recognizer_s")  # time/*, logged by the ADSCallback
+        for key in (k for k in EVAL_FIELDS[2:] if k not in timers):  # success_rate .. sub-goals, demo progress
+            if row[key] is not None:
+                self.logger.record(f"eval/{key}", row[key])
+        self.logger.record("time/frames", row["frames"])
+        self.logger.record("time/total_timesteps", result.step)
+        self.logger.dump(step=result.step)
+        level, success = self.spec.stop_at_success, row["success_rate"]
+        if level is None or success is None or success < level:
+            return True
+        self.stopped_at = row["frames"]  # training stops here
+        return False
+
+    def _on_training_end(self) -> None:
+        if self.rows:
+            from .plot import plot_run  # matplotlib: imported only here
+
+            plot_run(self.rows, self.directory / GAMMA_K_FILE, title=f"{self.spec.task} {self.spec.method}")
+
+
+class Checkpoints(EvalEventCallback):
+    """A checkpoint every ``--checkpoint-freq`` frames (at a rollout end), and whether one is stale.
+
+    :param directory: the run directory
+    :param spec: the run (:class:`~examples.run_spec.RunSpec`)
+    :param log: the run's :class:`EvalLog` (rows, wall time and stop, recorded in ``train_state.json``)
+    """
+
+    def __init__(self, directory: Path, spec: RunSpec, log: EvalLog) -> None:
+        super().__init__()
+        self.directory, self.spec, self.log = directory, spec, log
+        self.next_checkpoint: int | None = None
+        self.last_checkpoint_frames: int | None = None
+        self.evals_since_checkpoint = 0
+
+    @property
+    def frames(self) -> int:
+        """Environment frames so far (agent steps * action repeat)."""
+        return int(self.model.num_timesteps) * int(self.spec.action_repeat)
+
+    def _on_training_start(self) -> None:
+        freq = self.spec.checkpoint_freq
+        self.next_checkpoint = (self.frames // freq + 1) * freq if freq else None
+
+    def _on_eval(self, result: EvalResult) -> bool:
+        self.evals_since_checkpoint += 1  # e.g. the final one, which can move k
+        return True
+
+    def _on_rollout_end(self) -> None:
+        # After the rollout's transitions are stored and the ADSCallback's own rollout end (before the gradient
+        # steps): a consistent cut.
+        if self.next_checkpoint is not None and self.frames >= self.next_checkpoint:
+            self.checkpoint()
+            while self.next_checkpoint <= self.frames:
+                self.next_checkpoint += self.spec.checkpoint_freq
+
+    def checkpoint(self) -> Path:
+        """Save a checkpoint now (model, buffer, ADS state, ``train_state.json``); return its path."""
+        log = self.log
+        state = {
+            "frames": self.frames,
+            "agent_steps": int(self.model.num_timesteps),
+            "wall_time_s": log.wall_time(),
+            "eval_rows": len(log.rows),
+            "time": time.strftime("%Y-%m-%d %H:%M:%S"),
+            **({STOPPED_AT_SUCCESS_KEY: self.spec.stop_at_success} if log.stopped_at is not None else {}),
+        }
+        path = save_checkpoint(self.directory, self.model, self.parent, self.spec.save_buffer, state)
+        self.last_checkpoint_frames = self.frames
+        self.evals_since_checkpoint = 0
+        return path
+
+    @property
+    def is_stale(self) -> bool:
+        """Whether training or an evaluation came after the last checkpoint."""
+        return self.last_checkpoint_frames != self.frames or self.evals_since_checkpoint > 0
+
+
+class RunMonitor:
+    """What ``examples.train`` writes while it learns: the children of the run's ADSCallback, in any order.
+
     :param directory: the run directory
     :param spec: the run (:class:`~examples.run_spec.RunSpec`)
     :param total_frames: the frame budget (progress bar)
@@ -203,7 +385,6 @@ class RunMonitor(BaseCallback):
 
     def __init__(
         self,
-        ads_callback: ADSCallback,
         directory: Path,
         spec: RunSpec,
         total_frames: int,
@@ -211,156 +392,13 @@ class RunMonitor(BaseCallback):
         wall_offset: float,
         video: FinalEvalVideo | None = None,
     ) -> None:
-        super().__init__()
-        self.video = video
-        self.ads = ads_callback
         self.directory = directory
-        self.spec = spec
-        self.action_repeat = int(spec.action_repeat)
-        self.total_frames = int(total_frames)
-        self.rows = rows
-        self.wall_offset = float(wall_offset)
-        self.started = time.time()
-        self.pbar: tqdm | None = None
-        self.seen_evals = 0
-        self.next_checkpoint: int | None = None
-        self.last_checkpoint_frames: int | None = None
-        self.last_checkpoint_evals: int | None = None  # ADS evaluations the last checkpoint holds
-        #: frames of the evaluation whose success reached ``--stop-at-success`` (``None``: not stopped)
-        self.stopped_at: int | None = None
+        self.progress = ProgressBar(spec, total_frames)
+        self.log = EvalLog(directory, spec, rows, wall_offset)
+        self.checkpoints = Checkpoints(directory, spec, self.log)
+        self.video = video
 
     @property
-    def frames(self) -> int:
-        """Environment frames so far (agent steps * action repeat)."""
-        return int(self.model.num_timesteps) * self.action_repeat
-
-    def wall_time(self) -> float:
-        """Seconds of training, including those before a resume."""
-        return self.wall_offset + time.time() - self.started
-
-    def _on_training_start(self) -> None:
-        self.seen_evals = self.ads.n_evals
-        freq = self.spec.checkpoint_freq
-        self.next_checkpoint = (self.frames // freq + 1) * freq if freq else None
-        self.pbar = tqdm(
-            total=self.total_frames,
-            initial=self.frames,
-            unit="frame",
-            unit_scale=True,
-            dynamic_ncols=True,
-            disable=not self.spec.progress,
-            desc=f"{self.spec.task} {self.spec.method} seed{self.spec.seed}",
-            smoothing=0.05,
-            file=sys.stderr,
-        )
-        self._arm_video()
-
-    def _arm_video(self) -> None:
-        """Arm the video recorder when the ADSCallback's next evaluation is the run's last one."""
-        if self.video is None or self.video.armed:
-            return
-        next_eval, total = self.ads.next_eval_step, self.total_frames // self.action_repeat
-        if next_eval is None or total >= next_eval + self.ads.eval_freq:
-            return
-        if next_eval <= total or self.ads.eval_at_end:  # the scheduled one, or the end-of-training one, is last
-            self.video.arm()
-
-    def _on_step(self) -> bool:
-        if self.pbar is not None:
-            self.pbar.update(self.frames - self.pbar.n)
-        if self.ads.n_evals != self.seen_evals:
-            self.seen_evals = self.ads.n_evals
-            self._log_eval()
-            if self.video is not None and self.video.armed:
-                self.video.finish()
-            self._arm_video()
-            return not self._reached_stop_level()
-        return True
-
-    def _reached_stop_level(self) -> bool:
-        """Whether the evaluation just logged reached ``--stop-at-success`` (then training stops here)."""
-        level, success = self.spec.stop_at_success, self.rows[-1]["success_rate"]
-        if level is None or success is None or success < level:
-            return False
-        self.stopped_at = self.frames
-        return True
-
-    def _log_eval(self) -> None:
-        last = self.ads.last_eval
-        row = {
-            "frames": self.frames,
-            "agent_steps": int(self.model.num_timesteps),
-            "success_rate": last.get("env_success_rate"),
-            "env_reward_mean": last.get("env_reward_mean"),
-            "proxy_reward_mean": last.get("proxy_reward_mean"),
-            "gamma": self.ads.gamma,
-            "k": self.ads.k,
-            "wall_time_s": round(self.wall_time(), 3),
-            "near_object_rate": last.get("near_object_rate"),
-            "grasp_rate": last.get("grasp_success_rate"),
-            "horizon": self.ads.horizon,  # agent steps of training episodes (empty: the task's full horizon)
-            "relabel_s": round(self.ads.relabel_seconds(), 4),  # cumulative, also logged as time/relabel_s
-            "recognizer_s": round(self.ads.recognizer_seconds, 4),
-            "demo_progress": last.get("demo_progress"),
-            "prefix_fraction": last.get("prefix_fraction"),
-            **{key: last.get(key) for key in EVAL_FIELDS if key.startswith("subgoal_")},
-        }
-        self.rows.append(row)
-        write_eval_csv(self.directory / EVAL_FILE, self.rows)
-        timers = ("wall_time_s", "relabel_s", "recognizer_s")  # time/*, logged by the ADSCallback
-        for key in (k for k in EVAL_FIELDS[2:] if k not in timers):  # success_rate .. sub-goals, demo progress
-            if row[key] is not None:
-                self.logger.record(f"eval/{key}", row[key])
-        self.logger.record("time/frames", self.frames)
-        self.logger.record("time/total_timesteps", int(self.model.num_timesteps))
-        self.logger.dump(step=self.model.num_timesteps)
-        if self.pbar is not None:
-            success, score = row["success_rate"], {}
-            if success is not None:
-                score = {"success": f"{success:.2f}"}
-            elif row["env_reward_mean"] is not None:  # an env that reports no success: its return
-                score = {"return": f"{row['env_reward_mean']:.1f}"}
-            self.pbar.set_postfix(**score, gamma=f"{row['gamma']:.4f}", k=row["k"], refresh=False)
-
-    def _on_rollout_end(self) -> None:
-        # After the rollout's transitions are stored (and before the gradient steps): a consistent cut.
-        if self.next_checkpoint is not None and self.frames >= self.next_checkpoint:
-            self.checkpoint()
-            while self.next_checkpoint <= self.frames:
-                self.next_checkpoint += self.spec.checkpoint_freq
-
-    def checkpoint(self) -> Path:
-        """Save a checkpoint now (model, buffer, ADS state, ``train_state.json``); return its path."""
-        state = {
-            "frames": self.frames,
-            "agent_steps": int(self.model.num_timesteps),
-            "wall_time_s": self.wall_time(),
-            "eval_rows": len(self.rows),
-            "time": time.strftime("%Y-%m-%d %H:%M:%S"),
-            **({STOPPED_AT_SUCCESS_KEY: self.spec.stop_at_success} if self.stopped_at is not None else {}),
-        }
-        path = save_checkpoint(self.directory, self.model, self.ads, self.spec.save_buffer, state)
-        self.last_checkpoint_frames = self.frames
-        self.last_checkpoint_evals = self.ads.n_evals
-        return path
-
-    @property
-    def checkpoint_is_stale(self) -> bool:
-        """Whether training or an evaluation (e.g. the final one, which can move k) came after the last checkpoint."""
-        return self.last_checkpoint_frames != self.frames or self.last_checkpoint_evals != self.ads.n_evals
-
-    def close_progress_bar(self) -> None:
-        """Close the progress bar (also after an interruption)."""
-        if self.pbar is not None:
-            self.pbar.close()
-            self.pbar = None
-
-    def _on_training_end(self) -> None:
-        self._on_step()  # logs the ADSCallback's end-of-training evaluation, when it ran one
-        self.close_progress_bar()
-        if self.video is not None:
-            self.video.disarm()  # an evaluation that never came
-        if self.rows:
-            from .plot import plot_run  # matplotlib: imported only here
-
-            plot_run(self.rows, self.directory / GAMMA_K_FILE, title=f"{self.spec.task} {self.spec.method}")
+    def callbacks(self) -> list[EvalEventCallback]:
+        """The children to add to the ADSCallback (``add_callback_after_eval``)."""
+        return [c for c in (self.progress, self.log, self.checkpoints, self.video) if c is not None]

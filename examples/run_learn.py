@@ -151,7 +151,7 @@ def _diverged(model: Any, err: BaseException) -> DivergedError | None:
 def learn_run(
     spec: RunSpec, model: Any, ads: ADSCallback, monitor: RunMonitor, total_steps: int, resumed: bool
 ) -> None:
-    """SB3's ``learn()`` with ADS (gamma, k, evaluations) and the monitor (eval.csv, checkpoints).
+    """SB3's ``learn()`` with ADS (gamma, k, evaluations) and the monitor, its children (eval.csv, checkpoints).
 
     :raises RunFailed: training diverged (``failed.json`` is written)
     :raises RunInterrupted: Ctrl-C (the message says where ``--resume`` continues)
@@ -161,7 +161,7 @@ def learn_run(
     try:
         model.learn(
             total_steps - int(model.num_timesteps),
-            callback=CallbackList([DivergenceGuard(), ads, monitor]),  # the guard first: before an eval
+            callback=CallbackList([DivergenceGuard(), ads]),  # the monitor's parts are the ADSCallback's children
             reset_num_timesteps=not resumed,
             progress_bar=False,
         )
@@ -169,17 +169,17 @@ def learn_run(
         diverged = _diverged(model, err)
         if diverged is None:
             raise
-        monitor.close_progress_bar()
+        monitor.progress.close()
         frames = int(model.num_timesteps) * spec.action_repeat
         write_json(directory / FAILED_FILE, {"reason": str(diverged), "frames": frames})
         raise RunFailed(f"{directory}: {diverged}") from None
     except KeyboardInterrupt:
-        monitor.close_progress_bar()
+        monitor.progress.close()
         raise RunInterrupted(_resume_hint(directory)) from None
     finally:
         model.logger.close()
-    if monitor.checkpoint_is_stale:  # the final evaluation comes after the last periodic checkpoint
-        monitor.checkpoint()
+    if monitor.checkpoints.is_stale:  # the final evaluation comes after the last periodic checkpoint
+        monitor.checkpoints.checkpoint()
 
 
 def _resume_hint(directory: Path) -> str:

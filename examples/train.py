@@ -438,18 +438,19 @@ def _train(spec: RunSpec, device: str, directory: Path, saved_config: dict | Non
             done = model.num_timesteps * spec.action_repeat
             print(f"{directory}: already at {done} frames (>= --frames {spec.frames}).", file=sys.stderr)
         return directory
-    video = FinalEvalVideo(eval_env, demos, directory / VIDEO_FILE) if spec.video else None
+    video = FinalEvalVideo(demos, directory / VIDEO_FILE) if spec.video else None
     wall_s = start_state.get("wall_time_s", 0.0)
-    monitor = RunMonitor(ads_callback, directory, spec, total_steps * spec.action_repeat, rows, wall_s, video)
+    monitor = RunMonitor(directory, spec, total_steps * spec.action_repeat, rows, wall_s, video)
+    ads_callback.add_callback_after_eval(*monitor.callbacks)
     learn_run(spec, model, ads_callback, monitor, total_steps, resumed=checkpoint is not None)
     venv.close()
     eval_env.close()
     if spec.progress:
-        last = rows[-1] if rows else {}
+        last, stopped = (rows[-1] if rows else {}), monitor.log.stopped_at is not None
         print(
             f"{directory}: {model.num_timesteps * spec.action_repeat} frames; last evaluation: success "
             f"{last.get('success_rate')}, gamma {last.get('gamma', float('nan')):.4f}, k {last.get('k')}"
-            + (f" (stopped: success reached --stop-at-success {spec.stop_at_success})" if monitor.stopped_at else ""),
+            + (f" (stopped: success reached --stop-at-success {spec.stop_at_success})" if stopped else ""),
             file=sys.stderr,
         )
     return directory

@@ -5,8 +5,9 @@ evaluation (left) beside the demo that episode matched best (right: the demo wit
 ``info["ads"]["demo_index"]``; :func:`matched_demo`), with a caption (frame index, success so far, demo index). Off with
 ``--no-video``.
 
-* Agent side: :class:`EpisodeRecorder`, a Gymnasium wrapper put around the eval env's first env for the
-  final evaluation only (:class:`FinalEvalVideo` arms it and takes it off again), renders the reset frame
+* Agent side: :class:`EpisodeRecorder`, a Gymnasium wrapper around the first env of the final evaluation's
+  episodes only (:class:`FinalEvalVideo`, a child of the run's ADSCallback, hands it to that evaluation, which
+  runs its episodes through it without changing the eval env), renders the reset frame
   and every step of one episode with its own small renderer (``size`` px, no shadows or reflections).
   State runs render nothing else, so only that episode (about 64 frames) pays for rendering.
 * Demo side (:func:`demo_frames`): the demos' stored cost views (pixel demos), resized; else, for demos
@@ -33,7 +34,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +45,7 @@ import numpy as np
 from ads_wrappers.atomic import atomic_write, check_writable_file
 from ads_wrappers.contract import INFO_KEY
 from ads_wrappers.demos import DemoSet
+from sb3_integration.evaluation import EvalEventCallback, EvalResult
 
 from .common import CliParser, int_arg
 
@@ -258,54 +260,57 @@ def read_gif(path: str | Path) -> np.ndarray:
 # --------------------------------------------------------------------------------------------------
 # The final evaluation
 # --------------------------------------------------------------------------------------------------
-class FinalEvalVideo:
-    """Records the first episode of one evaluation on env 0 of a ``DummyVecEnv`` and writes the GIF.
+class FinalEvalVideo(EvalEventCallback):
+    """A child of the run's ADSCallback: records the first episode of the final evaluation and writes the GIF.
 
-    :param eval_env: the evaluation ``DummyVecEnv`` (other VecEnvs: nothing is recorded, said once)
+    It gives the final evaluation an :class:`EpisodeRecorder` for its first env (:meth:`episode_wrapper`; the
+    evaluation runs its episodes through it, the eval env itself is not changed) and writes the GIF when that
+    evaluation's result comes (:meth:`on_eval`).
+
     :param demos: the run's demos
     :param path: the GIF to write
     :param size: side of each panel (pixels)
     :param fps: GIF frame rate
     """
 
-    def __init__(self, eval_env: Any, demos: DemoSet, path: str | Path, size: int = 128, fps: float = 20.0) -> None:
-        self.eval_env, self.demos, self.path = eval_env, demos, Path(path)
+    def __init__(self, demos: DemoSet, path: str | Path, size: int = 128, fps: float = 20.0) -> None:
+        super().__init__()
+        self.demos, self.path = demos, Path(path)
         self.size, self.fps = int(size), float(fps)
         self.recorder: EpisodeRecorder | None = None
         self._disabled = False
 
-    @property
-    def armed(self) -> bool:
-        """Whether the next evaluation's first episode is (being) recorded."""
-        return self.recorder is not None
+    def episode_wrapper(self, final: bool) -> Callable[[gym.Env], gym.Env] | None:
+        """The recorder for a final evaluation's first env; ``None`` for the others (or an env it cannot record)."""
+        return self._record if final and not self._disabled else None
 
-    def arm(self) -> bool:
-        """Record the next episode of env 0; ``False`` (logged once) when this env cannot be recorded."""
-        if self.recorder is not None or self._disabled:
-            return self.recorder is not None
-        envs = getattr(self.eval_env, "envs", None)
+    def _record(self, env: gym.Env) -> gym.Env:
+        self._close()
         try:
-            if envs is None:
-                raise AttributeError(f"{type(self.eval_env).__name__} is not a DummyVecEnv")
-            self.recorder = EpisodeRecorder(envs[0], self.size)
+            self.recorder = EpisodeRecorder(env, self.size)
         except (AttributeError, ImportError) as err:
             self._disabled = True
             _log(f"not recorded: {err}")
-            return False
-        envs[0] = self.recorder
-        return True
+            return env
+        return self.recorder
 
-    def disarm(self) -> None:
-        """Take the recorder off the eval env (nothing is written)."""
+    def _close(self) -> None:
         if self.recorder is not None:
-            self.eval_env.envs[0] = self.recorder.env
             self.recorder.close_renderer()
             self.recorder = None
 
-    def finish(self) -> Path | None:
-        """Disarm and write the GIF of the recorded episode (``None`` when none ended)."""
+    def _on_eval(self, result: EvalResult) -> bool:
+        if result.final:
+            self.write()
+        return True
+
+    def _on_training_end(self) -> None:
+        self._close()  # a final evaluation cut short
+
+    def write(self) -> Path | None:
+        """Write the GIF of the recorded episode and free the recorder (``None`` when no episode ended)."""
         recorder = self.recorder
-        self.disarm()
+        self._close()
         if recorder is None or not recorder.done:
             return None
         index = matched_demo(recorder.final_info.get(INFO_KEY))

@@ -7,7 +7,9 @@
 * while an episode runs, each of its transitions is stored with reward ``0`` and marked *pending*
   (separately for every env of a VecEnv);
 * when :meth:`ADSReplayBuffer.add` receives the transition that ends an episode, it validates
-  ``infos[e]["ads"]`` (:func:`ads_wrappers.contract.check_payload`), scales its unscaled
+  ``infos[e]["ads"]`` (:func:`ads_wrappers.contract.check_payload`; not again when the
+  :class:`~sb3_integration.callback.ADSCallback` validated it one hook earlier and said so through
+  :meth:`ADSReplayBuffer.payloads_checked`: a payload is validated once), scales its unscaled
   ``rewards`` (reward of transition t -> t+1) with the buffer's :class:`~ads_wrappers.scale.RewardScale`
   :attr:`~ADSReplayBuffer.scale` (the run's only holder of the reward scale: the first ended
   episode of any env fixes it) and writes them into the episode's slots (the transition being
@@ -44,7 +46,7 @@ rollout after which the buffer holds no ready transition, so ``learning_starts``
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -159,6 +161,7 @@ class ADSReplayBuffer(NStepReplayBuffer):
         self.n_relabelled_episodes = 0
         self.n_orphaned_transitions = 0
         self._reward_override: Callable[[np.ndarray], np.ndarray] | None = None
+        self._checked_payloads: list[dict[str, Any]] = []  # validated by the caller for the next add()
 
     @property
     def gamma(self) -> float:
@@ -189,9 +192,15 @@ class ADSReplayBuffer(NStepReplayBuffer):
         super().add(obs, next_obs, action, np.zeros(self.n_envs, dtype=np.float32), done, infos)
         self.episode_lengths += 1
         done = np.asarray(done).reshape(self.n_envs)
+        checked, self._checked_payloads = getattr(self, "_checked_payloads", []), []
         if done.any():
             for e in np.flatnonzero(done):
-                self._relabel_episode(int(e), pos, infos[e])
+                self._relabel_episode(int(e), pos, infos[e], checked)
+
+    def payloads_checked(self, payloads: list[dict[str, Any]]) -> None:
+        """The payloads of the next :meth:`add` that the caller has validated (``check_payload``), by identity:
+        that ``add`` does not validate them again. :class:`~sb3_integration.callback.ADSCallback` calls it."""
+        self._checked_payloads = list(payloads)
 
     def check_done_flags(self, done: np.ndarray, infos: list[dict[str, Any]]) -> None:
         """Raise :class:`PayloadOnRunningEpisodeError` if an info carries the payload on a step not flagged done.
@@ -211,11 +220,11 @@ class ADSReplayBuffer(NStepReplayBuffer):
                     "so that time limits are still bootstrapped)."
                 )
 
-    def _relabel_episode(self, e: int, last_pos: int, info: dict[str, Any] | None) -> None:
+    def _relabel_episode(self, e: int, last_pos: int, info: dict[str, Any] | None, checked: Sequence[Any] = ()) -> None:
         ads = info.get(self.info_key) if info else None
         if ads is None:
             raise MissingADSInfoError(missing_ads_message(e, self.info_key))
-        raw = check_payload(ads)["rewards"]
+        raw = (ads if any(ads is p for p in checked) else check_payload(ads))["rewards"]
         override = getattr(self, "_reward_override", None)
         if override is None:
             self.scale.fit(raw)
@@ -258,6 +267,7 @@ class ADSReplayBuffer(NStepReplayBuffer):
         dtypes; :meth:`__setstate__` restores the full capacity. A 1M-slot buffer after 6000 steps saves 6000."""
         state = self.__dict__.copy()
         state.pop("_reward_override", None)  # a learner-side object (holds the model): never pickled
+        state.pop("_checked_payloads", None)  # the next add()'s hand-over only
         size = self.size()
         for name in self._slot_arrays:
             if isinstance(state.get(name), np.ndarray):
@@ -335,6 +345,7 @@ class ADSReplayBuffer(NStepReplayBuffer):
                 state[name] = full
         self.__dict__.update(state)
         self._reward_override = None  # never pickled (see set_reward_override)
+        self._checked_payloads = []
 
     def reset(self) -> None:
         super().reset()

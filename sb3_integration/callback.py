@@ -88,11 +88,11 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from ads_wrappers.contract import INFO_KEY
 from ads_wrappers.episodes import DEFAULT_SUBGOAL_KEYS, EpisodeAccumulator, EpisodeRecord
-from ads_wrappers.schedules import Schedule, TrainingProgress, check_gamma
+from ads_wrappers.schedules import Schedule, check_gamma
 from ads_wrappers.subgoals import SubGoal, as_subgoals
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.discount import RULE_UPDATE_MODES, UPDATE_MODES, DiscountController, update_mode_for_rule
-from sb3_integration.evaluation import ADSEvaluation
+from sb3_integration.evaluation import ADSEvaluation, EvalEventCallback, EvalResult
 from sb3_integration.learner_steps import GradientStepGate, LearnerRewardHost, planned_gradient_steps
 
 __all__ = ["ADSCallback"]
@@ -243,9 +243,13 @@ class ADSCallback(BaseCallback):
         stats_window: int = 100,
         learner_reward: Any = None,
         eval_at_end: bool = True,
+        callback_after_eval: BaseCallback | Sequence[BaseCallback] | None = None,
         verbose: int = 0,
     ):
         super().__init__(verbose=verbose)
+        self.children: list[BaseCallback] = []
+        children = () if callback_after_eval is None else callback_after_eval
+        self.add_callback_after_eval(*([children] if isinstance(children, BaseCallback) else children))
         self.evaluation = ADSEvaluation(
             eval_env, eval_freq, n_eval_episodes, info_key, success_key, success_min_steps, subgoal_keys
         )
@@ -263,40 +267,13 @@ class ADSCallback(BaseCallback):
         self._successes: deque[float] = deque(maxlen=self.stats_window)
         self._episodes: EpisodeAccumulator | None = None
         self._rollout_steps = 0  # env steps (summed over envs) of the running rollout
+        self._continue_training = True  # False once a child asked to stop at this step's evaluation
         self._relabel_offset = 0.0  # relabelling seconds of the run before a load_state_dict
 
     # ------------------------------------------------------------------ the parts' state, read here
     recognizer = property(lambda self: self.discount.recognizer, doc="The progress recognizer (``None`` until built).")
-    schedule = property(lambda self: self.discount.schedule, doc="The schedule (:mod:`ads_wrappers.schedules`).")
-    fixed_gamma = property(lambda self: self.discount.fixed_gamma)
-    frames_per_step = property(lambda self: self.discount.frames_per_step)
-    recognizer_kwargs = property(lambda self: self.discount.recognizer_kwargs)
     gamma = property(lambda self: self.discount.gamma, doc="The discount last applied (``None`` before).")
-    horizon = property(lambda self: self.discount.horizon, doc="The training envs' horizon (``None``: full).")
-    demo_horizon = property(lambda self: self.discount.demo_horizon, doc="T, from the training envs' wrapper.")
     k = property(lambda self: self.discount.k, doc="The recognizer's k (``None`` until built).")
-    n_updates = property(lambda self: self.discount.n_updates, doc="Recognizer updates so far.")
-    recognizer_seconds = property(lambda self: self.discount.recognizer_seconds)
-    eval_freq = property(lambda self: self.evaluation.eval_freq)
-    n_eval_episodes = property(lambda self: self.evaluation.n_eval_episodes)
-    subgoal_keys = property(lambda self: self.evaluation.subgoal_keys)
-    n_evals = property(lambda self: self.evaluation.n_evals, doc="Evaluations so far.")
-    last_eval = property(lambda self: self.evaluation.last_eval, doc="Summary of the last evaluation.")
-    last_eval_step = property(lambda self: self.evaluation.last_eval_step)
-    next_eval_step = property(lambda self: self.evaluation.next_eval_step)
-    learner_reward = property(lambda self: self.learner.reward, doc="The learner-side reward, if any.")
-    n_learner_reward_steps = property(lambda self: self.learner.n_steps)
-    gradient_steps_gated = property(
-        lambda self: self.gate.gated, doc="Whether ``model.gradient_steps`` is 0 for this rollout (no ready data)."
-    )
-
-    @property
-    def eval_env(self) -> gym.Env | VecEnv | None:
-        return self.evaluation.env
-
-    @eval_env.setter
-    def eval_env(self, env: gym.Env | VecEnv | None) -> None:
-        self.evaluation.env, self.evaluation.vec = env, None
 
     @property
     def reward_scale(self) -> float | None:
@@ -304,20 +281,16 @@ class ADSCallback(BaseCallback):
         buffer = getattr(self.model, "replay_buffer", None) if self.model is not None else None
         return None if buffer is None else buffer.reward_scale
 
+    def add_callback_after_eval(self, *callbacks: BaseCallback) -> None:
+        """Add children (before ``learn``): each gets the callback's hooks after the callback's own work and, an
+        :class:`~sb3_integration.evaluation.EvalEventCallback`, every evaluation's result (``parent``: this one)."""
+        for child in callbacks:
+            child.parent = self
+            self.children.append(child)
+
     def ungated_gradient_steps(self) -> Any:
         """Within the block ``model.gradient_steps`` has the user's value even while gated (to save it)."""
         return self.gate.ungated(self.model)
-
-    def build_recognizer(self, env: gym.Env | VecEnv) -> Any:
-        """Ask env's ADSRewardWrapper (first env of a VecEnv) for a recognizer."""
-        return self.discount.build_recognizer(env)
-
-    def progress(self) -> TrainingProgress:
-        """The training progress the schedule sees now."""
-        return self.discount.progress(self.model)
-
-    def current_gamma(self) -> float:
-        return float(self.schedule(self.progress()).gamma)
 
     def planned_gradient_steps(self) -> int:
         """The gradient steps SB3 takes after the rollout that just ended (its rule in ``learn``)."""
@@ -326,6 +299,8 @@ class ADSCallback(BaseCallback):
     # ------------------------------------------------------------------ setup
     def _init_callback(self) -> None:
         check_model(self.model, self.info_key)
+        for child in self.children:
+            child.init_callback(self.model)
 
     def attach(self, model) -> None:
         """Bind to ``model`` now (``learn`` does it too): recognizer, gamma, consumer registration.
@@ -339,54 +314,76 @@ class ADSCallback(BaseCallback):
         self.discount.apply(model, self.verbose)
 
     def _bind(self, env: VecEnv | None) -> None:
-        self.discount.ensure_recognizer(env if env is not None else self.eval_env)
+        self.discount.ensure_recognizer(env if env is not None else self.evaluation.env)
         self.evaluation.setup()
         for vec in (env, self.evaluation.vec):  # their payload is consumed: no "rewards unclaimed" warning
             if vec is not None and vec.has_attr("register_consumer"):
                 vec.env_method("register_consumer", type(self).__name__)
         self.learner.attach(self.model)
 
+    # ------------------------------------------------------------------ training loop hooks (children after)
+    def update_child_locals(self, locals_: dict[str, Any]) -> None:
+        for child in self.children:
+            child.update_locals(locals_)
+
     def _on_training_start(self) -> None:
         env = self.training_env
         self._bind(env)
         self._episodes = EpisodeAccumulator(env.num_envs, self.info_key, self.success_key, self.success_min_steps)
-        self.evaluation.start(self.num_timesteps)
+        self.evaluation.start(self.num_timesteps, self.locals.get("total_timesteps"))
         self.discount.apply(self.model, self.verbose)
         self._record()
+        for child in self.children:
+            child.on_training_start(self.locals, self.globals)
 
-    # ------------------------------------------------------------------ training loop hooks
     def _on_rollout_start(self) -> None:
         self._rollout_steps = 0
         self.gate.open(self.model)
+        for child in self.children:
+            child.on_rollout_start()
 
     def _on_rollout_end(self) -> None:
         self.gate.close_if_empty(self.model)  # nothing relabelled yet (no episode ended): skip this round
         self.learner.train(self.planned_gradient_steps())
+        for child in self.children:
+            child.on_rollout_end()
 
     def _on_training_end(self) -> None:
-        self._on_rollout_start()
+        self._rollout_steps = 0
+        self.gate.open(self.model)
         steps = int(self.model.num_timesteps)
-        if self.eval_at_end and self.evaluation.vec is not None and steps > 0 and self.last_eval_step != steps:
+        evaluation = self.evaluation
+        if self.eval_at_end and evaluation.vec is not None and steps > 0 and evaluation.last_eval_step != steps:
             self.num_timesteps = steps
-            self.evaluate()  # the final policy is always evaluated, whatever eval_freq
+            self.evaluate(final=True)  # the final policy is always evaluated, whatever eval_freq
+        evaluation.total_steps = None
+        for child in self.children:
+            child.on_training_end()
 
     def _on_step(self) -> bool:
         infos, dones = self.locals["infos"], self.locals["dones"]
         self._rollout_steps += len(dones)
-        costs = []
+        costs, checked = [], []
         for e, info in enumerate(infos):
             record = self._episodes.step(e, info, bool(dones[e]))
             if record is not None:
                 costs.append(self._account(record, info))
+                checked.append(info[self.info_key])
+        if checked:  # validated by the accumulator: the buffer's add() of this step does not check them again
+            self.model.replay_buffer.payloads_checked(checked)
         if costs and self.update_mode == "episodes":
             self._update_recognizer(costs)
         self.discount.apply(self.model, self.verbose)  # schedules in frames move on every step
         if costs:
             self._record()
+        self._continue_training = True
         if self.evaluation.due(self.num_timesteps):
-            self.evaluate()
+            self.evaluate(self.evaluation.is_final(self.num_timesteps))
             self.evaluation.advance(self.num_timesteps)
-        return True
+        go_on = self._continue_training
+        for child in self.children:
+            go_on = child.on_step() and go_on
+        return go_on
 
     def _account(self, record: EpisodeRecord, info: dict[str, Any]) -> np.ndarray:
         """Statistics of a finished training episode; its costs for the recognizer."""
@@ -412,26 +409,44 @@ class ADSCallback(BaseCallback):
         if self.verbose >= 1 and self.k != old_k:
             print(f"ADS: k {old_k} -> {self.k}, gamma {self.gamma:.4f} at step {self.num_timesteps}")
 
-    def evaluate(self) -> dict[str, float]:
-        """Run ``n_eval_episodes`` deterministic episodes on the eval env (full horizon); in ``"eval"`` mode
-        they also update the recognizer."""
-        records = self.evaluation.run(self.model)
+    def evaluate(self, final: bool = False) -> EvalResult:
+        """Run ``n_eval_episodes`` deterministic episodes on the eval env (full horizon; in ``"eval"`` mode they
+        also update the recognizer) and tell the ``callback_after_eval`` children (a child that returns ``False``
+        stops training); ``final``: the run's last evaluation."""
+        wrappers = [child.episode_wrapper(final) for child in self.children if isinstance(child, EvalEventCallback)]
+        records = self.evaluation.run(self.model, [w for w in wrappers if w is not None])
         if self.update_mode == "eval":
             self._update_recognizer([r.costs for r in records])
-        self.evaluation.summarise(records, self.model.num_timesteps, self._proxy_return)
-        self.evaluation.last_eval.update(self._demo_progress(records))
+        discount = self.discount
+        result = EvalResult(
+            step=int(self.model.num_timesteps),
+            index=self.evaluation.n_evals + 1,
+            final=bool(final),
+            **self.evaluation.measure(records, self._proxy_return),
+            **self._demo_progress(records),
+            gamma=discount.gamma,
+            k=discount.k,
+            horizon=discount.horizon,
+            relabel_s=self.relabel_seconds(),
+            recognizer_s=discount.recognizer_seconds,
+        )
+        self.evaluation.count(result)
         self._record()
-        return dict(self.last_eval)
+        for child in self.children:
+            if isinstance(child, EvalEventCallback):
+                self._continue_training = child.on_eval(result) and self._continue_training
+        return result
 
-    def _demo_progress(self, records: Sequence[EpisodeRecord]) -> dict[str, float]:
+    def _demo_progress(self, records: Sequence[EpisodeRecord]) -> dict[str, float | None]:
         """How far along the demos the agent is: ``demo_progress`` (the recognizer's k over ``max_k``) and
         ``prefix_fraction`` (the mean over the episodes of :meth:`ProgressRecognizer.matched_prefix` over
-        ``max_k``: each episode on its own, uncapped), for any method; ``{}`` for a recognizer without them."""
+        ``max_k``: each episode on its own, uncapped), for any method; ``None`` for a recognizer without them."""
         recognizer = self.recognizer
         max_k = getattr(recognizer, "max_k", None)
+        progress: dict[str, float | None] = {"demo_progress": None, "prefix_fraction": None}
         if not max_k or self.k is None:
-            return {}
-        progress = {"demo_progress": float(self.k) / max_k}
+            return progress
+        progress["demo_progress"] = float(self.k) / max_k
         if hasattr(recognizer, "matched_prefix") and records:
             matched = [recognizer.matched_prefix(r.costs) for r in records]
             progress["prefix_fraction"] = float(np.mean(matched)) / max_k
@@ -451,12 +466,13 @@ class ADSCallback(BaseCallback):
     def _record(self) -> None:
         record = self.logger.record
         record("time/relabel_s", self.relabel_seconds())
-        record("time/recognizer_s", self.recognizer_seconds)
-        record("ads/gamma", self.gamma)
-        horizon = self.horizon if self.horizon is not None else self.demo_horizon
+        discount = self.discount
+        record("time/recognizer_s", discount.recognizer_seconds)
+        record("ads/gamma", discount.gamma)
+        horizon = discount.horizon if discount.horizon is not None else discount.demo_horizon
         if horizon is not None:
             record("ads/horizon", horizon)
-        record("ads/progress_k", self.k)
+        record("ads/progress_k", discount.k)
         for key, attr in (("ads/match_score", "last_agent_score"), ("ads/ref_score", "last_ref_score")):
             score = getattr(self.recognizer, attr, None)
             if score is not None and np.isfinite(score):  # NaN before the first test
@@ -473,7 +489,7 @@ class ADSCallback(BaseCallback):
         for key, window in training.items():
             if window:
                 record(key, float(np.mean(window)))
-        last = self.last_eval
+        last = self.evaluation.last_eval
         if self.update_mode == "eval" and last:
             record("ads/env_reward_mean", last["env_reward_mean"])
             record("ads/eval_proxy_reward_mean", last["proxy_reward_mean"])
@@ -485,49 +501,49 @@ class ADSCallback(BaseCallback):
 
     # ------------------------------------------------------------------ persistence
     def config(self) -> dict[str, Any]:
-        """Constructor arguments (except ``recognizer`` and ``eval_env``), JSON-compatible."""
+        """Constructor arguments (except ``recognizer``, ``eval_env`` and the children), JSON-compatible."""
+        discount, evaluation = self.discount, self.evaluation
         return {
             "update_mode": self.update_mode,
-            "eval_freq": self.eval_freq,
-            "n_eval_episodes": self.n_eval_episodes,
-            "fixed_gamma": self.fixed_gamma,
-            "schedule": None if self.fixed_gamma is not None else self.schedule.spec(),
-            "frames_per_step": self.frames_per_step,
-            "recognizer_kwargs": dict(self.recognizer_kwargs),
+            "eval_freq": evaluation.eval_freq,
+            "n_eval_episodes": evaluation.n_eval_episodes,
+            "fixed_gamma": discount.fixed_gamma,
+            "schedule": None if discount.fixed_gamma is not None else discount.schedule.spec(),
+            "frames_per_step": discount.frames_per_step,
+            "recognizer_kwargs": dict(discount.recognizer_kwargs),
             "info_key": self.info_key,
             "success_key": self.success_key,
             "success_min_steps": self.success_min_steps,
-            "subgoal_keys": [goal.spec() for goal in as_subgoals(self.subgoal_keys)],
+            "subgoal_keys": [goal.spec() for goal in as_subgoals(evaluation.subgoal_keys)],
             "stats_window": self.stats_window,
             "eval_at_end": self.eval_at_end,
             "verbose": self.verbose,
         }
 
     def state_dict(self) -> dict[str, Any]:
-        """Config, recognizer state, gamma and counters (the reward scale is the buffer's, not here)."""
+        """Config, the discount's state (recognizer, gamma, its counters), the evaluation clock and counters
+        (the reward scale is the buffer's, not here)."""
+        evaluation = self.evaluation
         return {
             "version": STATE_VERSION,
             "config": self.config(),
-            "recognizer": self.discount.recognizer_state(),
-            "gamma": self.gamma,
-            "k": self.k,
-            "next_eval_step": self.next_eval_step,
-            "last_eval_step": self.last_eval_step,
-            "n_updates": self.n_updates,
+            **self.discount.state_dict(),
+            "next_eval_step": evaluation.next_eval_step,
+            "last_eval_step": evaluation.last_eval_step,
             "n_train_episodes": self.n_train_episodes,
-            "n_evals": self.n_evals,
-            "last_eval": dict(self.last_eval),
+            "n_evals": evaluation.n_evals,
+            "last_eval": dict(evaluation.last_eval),
             "proxy_returns": list(self._proxy_returns),
             "env_returns": list(self._env_returns),
             "successes": list(self._successes),
             "learner_reward": self.learner.state_dict(),
-            "n_learner_reward_steps": self.n_learner_reward_steps,
+            "n_learner_reward_steps": self.learner.n_steps,
             "relabel_s": self.relabel_seconds(),
-            "recognizer_s": self.recognizer_seconds,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore counters and the recognizer state (applied now, or when the recognizer is built).
+        """Restore counters and the recognizer state (applied now, or when the recognizer is built); the discount
+        itself is not restored but recomputed by the schedule when the callback is attached (:meth:`attach`).
 
         :raises ValueError: for a state written by a newer layout (``state["version"]`` > this version's)
         """
@@ -536,12 +552,8 @@ class ADSCallback(BaseCallback):
                 f"the ADS state has layout version {state['version']}, this library reads up to {STATE_VERSION}: "
                 "it was written by a newer version; upgrade the library to load it."
             )
-        if state.get("recognizer") is not None:
-            self.discount.load_recognizer_state(state["recognizer"])
-        discount, evaluation = self.discount, self.evaluation
-        discount.gamma = state.get("gamma")
-        discount.n_updates = int(state.get("n_updates", 0))
-        discount.recognizer_seconds = float(state.get("recognizer_s", 0.0))
+        self.discount.load_state_dict(state)
+        evaluation = self.evaluation
         evaluation.next_eval_step = state.get("next_eval_step")
         evaluation.last_eval_step = state.get("last_eval_step")
         evaluation.n_evals = int(state.get("n_evals", 0))

@@ -158,6 +158,26 @@ class DiscountController:
         else:
             self._pending_state = state
 
+    def state_dict(self) -> dict[str, Any]:
+        """The discount's part of a checkpoint (flat keys of ``ADSCallback.state_dict``): the recognizer's state,
+        ``gamma`` (the one copy of the discount a checkpoint holds; a record, recomputed on load), ``k`` and the
+        update counters."""
+        return {
+            "recognizer": self.recognizer_state(),
+            "gamma": self.gamma,
+            "k": self.k,
+            "n_updates": self.n_updates,
+            "recognizer_s": self.recognizer_seconds,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore the recognizer and the counters. The discount is not restored: :meth:`apply` computes it from
+        the schedule (on the restored k and step counter) and writes it, as at every step."""
+        if state.get("recognizer") is not None:
+            self.load_recognizer_state(state["recognizer"])
+        self.n_updates = int(state.get("n_updates", 0))
+        self.recognizer_seconds = float(state.get("recognizer_s", 0.0))
+
     # ------------------------------------------------------------------ schedule
     def _find_demo_horizon(self, env: VecEnv | None) -> int | None:
         if self.demo_horizon is None and env is not None and env is not self._asked_demo_horizon:

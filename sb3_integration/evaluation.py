@@ -4,19 +4,29 @@
 deterministic actions), reads each episode's :class:`~ads_wrappers.episodes.EpisodeRecord` from the
 wrapper's ``info`` and summarises them (``last_eval``): mean env return, mean scaled proxy return,
 success rate, and the rate of every sub-goal the env reports. It also keeps the evaluation clock
-(``next_eval_step``, ``last_eval_step``, ``n_evals``) in ``model.num_timesteps``. Whether the episodes
-also update the progress recognizer is the caller's choice (:class:`~sb3_integration.callback.ADSCallback`
-does in ``"eval"`` mode).
+(``next_eval_step``, ``last_eval_step``, ``n_evals``) in ``model.num_timesteps`` and the step budget of
+the running ``learn`` (``total_steps``), so it can say whether an evaluation is the run's final one.
+Whether the episodes also update the progress recognizer is the caller's choice
+(:class:`~sb3_integration.callback.ADSCallback` does in ``"eval"`` mode).
+
+What an evaluation measured is an :class:`EvalResult`; :class:`ADSCallback` hands it to its
+``callback_after_eval`` children (:class:`EvalEventCallback`: ``on_eval(result)``), as SB3's
+``EvalCallback`` fires its ``callback_after_eval``. A child may also give a wrapper for the first env of
+an evaluation's episodes (:meth:`EvalEventCallback.episode_wrapper`, e.g. a video recorder): the episodes
+then run on a ``DummyVecEnv`` over the same envs with that one wrapped, and the eval env itself is never
+changed.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
@@ -24,7 +34,83 @@ from ads_wrappers.contract import INFO_KEY
 from ads_wrappers.episodes import EpisodeAccumulator, EpisodeRecord
 from ads_wrappers.subgoals import SubGoal, as_subgoals
 
-__all__ = ["ADSEvaluation"]
+__all__ = ["ADSEvaluation", "EnvWrapper", "EvalEventCallback", "EvalResult"]
+
+#: a wrapper for the first env of one evaluation's episodes (``env -> wrapped env``)
+EnvWrapper = Callable[[gym.Env], gym.Env]
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalResult:
+    """What one evaluation measured, and the ADS state right after it (the recognizer already updated).
+
+    :param step: ``model.num_timesteps`` at the evaluation
+    :param index: the evaluation's number in the run (1 for the first, restored counts included)
+    :param final: the run's last evaluation: the one at the end of ``learn`` (``eval_at_end``) or a scheduled
+        one at or past the step budget of ``learn`` (training ends with that rollout)
+    :param env_reward_mean: mean env return of the episodes
+    :param proxy_reward_mean: mean scaled proxy return of the episodes
+    :param success_rate: fraction of successful episodes (``None``: the env reports no success flag)
+    :param rates: sub-goal rates by column (``SubGoal.column``, e.g. ``"near_object_rate"``)
+    :param demo_progress: the recognizer's k over ``max_k`` (``None`` for a recognizer without them)
+    :param prefix_fraction: the episodes' mean matched prefix over ``max_k`` (``None`` likewise)
+    :param gamma: the discount in force after the evaluation
+    :param k: the recognizer's k after the evaluation
+    :param horizon: the training envs' truncated horizon (``None``: full)
+    :param relabel_s: cumulative seconds of relabelling (training and eval wrappers)
+    :param recognizer_s: cumulative seconds of recognizer updates
+    :param records: the episodes' records
+    """
+
+    step: int
+    index: int
+    final: bool
+    env_reward_mean: float
+    proxy_reward_mean: float
+    success_rate: float | None
+    rates: Mapping[str, float]
+    demo_progress: float | None
+    prefix_fraction: float | None
+    gamma: float
+    k: int | None
+    horizon: int | None
+    relabel_s: float
+    recognizer_s: float
+    records: tuple[EpisodeRecord, ...] = dataclasses.field(repr=False)
+
+    def summary(self) -> dict[str, float]:
+        """The flat summary kept as ``ADSEvaluation.last_eval`` (and in the callback's state)."""
+        out = {"env_reward_mean": self.env_reward_mean, "proxy_reward_mean": self.proxy_reward_mean}
+        if self.success_rate is not None:
+            out["env_success_rate"] = self.success_rate
+        out.update(self.rates)
+        for key in ("demo_progress", "prefix_fraction"):
+            if getattr(self, key) is not None:
+                out[key] = getattr(self, key)
+        return out
+
+
+class EvalEventCallback(BaseCallback):
+    """A child of :class:`~sb3_integration.callback.ADSCallback` (``callback_after_eval=``): told of every
+    evaluation by :meth:`on_eval`, and given the callback's other hooks after the callback's own work.
+
+    ``self.parent`` is the ADSCallback. Override :meth:`_on_eval` (return ``False`` to stop training) and, to
+    wrap the first env of an evaluation's episodes (a recorder), :meth:`episode_wrapper`.
+    """
+
+    def on_eval(self, result: EvalResult) -> bool:
+        """The evaluation ``result`` has just been measured; ``False`` stops training."""
+        return bool(self._on_eval(result))
+
+    def _on_eval(self, result: EvalResult) -> bool:
+        return True
+
+    def episode_wrapper(self, final: bool) -> EnvWrapper | None:
+        """A wrapper for the first env of the coming evaluation's episodes (``final``: the run's last one)."""
+        return None
+
+    def _on_step(self) -> bool:
+        return True
 
 
 class ADSEvaluation:
@@ -62,6 +148,8 @@ class ADSEvaluation:
         self.last_eval_step: int | None = None  # model.num_timesteps at the last evaluation
         self.n_evals = 0
         self.last_eval: dict[str, float] = {}
+        self.total_steps: int | None = None  # the step budget of the running learn (None: not learning)
+        self.last_result: EvalResult | None = None  # the last evaluation of this process
 
     def setup(self) -> None:
         """Wrap a plain env in a ``DummyVecEnv`` (once)."""
@@ -70,8 +158,10 @@ class ADSEvaluation:
         env = self.env
         self.vec = env if isinstance(env, VecEnv) else DummyVecEnv([lambda: env])
 
-    def start(self, steps: int) -> None:
-        """Set the clock at training start; a step counter that went back restarts it (with a warning)."""
+    def start(self, steps: int, total_steps: int | None = None) -> None:
+        """Set the clock at training start (``total_steps``: the budget of this ``learn``); a step counter that
+        went back restarts it (with a warning)."""
+        self.total_steps = None if total_steps is None else int(total_steps)
         if self.vec is None:
             return
         if self.next_eval_step is None:
@@ -94,10 +184,16 @@ class ADSEvaluation:
         while self.next_eval_step <= steps:
             self.next_eval_step += self.eval_freq
 
-    def run(self, model: Any) -> list[EpisodeRecord]:
-        """The records of ``n_eval_episodes`` deterministic episodes of ``model``."""
+    def is_final(self, steps: int) -> bool:
+        """Whether a scheduled evaluation at ``steps`` is the run's last: the budget of ``learn`` is spent."""
+        return self.total_steps is not None and int(steps) >= self.total_steps
+
+    def run(self, model: Any, wrappers: Sequence[EnvWrapper] = ()) -> list[EpisodeRecord]:
+        """The records of ``n_eval_episodes`` deterministic episodes of ``model``; ``wrappers`` wrap the first env
+        of these episodes only (on a ``DummyVecEnv`` over the eval env's envs: the eval env is not changed)."""
         if self.vec is None:
             raise ValueError("evaluate() needs eval_env")
+        vec = self._episode_env(wrappers)
         episodes = EpisodeAccumulator(
             self.vec.num_envs, self.info_key, self.success_key, self.success_min_steps, "eval_env: ", self.subgoal_keys
         )
@@ -108,24 +204,47 @@ class ADSEvaluation:
             if record is not None:
                 records.append(record)
 
-        evaluate_policy(
-            model, self.vec, n_eval_episodes=self.n_eval_episodes, deterministic=True, callback=collect, warn=False
-        )
+        n = self.n_eval_episodes
+        evaluate_policy(model, vec, n_eval_episodes=n, deterministic=True, callback=collect, warn=False)
         return records
 
-    def summarise(self, records: Sequence[EpisodeRecord], steps: int, proxy_return: Callable[[EpisodeRecord], float]):
-        """Count the evaluation at ``steps`` and set ``last_eval`` from its records."""
-        self.n_evals += 1
-        self.last_eval_step = int(steps)
-        self.last_eval = {
-            "env_reward_mean": float(np.mean([r.env_return for r in records])),
-            "proxy_reward_mean": float(np.mean([proxy_return(r) for r in records])),
-        }
+    def _episode_env(self, wrappers: Sequence[EnvWrapper]) -> VecEnv:
+        """The eval env, or with ``wrappers`` a ``DummyVecEnv`` over its envs, the first one wrapped."""
+        vec = self.vec
+        if not wrappers:
+            return vec
+        pending = any(s is not None for s in getattr(vec, "_seeds", ())) or any(getattr(vec, "_options", ()))
+        if type(vec) is not DummyVecEnv or pending:
+            why = "a seed or options wait for its next reset" if pending else f"it is a {type(vec).__name__}"
+            warnings.warn(f"ADSEvaluation: the episodes are not wrapped ({why}, not a plain DummyVecEnv)", stacklevel=3)
+            return vec
+        first = vec.envs[0]
+        for wrap in wrappers:
+            first = wrap(first)
+        envs = [first, *vec.envs[1:]]
+        return DummyVecEnv([lambda env=env: env for env in envs])
+
+    def measure(
+        self, records: Sequence[EpisodeRecord], proxy_return: Callable[[EpisodeRecord], float]
+    ) -> dict[str, Any]:
+        """The measured fields of an :class:`EvalResult` from the episodes' ``records``."""
         successes = [r.success for r in records if r.success is not None]
-        if successes:
-            self.last_eval["env_success_rate"] = float(np.mean(successes))
+        rates = {}
         for goal in as_subgoals(self.subgoal_keys):
             reached = [r.subgoals[goal.name] for r in records if goal.name in r.subgoals]
             if reached:
-                self.last_eval[goal.column] = float(np.mean(reached))
-        return dict(self.last_eval)
+                rates[goal.column] = float(np.mean(reached))
+        return {
+            "env_reward_mean": float(np.mean([r.env_return for r in records])),
+            "proxy_reward_mean": float(np.mean([proxy_return(r) for r in records])),
+            "success_rate": float(np.mean(successes)) if successes else None,
+            "rates": rates,
+            "records": tuple(records),
+        }
+
+    def count(self, result: EvalResult) -> None:
+        """Count the evaluation ``result`` (at ``result.step``) and keep its summary as ``last_eval``."""
+        self.n_evals = result.index
+        self.last_eval_step = int(result.step)
+        self.last_eval = result.summary()
+        self.last_result = result

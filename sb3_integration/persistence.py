@@ -9,7 +9,9 @@ A run directory holds::
                         with ``torch.load(weights_only=True)``
     ads_state.json      ``ADSCallback.state_dict()`` (recognizer state, gamma, k, counters, config),
                         the buffer's ``RewardScale`` state (saved even without the buffer) and the
-                        model's counters (steps, updates, episodes) and shapes
+                        model's counters (steps, updates, episodes) and shapes; its ``gamma`` is the
+                        one copy of the discount a checkpoint holds (the model's and the buffer's are
+                        mirrors the ``DiscountController`` writes, not saved)
     replay_buffer.npz   the replay buffer's arrays (``allow_pickle=False``) and a JSON header of its
                         scalars (optional; an ADSFrameReplayBuffer keeps only its filled slots and the
                         frames they need; a warning names the size before more than 1 GB is written)
@@ -25,13 +27,15 @@ file behind.
 ``torch.nn.Module.load_state_dict`` does): the settings come from the caller's own code or config,
 the weights and counters from the directory. Run directories of format 2 (``ads_state.pkl``,
 ``replay_buffer.pkl``, ``model.zip`` only) are pickles: unpickling a file someone planted there runs
-their code, so :func:`load_run` refuses them unless ``trust=True``. Resuming restores gamma on the
-model *and* the buffer, the recognizer's k, and the reward scale into the buffer's
-:class:`~ads_wrappers.scale.RewardScale`. SB3 resets the envs at the next ``learn``; the episodes
-that were running at save time are abandoned (their stored transitions stay pending and are never
-sampled). Continue with ``model.learn(n, callback=callback, reset_num_timesteps=False)``: a
-``learn`` that resets the step counter restarts the callback's evaluation schedule from there, with
-a warning.
+their code, so :func:`load_run` refuses them unless ``trust=True``. Resuming restores the recognizer's k
+and the step counter, from which the callback's :class:`~sb3_integration.discount.DiscountController` (the
+discount's one writer) computes gamma and writes it to the model *and* the buffer when it is attached, and
+the reward scale into the buffer's :class:`~ads_wrappers.scale.RewardScale`. A discount older checkpoints
+hold elsewhere (the model's counters, the buffer's header) is never read back; SB3's ``model.zip`` keeps its
+own copy for SB3 tools. SB3 resets the envs at the next ``learn``; the episodes that were running at save
+time are abandoned (their stored transitions stay pending and are never sampled). Continue with
+``model.learn(n, callback=callback, reset_num_timesteps=False)``: a ``learn`` that resets the step counter
+restarts the callback's evaluation schedule from there, with a warning.
 """
 
 from __future__ import annotations
@@ -124,7 +128,6 @@ def save_run(
         "gamma": state["gamma"],
         "k": state["k"],
         "reward_scale": buffer.reward_scale,
-        "buffer_gamma": buffer.gamma,
         "buffer_n_steps": buffer.n_steps,
         "next_eval_step": state["next_eval_step"],
         "update_mode": state["config"]["update_mode"],
@@ -166,7 +169,6 @@ def _model_counters(model: BaseAlgorithm) -> dict[str, Any]:
         "n_updates": int(getattr(model, "_n_updates", 0)),
         "episode_num": int(getattr(model, "_episode_num", 0)),
         "progress_remaining": float(getattr(model, "_current_progress_remaining", 1.0)),
-        "gamma": float(model.gamma),
         "gradient_steps": getattr(model, "gradient_steps", None),
         "n_envs": int(model.n_envs),
         "observation_shape": list(model.observation_space.shape or ()),
@@ -198,6 +200,9 @@ def buffer_pickle_nbytes(buffer: Any) -> int:
 
 #: buffer attributes that describe its structure: taken from the freshly built buffer, never saved
 _STRUCTURE = ("observation_space", "action_space", "device", "_reward_override")
+#: the buffer's discount, a mirror the callback's DiscountController writes: never saved, and never read back
+#: from an older file that holds it
+_DISCOUNT = ("_gamma", "gamma")
 
 
 def _encode(value: Any, arrays: dict[str, np.ndarray], name: str) -> Any:
@@ -239,7 +244,7 @@ def _save_buffer(path: Path, buffer: Any) -> None:
             "(skip it with save_replay_buffer=False, --no-save-buffer in examples.train)",
             stacklevel=3,
         )
-    state = {k: v for k, v in buffer.__getstate__().items() if k not in _STRUCTURE}
+    state = {k: v for k, v in buffer.__getstate__().items() if k not in _STRUCTURE + _DISCOUNT}
     arrays: dict[str, np.ndarray] = {}
     header = {"class": type(buffer).__name__, "state": _encode(state, arrays, "a")}
     arrays[_HEADER] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
@@ -553,8 +558,8 @@ def _read_buffer(file: Path, buffer: Any) -> None:
                     f"{file}: {name} of shape {theirs.shape[1:]} / {theirs.dtype} do not fit the model's buffer "
                     f"({mine.shape[1:]} / {mine.dtype}): build the model with the run's env and settings."
                 )
-    state = {k: v for k, v in buffer.__dict__.items() if k in _STRUCTURE}
-    state.update(saved)
+    state = {k: v for k, v in buffer.__dict__.items() if k in _STRUCTURE + _DISCOUNT}
+    state.update({k: v for k, v in saved.items() if k not in _DISCOUNT})
     buffer.__setstate__(state)
 
 

@@ -48,6 +48,7 @@ from ads_wrappers.ot import OTRewarder
 from ads_wrappers.wrapper import ADSRewardWrapper
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.callback import ADSCallback
+from sb3_integration.evaluation import EvalResult
 from sb3_integration.methods import parse_method
 
 __all__ = [
@@ -227,7 +228,7 @@ class ADSZooCallback(ADSCallback):
             recognizer_kwargs=recognizer_kwargs,
             verbose=int(verbose),
         )
-        self.eval_env = None
+        self.evaluation.env = None
         self._wants_eval_env = rule == "reference"
         self.save_path = save_path
 
@@ -235,11 +236,11 @@ class ADSZooCallback(ADSCallback):
         super()._init_callback()
         overrides = getattr(self.model.replay_buffer, "ads_overrides", {})
         if overrides and self.recognizer is None:
-            self.recognizer_kwargs.update(overrides)
+            self.discount.recognizer_kwargs.update(overrides)
             if self.verbose >= 1:
                 print(f"ADS: tuned settings {overrides}")
-        if self._wants_eval_env and self.eval_env is None:
-            self.eval_env = self._make_eval_env()
+        if self._wants_eval_env and self.evaluation.env is None:
+            self.evaluation.env = self._make_eval_env()
         for wrapper in list(_LIVE):  # e.g. the Zoo's EvalCallback env, which reads the env's own reward
             wrapper.register_consumer("ADSZooCallback (process)")
 
@@ -265,11 +266,11 @@ class ADSZooCallback(ADSCallback):
             vec.seed(int(self.model.seed) + 10_000)
         return vec
 
-    def evaluate(self) -> dict[str, float]:
+    def evaluate(self, final: bool = False) -> EvalResult:
         """ADS's evaluation (``ADSCallback.evaluate``) after syncing observation normalisation."""
         if isinstance(self.evaluation.vec, VecNormalize):
             sync_envs_normalization(self.model.get_env(), self.evaluation.vec)
-        return super().evaluate()
+        return super().evaluate(final)
 
     def _on_training_end(self) -> None:
         super()._on_training_end()
@@ -283,16 +284,17 @@ class ADSZooCallback(ADSCallback):
         """k, gamma, counters, last evaluation and what the replay buffer holds (``ads_summary.json``)."""
         buf = self.model.replay_buffer
         ready = buf.rewards[buf.ready]
+        discount, evaluation = self.discount, self.evaluation
         return {
-            "k": self.k,
-            "gamma": self.gamma,
-            "demo_horizon": self.demo_horizon,
-            "recognizer_kwargs": self.recognizer_kwargs,
+            "k": discount.k,
+            "gamma": discount.gamma,
+            "demo_horizon": discount.demo_horizon,
+            "recognizer_kwargs": discount.recognizer_kwargs,
             "update_mode": self.update_mode,
-            "n_updates": self.n_updates,
-            "n_evals": self.n_evals,
+            "n_updates": discount.n_updates,
+            "n_evals": evaluation.n_evals,
             "n_train_episodes": self.n_train_episodes,
-            "last_eval": self.last_eval,
+            "last_eval": evaluation.last_eval,
             "num_timesteps": int(self.model.num_timesteps),
             "buffer": {
                 "n_ready": int(buf.n_ready),

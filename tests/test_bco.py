@@ -159,8 +159,8 @@ class _EvalLog(BaseCallback):
         self.ads, self.rows = ads, []
 
     def _on_step(self) -> bool:
-        if self.ads.n_evals > len(self.rows):
-            self.rows.append(dict(self.ads.last_eval))
+        if self.ads.evaluation.n_evals > len(self.rows):
+            self.rows.append(dict(self.ads.evaluation.last_eval))
         return True
 
 

@@ -198,12 +198,12 @@ def test_eval_mode_updates_from_eval_episodes():
     rec = FakeRecognizer(k=2)
     cb = ADSCallback(rec, update_mode="eval", eval_env=eval_env, eval_freq=25, n_eval_episodes=3)
     model.learn(100, callback=cb, log_interval=1)
-    assert cb.n_evals == 4 and rec.calls == [3, 3, 3, 3] and cb.next_eval_step == 125
+    assert cb.evaluation.n_evals == 4 and rec.calls == [3, 3, 3, 3] and cb.evaluation.next_eval_step == 125
     assert model.gamma == pytest.approx(0.2 ** (1 / 14))
-    assert cb.last_eval["env_success_rate"] == 1.0
-    assert cb.last_eval["env_reward_mean"] == pytest.approx(sum(range(1, 7)) / 10.0)
+    assert cb.evaluation.last_eval["env_success_rate"] == 1.0
+    assert cb.evaluation.last_eval["env_reward_mean"] == pytest.approx(sum(range(1, 7)) / 10.0)
     assert cap.series("ads/env_success_rate")[-1][1] == 1.0
-    assert cb.last_eval["proxy_reward_mean"] == pytest.approx(21 * 10 / 55)  # the training episode's scale
+    assert cb.evaluation.last_eval["proxy_reward_mean"] == pytest.approx(21 * 10 / 55)  # the training episode's scale
     assert eval_env.consumers == {"ADSCallback"}
 
 
@@ -387,7 +387,7 @@ def test_evaluation_uses_the_same_episode_bookkeeping(monkeypatch):
     eval_env = FakeADSEnv(horizons=(6,), success_from=4)  # flag on for exactly 3 steps: not a success
     cb = ADSCallback(FakeRecognizer(), update_mode="eval", eval_env=eval_env, eval_freq=20, n_eval_episodes=2)
     model.learn(20, callback=cb)
-    assert calls == [True] and cb.last_eval["env_success_rate"] == 0.0
+    assert calls == [True] and cb.evaluation.last_eval["env_success_rate"] == 0.0
 
 
 # --------------------------------------------------------------------------------------------- schedules
@@ -410,9 +410,9 @@ def test_truncating_schedule_logs_horizon_and_reaches_subproc_workers():
         warnings.simplefilter("ignore", UserWarning)
         model.learn(60, callback=cb, log_interval=1)
     try:
-        assert cb.demo_horizon == 25 and 1 <= cb.horizon < 25  # 60 steps of 100: ceil(25 * 0.6)
-        assert cb.horizon == math.ceil(25 * model.num_timesteps / 100)
-        assert venv.get_attr("horizon") == [cb.horizon] * 2 and eval_env.horizon is None
+        assert cb.discount.demo_horizon == 25 and 1 <= cb.discount.horizon < 25  # 60 steps of 100: ceil(25 * 0.6)
+        assert cb.discount.horizon == math.ceil(25 * model.num_timesteps / 100)
+        assert venv.get_attr("horizon") == [cb.discount.horizon] * 2 and eval_env.horizon is None
         horizons = [h for _, h in cap.series("ads/horizon")]
         assert horizons and horizons == sorted(horizons) and all(1 <= h <= 25 for h in horizons)
         assert {g for _, g in cap.series("ads/gamma")} == {0.99}
@@ -445,7 +445,7 @@ def test_episodes_mode_evaluates_without_updating_from_evaluations():
     cb = ADSCallback(rec, update_mode="episodes", eval_env=eval_env, eval_freq=20, n_eval_episodes=2)
     model = make_model(TD3)
     model.learn(60, callback=cb)
-    assert cb.n_evals == 3 and "env_success_rate" in cb.last_eval
+    assert cb.evaluation.n_evals == 3 and "env_success_rate" in cb.evaluation.last_eval
     assert sum(rec.calls) == cb.n_train_episodes  # only training episodes fed the recognizer
 
 
@@ -477,15 +477,15 @@ def test_evaluations_report_demo_progress(point_demos, monkeypatch):
     seen = []
     original = type(cb).evaluate
 
-    def evaluate(self):
+    def evaluate(self, final=False):
         records = self.evaluation.run(self.model)
-        monkeypatch.setattr(self.evaluation, "run", lambda model: records)  # the same episodes, once more
+        monkeypatch.setattr(self.evaluation, "run", lambda model, wrappers=(): records)  # the same episodes again
         seen[:] = [self.recognizer.matched_prefix(r.costs) for r in records]
-        return original(self)
+        return original(self, final)
 
     monkeypatch.setattr(type(cb), "evaluate", evaluate)
     model.learn(40, callback=cb, log_interval=1)
-    rec, last = cb.recognizer, cb.last_eval
+    rec, last = cb.recognizer, cb.evaluation.last_eval
     assert last["demo_progress"] == pytest.approx(rec.k / rec.max_k)
     assert last["prefix_fraction"] == pytest.approx(np.mean(seen) / rec.max_k) and len(seen) == 2
     assert cap.series("ads/demo_progress")[-1][1] == pytest.approx(rec.k / rec.max_k)
@@ -493,7 +493,7 @@ def test_evaluations_report_demo_progress(point_demos, monkeypatch):
     eval_env = FakeADSEnv(horizons=(6,), success_from=2, tag=9)
     fake = ADSCallback(FakeRecognizer(k=2), update_mode="eval", eval_env=eval_env, eval_freq=25, n_eval_episodes=1)
     make_model(TD3, env=dummy(horizons=(10,))).learn(30, callback=fake)
-    assert "demo_progress" not in fake.last_eval and "prefix_fraction" not in fake.last_eval
+    assert "demo_progress" not in fake.evaluation.last_eval and "prefix_fraction" not in fake.evaluation.last_eval
 
 
 @pytest.mark.parametrize("algo", [TD3, LeanTD3, SAC])

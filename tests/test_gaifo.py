@@ -176,11 +176,11 @@ def test_gaifo_methods_train_through_the_registry(name):
     assert reward.model is model and not reward.uses_critic_features  # MlpPolicy: the raw state vector
     ready = buf.rewards[: buf.size(), 0][buf.ready[: buf.size(), 0]]
     assert ready.size == 75 and np.all(ready != 0)  # 3 episodes relabelled with the discriminator's logits
-    assert reward.n_steps == model._n_updates > 0 and callback.n_learner_reward_steps == reward.n_steps
+    assert reward.n_steps == model._n_updates > 0 and callback.learner.n_steps == reward.n_steps
     assert 0.0 < callback.gamma < 1.0 and callback.n_train_episodes == 3
-    assert callback.n_evals == 2  # at step 50 and the final policy at 80
+    assert callback.evaluation.n_evals == 2  # at step 50 and the final policy at 80
     if method.update_mode == "episodes":
-        assert callback.n_updates == callback.n_train_episodes
+        assert callback.discount.n_updates == callback.n_train_episodes
 
 
 @pytest.mark.parametrize(
@@ -198,7 +198,7 @@ def test_state_dict_round_trip_and_save_load_run(tmp_path):
     state = callback.state_dict()
     assert state["learner_reward"]["n_steps"] == reward.n_steps > 0
     fresh = GAIfOReward(DEMOS, hidden=(16, 16), batch_size=32)
-    restored = ADSCallback.from_state_dict(copy.deepcopy(state), eval_env=callback.eval_env, learner_reward=fresh)
+    restored = ADSCallback.from_state_dict(copy.deepcopy(state), eval_env=callback.evaluation.env, learner_reward=fresh)
     assert restored.state_dict()["learner_reward"]["n_steps"] == reward.n_steps  # kept until attached
     restored.attach(model)
     for a, b in zip(fresh.discriminator.parameters(), reward.discriminator.parameters()):
@@ -216,12 +216,12 @@ def test_state_dict_round_trip_and_save_load_run(tmp_path):
                    buffer_size=1000, device="cpu", policy_kwargs=dict(net_arch=[8]),
                    replay_buffer_kwargs=dict(reward_scale=1.0))  # fmt: skip
 
-    loaded, cb = load_run(tmp_path / "ckpt", fresh_model(), eval_env=callback.eval_env,
+    loaded, cb = load_run(tmp_path / "ckpt", fresh_model(), eval_env=callback.evaluation.env,
                           callback_kwargs={"learner_reward": again})  # fmt: skip
     assert again.model is loaded and loaded.replay_buffer._reward_override == again.rewards
     assert np.array_equal(again.rewards(obs), reward.rewards(obs)) and again.n_steps == reward.n_steps
     with pytest.raises(ValueError, match="learner-side reward"):
-        load_run(tmp_path / "ckpt", fresh_model(), eval_env=callback.eval_env)
+        load_run(tmp_path / "ckpt", fresh_model(), eval_env=callback.evaluation.env)
 
 
 # ------------------------------------------------------------------ pixels: DrQ critic features

@@ -56,9 +56,9 @@ def test_nan_weights_stop_training_before_the_next_evaluation(demos):
     evals = []
 
     class Counting(ADSCallback):
-        def evaluate(self):
+        def evaluate(self, final=False):
             evals.append(self.num_timesteps)
-            return super().evaluate()
+            return super().evaluate(final)
 
     ads = Counting(eval_env=ADSRewardWrapper(PointMass(), demos), eval_freq=40, n_eval_episodes=1)
     # the ADS wrapper refuses the NaN action before the env sees it (PointMass would turn it into NaN states)
@@ -105,12 +105,14 @@ def test_the_final_policy_is_evaluated_whatever_eval_freq(demos):
     model = make_td3(make_venv(demos, 1), learning_starts=20)
     ads = ADSCallback(eval_env=ADSRewardWrapper(PointMass(), demos), eval_freq=5000, n_eval_episodes=1)
     model.learn(60, callback=ads)
-    assert ads.n_evals == 1 and ads.last_eval_step == 60  # eval_freq never reached: evaluated at the end
+    assert (
+        ads.evaluation.n_evals == 1 and ads.evaluation.last_eval_step == 60
+    )  # eval_freq never reached: evaluated at the end
     model.learn(40, callback=ads, reset_num_timesteps=False)
-    assert ads.n_evals == 2 and ads.last_eval_step == 100
+    assert ads.evaluation.n_evals == 2 and ads.evaluation.last_eval_step == 100
     off = ADSCallback(eval_env=ADSRewardWrapper(PointMass(), demos), eval_freq=5000, eval_at_end=False)
     make_td3(make_venv(demos, 1), learning_starts=20).learn(30, callback=off)
-    assert off.n_evals == 0
+    assert off.evaluation.n_evals == 0
 
 
 def test_a_reset_step_counter_after_load_run_is_announced_and_evaluations_go_on(tmp_path, demos):
@@ -120,10 +122,10 @@ def test_a_reset_step_counter_after_load_run_is_announced_and_evaluations_go_on(
     run = save_run(tmp_path / "run", model, ads)
     model2, ads2 = load_run(run, make_td3(make_venv(demos, 1), learning_starts=20),
                             eval_env=ADSRewardWrapper(PointMass(), demos))  # fmt: skip
-    n = ads2.n_evals
+    n = ads2.evaluation.n_evals
     with pytest.warns(UserWarning, match="reset_num_timesteps=False"):
         model2.learn(60, callback=ads2)  # SB3's default resets num_timesteps to 0
-    assert ads2.n_evals == n + 2  # at step 50 of the new count, and the final policy at 60
+    assert ads2.evaluation.n_evals == n + 2  # at step 50 of the new count, and the final policy at 60
 
 
 def test_one_writer_per_run_directory(tmp_path):

@@ -126,22 +126,24 @@ def test_every_method_trains(name):
     env = model.get_env()
     assert env.get_attr("reward_source")[0].name == method.wrapper_reward
     assert 0.0 < callback.gamma < 1.0 and model.gamma == model.replay_buffer.gamma == callback.gamma
-    assert callback.gamma == method.schedule(callback.progress()).gamma
+    assert callback.gamma == method.schedule(callback.discount.progress(callback.model)).gamma
     assert callback.n_train_episodes == len(lengths.episodes) >= 1
-    assert callback.n_evals == 2  # at step 50 and the final policy at 60
-    assert callback.eval_env.horizon is None  # evaluations keep the full horizon
+    assert callback.evaluation.n_evals == 2  # at step 50 and the final policy at 60
+    assert callback.evaluation.env.horizon is None  # evaluations keep the full horizon
     if method.schedule.truncates:
-        assert 1 <= callback.horizon <= HORIZON and env.get_attr("horizon")[0] == callback.horizon
+        assert 1 <= callback.discount.horizon <= HORIZON and env.get_attr("horizon")[0] == callback.discount.horizon
         assert all(1 <= length <= HORIZON for _, length in lengths.episodes)
     else:
-        assert callback.horizon is None and env.get_attr("horizon")[0] is None
+        assert callback.discount.horizon is None and env.get_attr("horizon")[0] is None
         assert all(length == HORIZON for _, length in lengths.episodes)
     if method.update_mode == "episodes":
-        assert callback.recognizer.rule_name == "paper" and callback.n_updates == callback.n_train_episodes
+        assert callback.recognizer.rule_name == "paper" and callback.discount.n_updates == callback.n_train_episodes
     else:
-        assert callback.recognizer.rule_name == "reference" and callback.n_updates == callback.n_evals
+        assert (
+            callback.recognizer.rule_name == "reference" and callback.discount.n_updates == callback.evaluation.n_evals
+        )
     if isinstance(method.schedule, RecognizerTruncation):
-        assert callback.horizon == min(callback.k, HORIZON)
+        assert callback.discount.horizon == min(callback.k, HORIZON)
 
 
 def test_episode_lengths_follow_the_tiered_schedule():
@@ -155,19 +157,19 @@ def test_episode_lengths_follow_the_tiered_schedule():
         start = end
     assert [length for _, length in lengths.episodes] == expected
     assert set(expected) == set(tiers)  # every tier was reached
-    assert callback.horizon == 25 and callback.demo_horizon == 25
+    assert callback.discount.horizon == 25 and callback.discount.demo_horizon == 25
 
 
 def test_frames_per_step_scales_the_schedule():
     model, callback, lengths = _train("ot", 30, schedule=LinearTruncation(frames=100), frames_per_step=2)
     frames = 2 * model.num_timesteps
-    assert callback.progress().frames == frames < 100
-    assert callback.horizon == math.ceil(25 * frames / 100) < 25
+    assert callback.discount.progress(callback.model).frames == frames < 100
+    assert callback.discount.horizon == math.ceil(25 * frames / 100) < 25
     assert lengths.episodes[0][1] == 1  # the first episode started at frame 0: horizon ceil(0) -> 1
 
 
 def test_fixed_gamma_is_constant_gamma_and_conflicts_with_a_schedule():
-    assert ADSCallback(fixed_gamma=0.9, recognizer_kwargs={"rule": "paper"}).schedule == ConstantGamma(0.9)
+    assert ADSCallback(fixed_gamma=0.9, recognizer_kwargs={"rule": "paper"}).discount.schedule == ConstantGamma(0.9)
     with pytest.raises(ValueError, match="either fixed_gamma"):
         ADSCallback(fixed_gamma=0.9, schedule=ConstantGamma(0.9))
     with pytest.raises(ValueError, match="wants the 'paper' progress rule"):
@@ -176,8 +178,8 @@ def test_fixed_gamma_is_constant_gamma_and_conflicts_with_a_schedule():
 
 def test_schedule_survives_the_callback_state():
     model, callback, _ = _train("goal", 30, schedule=ExponentialGamma(frames=100))
-    restored = ADSCallback.from_state_dict(callback.state_dict(), eval_env=callback.eval_env)
-    assert restored.schedule == ExponentialGamma(frames=100) and restored.fixed_gamma is None
+    restored = ADSCallback.from_state_dict(callback.state_dict(), eval_env=callback.evaluation.env)
+    assert restored.discount.schedule == ExponentialGamma(frames=100) and restored.discount.fixed_gamma is None
     restored.attach(model)
     assert restored.gamma == callback.gamma == model.gamma
     t = model.num_timesteps / 100  # frames_per_step 1

@@ -134,17 +134,17 @@ def test_resume_eval_mode_counters(tmp_path, demos):
         eval_at_end=False,
     )  # fmt: skip
     model.learn(120, callback=cb)
-    assert cb.n_evals == 2 and cb.next_eval_step == 150
+    assert cb.evaluation.n_evals == 2 and cb.evaluation.next_eval_step == 150
     run = save_run(tmp_path / "run", model, cb)
     eval_env = ADSRewardWrapper(PointMass(), demos)
     model2, cb2 = load_run(run, make_td3(make_venv(demos, 1), learning_starts=20), eval_env=eval_env)
-    assert cb2.update_mode == "eval" and cb2.eval_freq == 50 and cb2.n_eval_episodes == 2
-    assert cb2.next_eval_step == 150 and cb2.n_evals == 2 and cb2.k == cb.k
-    assert cb2.last_eval == cb.last_eval
+    assert cb2.update_mode == "eval" and cb2.evaluation.eval_freq == 50 and cb2.evaluation.n_eval_episodes == 2
+    assert cb2.evaluation.next_eval_step == 150 and cb2.evaluation.n_evals == 2 and cb2.k == cb.k
+    assert cb2.evaluation.last_eval == cb.evaluation.last_eval
     assert eval_env.consumers == {"ADSCallback"}
     assert model2.replay_buffer.reward_scale == model.replay_buffer.reward_scale
     model2.learn(40, callback=cb2, reset_num_timesteps=False)
-    assert cb2.n_evals == 3 and cb2.next_eval_step == 200
+    assert cb2.evaluation.n_evals == 3 and cb2.evaluation.next_eval_step == 200
 
 
 def test_interrupted_save_keeps_previous_files(tmp_path, demos):
@@ -181,7 +181,7 @@ def test_gated_gradient_steps_are_saved_as_the_users_value(tmp_path, demos):
     cb = ADSCallback(recognizer_kwargs=dict(rule="paper"))
     model.learn(10, callback=cb)  # no episode has ended: nothing is ready
     cb.on_rollout_end()  # what SB3 calls after a rollout: gates the gradient steps
-    assert cb.gradient_steps_gated and model.gradient_steps == 0
+    assert cb.gate.gated and model.gradient_steps == 0
     run = save_run(tmp_path / "run", model, cb)
     assert model.gradient_steps == 0  # still gated after the save
     assert json.loads((run / STATE_FILE).read_text())["model"]["gradient_steps"] == 2

@@ -174,7 +174,7 @@ def test_callback_timers_survive_a_state_dict_round_trip():
     state = callback.state_dict()
     assert state["relabel_s"] == 2.5 and state["recognizer_s"] == 1.5
     restored = ADSCallback.from_state_dict(state)
-    assert restored.relabel_seconds() == 2.5 and restored.recognizer_seconds == 1.5
+    assert restored.relabel_seconds() == 2.5 and restored.discount.recognizer_seconds == 1.5
     older = {k: v for k, v in state.items() if k not in ("relabel_s", "recognizer_s")}
     assert ADSCallback.from_state_dict(older).relabel_seconds() == 0.0
 

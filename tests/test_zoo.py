@@ -155,9 +155,11 @@ def test_zoo_callback_takes_yaml_values():
     from sb3_integration.zoo import ADSZooCallback
 
     callback = ADSZooCallback(rule="paper", alpha="0.3", lam=0.85, schedule="gamma0.95", eval_freq=500.0)
-    assert callback.update_mode == "episodes" and callback.eval_env is None and callback.eval_freq == 500
-    assert callback.recognizer_kwargs == {"rule": "paper", "alpha": 0.3, "lam": 0.85}
-    assert isinstance(callback.schedule, ConstantGamma) and callback.schedule.spec()["gamma"] == 0.95
+    assert (
+        callback.update_mode == "episodes" and callback.evaluation.env is None and callback.evaluation.eval_freq == 500
+    )
+    assert callback.discount.recognizer_kwargs == {"rule": "paper", "alpha": 0.3, "lam": 0.85}
+    assert isinstance(callback.discount.schedule, ConstantGamma) and callback.discount.schedule.spec()["gamma"] == 0.95
     assert ADSZooCallback().update_mode == "eval"  # the reference rule: its evaluation env comes at training start
 
 
