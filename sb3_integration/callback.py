@@ -33,7 +33,10 @@ What it does
   episode that has only been reset); evaluation episodes keep the full horizon. ``T`` is the
   training wrapper's ``demo_horizon``.
 * Whenever ``eval_env`` is given, ``n_eval_episodes`` deterministic episodes are run every
-  ``eval_freq`` steps (``last_eval``); in ``"episodes"`` mode they only measure, in ``"eval"`` mode
+  ``eval_freq`` steps (``callback.evaluation.last_eval``); after each, the ``callback_after_eval``
+  children (:class:`~sb3_integration.evaluation.EvalEventCallback`) get its
+  :class:`~sb3_integration.evaluation.EvalResult`, as SB3's ``EvalCallback`` fires its
+  ``callback_after_eval`` (the last one flagged ``final``); in ``"episodes"`` mode they only measure, in ``"eval"`` mode
   they also update the recognizer.
 * The reward scale lives in the replay buffer only (``model.replay_buffer.scale``, a
   :class:`~ads_wrappers.scale.RewardScale`); the callback reads it to log proxy returns (and fits
@@ -213,7 +216,7 @@ class ADSCallback(BaseCallback):
     :param subgoal_keys: sub-goals (:class:`~ads_wrappers.subgoals.SubGoal`, e.g. a task's entries of
         ``ads_wrappers.envs.metaworld_subgoals``) or info keys of flags (default Meta-World's ``near_object``
         and ``grasp_success``, which on some tasks are on by construction): each evaluation reports the
-        fraction of episodes in which each was on at some step as ``last_eval[goal.column]``
+        fraction of episodes in which each was on at some step as ``evaluation.last_eval[goal.column]``
         (``"subgoal_<stage>_rate"``, or ``"<key>_rate"`` for a flag; keys the env never reports are left out)
     :param stats_window: training episodes averaged in the logged statistics
     :param eval_at_end: evaluate when ``learn`` ends unless the last evaluation was at that step (with
@@ -221,6 +224,9 @@ class ADSCallback(BaseCallback):
     :param learner_reward: a learner-side reward (``attach(model)``, ``rewards(next_observations)``,
         ``train_steps(n)``, ``state_dict()``, ``load_state_dict()``), e.g. GAIfO's discriminator; ``None``:
         the buffer writes the wrapper's rewards
+    :param callback_after_eval: children (SB3 callbacks): each gets this callback's hooks after its own work;
+        an :class:`~sb3_integration.evaluation.EvalEventCallback` also gets every evaluation's result
+        (``on_eval``; ``False`` stops training) and may wrap the first env of an evaluation's episodes
     :param verbose: 1 prints every change of k
     """
 
