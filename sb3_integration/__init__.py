@@ -18,6 +18,8 @@ else lives in its module (``sb3_integration.discount``, ``.evaluation``, ``.lear
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from ads_wrappers.lazy import lazy_exports
 
 _EXPORTS = {
@@ -58,6 +60,43 @@ _EXPORTS = {
     "save_run": "persistence",
 }
 __all__ = sorted(_EXPORTS)
+
+if TYPE_CHECKING:  # the table's names, eagerly, for type checkers (test_structure keeps the two equal)
+    from .bco import BCO as BCO
+    from .bco import BCOPolicy as BCOPolicy
+    from .bco import InverseDynamicsModel as InverseDynamicsModel
+    from .buffers import ADS_DEFAULT_N_STEPS as ADS_DEFAULT_N_STEPS
+    from .buffers import ADSReplayBuffer as ADSReplayBuffer
+    from .buffers import NoReadyTransitionsError as NoReadyTransitionsError
+    from .buffers import PayloadOnRunningEpisodeError as PayloadOnRunningEpisodeError
+    from .callback import ADSCallback as ADSCallback
+    from .drq import DrQEncoder as DrQEncoder
+    from .drq import DrQSAC as DrQSAC
+    from .drq import DrQSACPolicy as DrQSACPolicy
+    from .drq import DrQTD3 as DrQTD3
+    from .drq import DrQTD3Policy as DrQTD3Policy
+    from .frame_buffer import ADSFrameReplayBuffer as ADSFrameReplayBuffer
+    from .frame_buffer import NotAFrameStackError as NotAFrameStackError
+    from .gaifo import Discriminator as Discriminator
+    from .gaifo import GAIfOReward as GAIfOReward
+    from .guards import DivergedError as DivergedError
+    from .guards import DivergenceGuard as DivergenceGuard
+    from .hyperparams import DRQV2_DEFAULTS as DRQV2_DEFAULTS
+    from .hyperparams import TABLE1 as TABLE1
+    from .hyperparams import cpu_state_preset as cpu_state_preset
+    from .hyperparams import drq_hyperparams as drq_hyperparams
+    from .methods import Method as Method
+    from .methods import UnknownMethodError as UnknownMethodError
+    from .methods import methods_help as methods_help
+    from .methods import parse_method as parse_method
+    from .methods import register_learner as register_learner
+    from .methods import register_reward as register_reward
+    from .methods import register_schedule as register_schedule
+    from .persistence import CheckpointError as CheckpointError
+    from .persistence import UntrustedRunError as UntrustedRunError
+    from .persistence import load_run as load_run
+    from .persistence import save_run as save_run
+    from .td3_update import LeanTD3 as LeanTD3
 
 
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

@@ -96,3 +96,19 @@ def test_public_api_is_listed_once(package: str):
         assert value is getattr(importlib.import_module(f"{package}.{home}"), name)
     with pytest.raises(AttributeError, match="no attribute"):
         module.not_a_public_name  # noqa: B018
+
+
+@pytest.mark.parametrize("package", ["ads_wrappers", "ads_wrappers.envs", "sb3_integration"])
+def test_type_checkers_see_the_lazy_table(package: str):
+    """The ``if TYPE_CHECKING:`` imports of ``__init__.py`` are exactly the table's names, each from its module."""
+    tree = ast.parse((ROOT / package.replace(".", "/") / "__init__.py").read_text())
+    blocks = [node for node in tree.body if isinstance(node, ast.If) and ast.unparse(node.test) == "TYPE_CHECKING"]
+    assert len(blocks) == 1, f"{package}/__init__.py needs one `if TYPE_CHECKING:` block"
+    imported: dict[str, str] = {}
+    for node in blocks[0].body:
+        assert isinstance(node, ast.ImportFrom) and node.level == 1 and node.module, ast.unparse(node)
+        for alias in node.names:
+            assert alias.asname == alias.name, f"{ast.unparse(node)}: re-export as `{alias.name} as {alias.name}`"
+            assert alias.name not in imported, f"{alias.name} is imported twice"
+            imported[alias.name] = node.module
+    assert imported == importlib.import_module(package)._EXPORTS
