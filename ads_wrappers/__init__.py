@@ -39,6 +39,7 @@ _EXPORTS: dict[str, str] = {
     "OTRewarder": "ot",
     "sinkhorn_stabilized": "sinkhorn",
     "ProgressRecognizer": "progress",
+    "Recognizer": "progress",
     "gamma_from_progress": "progress",
     "RewardSource": "rewards",
     "RewardResult": "rewards",
@@ -79,6 +80,7 @@ if TYPE_CHECKING:  # the table's names, eagerly, for type checkers (test_structu
     from .episodes import EpisodeRecord as EpisodeRecord
     from .ot import OTRewarder as OTRewarder
     from .progress import ProgressRecognizer as ProgressRecognizer
+    from .progress import Recognizer as Recognizer
     from .progress import gamma_from_progress as gamma_from_progress
     from .rewards import GoalReward as GoalReward
     from .rewards import LISReward as LISReward

@@ -23,7 +23,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import torch
@@ -54,6 +54,28 @@ def gamma_from_progress(k: int, alpha: float = 0.2) -> float:
     check_alpha(alpha)
     gamma = float(alpha ** (1.0 / max(int(k), 1)))
     return min(gamma, np.nextafter(1.0, 0.0))
+
+
+class Recognizer(Protocol):
+    """What the discount side of ADS calls on a progress recognizer (:class:`ProgressRecognizer` is one).
+
+    ``sb3_integration.discount.DiscountController`` reads ``k`` and ``gamma``, feeds ``update`` the cost
+    matrices of finished episodes and saves / restores the state. ``ADSCallback`` also reads, where present,
+    ``rule_name`` (the progress rule, which pairs with an update mode), ``max_k`` and ``matched_prefix(costs)``
+    (``demo_progress``, ``prefix_fraction``), ``last_agent_score`` and ``last_ref_score`` (logged).
+    """
+
+    @property
+    def k(self) -> int: ...
+
+    @property
+    def gamma(self) -> float: ...
+
+    def update(self, episode_costs: Sequence[np.ndarray]) -> object: ...
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -353,3 +375,9 @@ class ProgressRecognizer:
         self.num_updates = int(state["num_updates"])
         self.last_agent_score = float(state["last_agent_score"])
         self.last_ref_score = float(state["last_ref_score"])
+
+
+if TYPE_CHECKING:  # where a type checker checks that a ProgressRecognizer is a Recognizer
+
+    def _is_a_recognizer(recognizer: ProgressRecognizer) -> Recognizer:
+        return recognizer

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -16,6 +16,9 @@ from ads_wrappers.costs import METRICS, Metric
 from ads_wrappers.demos import DemoSet
 from ads_wrappers.ot import OTRewarder
 from ads_wrappers.rewards import RewardSource, make_reward_source
+
+if TYPE_CHECKING:
+    from ads_wrappers.progress import ProgressRecognizer
 
 FeatureEncoder = Callable[[np.ndarray], Any]
 CostView = Callable[[gym.Env], np.ndarray]
@@ -391,7 +394,7 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise UnclaimedRewardsError(message)
         warnings.warn(message, UserWarning, stacklevel=3)
 
-    def make_recognizer(self, **kwargs: Any):
+    def make_recognizer(self, **kwargs: Any) -> ProgressRecognizer:
         """A :class:`~ads_wrappers.progress.ProgressRecognizer` on this wrapper's demo features and metric."""
         from ads_wrappers.progress import ProgressRecognizer
 

@@ -10,6 +10,7 @@ else lives in its module (``sb3_integration.discount``, ``.evaluation``, ``.lear
 ``DrQTD3``, ``DrQSAC``      DrQ(-v2) learners and policies on augmented pixels
 ``LeanTD3``                 SB3's TD3 update to the bit, without the work whose result is thrown away
 ``GAIfOReward``, ``BCO``    the paper's ILfO baselines
+``LearnerReward``           the Protocol of a learner-side reward (GAIfOReward is one)
 ``DivergenceGuard``         stops a run on non-finite losses or parameters
 ``save_run``, ``load_run``  data-only checkpoints (no unpickling)
 ``parse_method``            the method registry: ``"ot-ads"`` -> a :class:`Method`
@@ -37,6 +38,7 @@ _EXPORTS = {
     "DrQTD3Policy": "drq",
     "Discriminator": "gaifo",
     "GAIfOReward": "gaifo",
+    "LearnerReward": "learner_steps",
     "BCO": "bco",
     "BCOPolicy": "bco",
     "InverseDynamicsModel": "bco",
@@ -85,6 +87,7 @@ if TYPE_CHECKING:  # the table's names, eagerly, for type checkers (test_structu
     from .hyperparams import TABLE1 as TABLE1
     from .hyperparams import cpu_state_preset as cpu_state_preset
     from .hyperparams import drq_hyperparams as drq_hyperparams
+    from .learner_steps import LearnerReward as LearnerReward
     from .methods import Method as Method
     from .methods import UnknownMethodError as UnknownMethodError
     from .methods import methods_help as methods_help

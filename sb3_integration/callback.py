@@ -88,12 +88,13 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from ads_wrappers.contract import INFO_KEY
 from ads_wrappers.episodes import DEFAULT_SUBGOAL_KEYS, EpisodeAccumulator, EpisodeRecord
+from ads_wrappers.progress import Recognizer
 from ads_wrappers.schedules import Schedule, TrainingProgress, check_gamma
 from ads_wrappers.subgoals import SubGoal, as_subgoals
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.discount import RULE_UPDATE_MODES, UPDATE_MODES, DiscountController, update_mode_for_rule
 from sb3_integration.evaluation import ADSEvaluation
-from sb3_integration.learner_steps import GradientStepGate, LearnerRewardHost, planned_gradient_steps
+from sb3_integration.learner_steps import GradientStepGate, LearnerReward, LearnerRewardHost, planned_gradient_steps
 
 __all__ = ["ADSCallback"]
 
@@ -190,8 +191,7 @@ class ADSCallback(BaseCallback):
     >>> model.replay_buffer.reward_scale is not None  # fixed by the first episode, held by the buffer
     True
 
-    :param recognizer: a ``ProgressRecognizer`` (anything with ``k``, ``gamma``, ``update(costs)``,
-        ``last_agent_score``, ``last_ref_score``, ``state_dict()``, ``load_state_dict()``); ``None``
+    :param recognizer: a :class:`~ads_wrappers.progress.Recognizer` (e.g. a ``ProgressRecognizer``); ``None``
         -> built at training start by the training env's wrapper, ``make_recognizer(**recognizer_kwargs)``
     :param update_mode: ``"episodes"`` (paper), ``"eval"`` (reference code) or ``None``: derived
         from the recognizer's rule (``rule_name``, or ``recognizer_kwargs["rule"]``): paper ->
@@ -218,15 +218,14 @@ class ADSCallback(BaseCallback):
     :param stats_window: training episodes averaged in the logged statistics
     :param eval_at_end: evaluate when ``learn`` ends unless the last evaluation was at that step (with
         ``eval_env``), so the final policy is always evaluated
-    :param learner_reward: a learner-side reward (``attach(model)``, ``rewards(next_observations)``,
-        ``train_steps(n)``, ``state_dict()``, ``load_state_dict()``), e.g. GAIfO's discriminator; ``None``:
-        the buffer writes the wrapper's rewards
+    :param learner_reward: a :class:`~sb3_integration.learner_steps.LearnerReward`, e.g. GAIfO's
+        discriminator; ``None``: the buffer writes the wrapper's rewards
     :param verbose: 1 prints every change of k
     """
 
     def __init__(
         self,
-        recognizer: Any = None,
+        recognizer: Recognizer | None = None,
         *,
         update_mode: str | None = None,
         eval_env: gym.Env | VecEnv | None = None,
@@ -241,7 +240,7 @@ class ADSCallback(BaseCallback):
         success_min_steps: int = 3,
         subgoal_keys: Sequence[SubGoal | str] = DEFAULT_SUBGOAL_KEYS,
         stats_window: int = 100,
-        learner_reward: Any = None,
+        learner_reward: LearnerReward | None = None,
         eval_at_end: bool = True,
         verbose: int = 0,
     ):
@@ -308,7 +307,7 @@ class ADSCallback(BaseCallback):
         """Within the block ``model.gradient_steps`` has the user's value even while gated (to save it)."""
         return self.gate.ungated(self.model)
 
-    def build_recognizer(self, env: gym.Env | VecEnv) -> Any:
+    def build_recognizer(self, env: gym.Env | VecEnv) -> Recognizer:
         """Ask env's ADSRewardWrapper (first env of a VecEnv) for a recognizer."""
         return self.discount.build_recognizer(env)
 
@@ -557,7 +556,7 @@ class ADSCallback(BaseCallback):
 
     @classmethod
     def from_state_dict(
-        cls, state: dict[str, Any], *, recognizer: Any = None, eval_env=None, **overrides: Any
+        cls, state: dict[str, Any], *, recognizer: Recognizer | None = None, eval_env=None, **overrides: Any
     ) -> ADSCallback:
         """A callback configured and restored from :meth:`state_dict` (``overrides`` replace config)."""
         kwargs = dict(state.get("config", {}))

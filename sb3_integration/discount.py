@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
-from ads_wrappers.progress import ProgressRecognizer
+from ads_wrappers.progress import ProgressRecognizer, Recognizer
 from ads_wrappers.schedules import ADSGamma, ConstantGamma, Schedule, TrainingProgress, check_gamma, schedule_from_spec
 
 __all__ = ["RULE_UPDATE_MODES", "UPDATE_MODES", "DiscountController", "update_mode_for_rule"]
@@ -64,8 +64,8 @@ def _schedule(schedule: Schedule | dict[str, Any] | None, fixed_gamma: float | N
 class DiscountController:
     """Recognizer + schedule -> ``gamma`` (and horizon) of an SB3 model, its replay buffer and its envs.
 
-    :param recognizer: a ``ProgressRecognizer`` (or anything with ``k``, ``gamma``, ``update(costs)``,
-        ``state_dict()``, ``load_state_dict()``); ``None``: built by the env's wrapper on first use
+    :param recognizer: a :class:`~ads_wrappers.progress.Recognizer` (e.g. a ``ProgressRecognizer``); ``None``:
+        built by the env's wrapper on first use
     :param schedule: a :class:`Schedule` or its ``spec()``; ``None``: ``ConstantGamma(fixed_gamma)`` if
         ``fixed_gamma`` is given, else :class:`ADSGamma`. A schedule's ``rule`` becomes
         ``recognizer_kwargs["rule"]`` unless that is set (a different one raises)
@@ -76,7 +76,7 @@ class DiscountController:
 
     def __init__(
         self,
-        recognizer: Any = None,
+        recognizer: Recognizer | None = None,
         schedule: Schedule | dict[str, Any] | None = None,
         fixed_gamma: float | None = None,
         frames_per_step: int = 1,
@@ -96,7 +96,7 @@ class DiscountController:
                     f"ADSCallback: the schedule {self.schedule!r} wants the {self.schedule.rule!r} progress rule "
                     f"but the recognizer uses {given!r}: make them agree (or use a schedule with rule=None)."
                 )
-        self.recognizer = recognizer
+        self.recognizer: Recognizer | None = recognizer
         self.gamma: float | None = None
         self.horizon: int | None = None  # the training envs' truncated horizon L (None: full)
         self.demo_horizon: int | None = None  # T, from the training envs' wrapper
@@ -118,7 +118,7 @@ class DiscountController:
         return None if self.recognizer is None else int(self.recognizer.k)
 
     # ------------------------------------------------------------------ recognizer
-    def build_recognizer(self, env: gym.Env | VecEnv) -> Any:
+    def build_recognizer(self, env: gym.Env | VecEnv) -> Recognizer:
         """Ask env's ADSRewardWrapper (first env of a VecEnv) for a recognizer."""
         try:
             if isinstance(env, VecEnv):
@@ -143,6 +143,8 @@ class DiscountController:
 
     def update(self, costs: Sequence[np.ndarray]) -> None:
         """One recognizer update from the cost matrices of finished episodes (timed)."""
+        if self.recognizer is None:
+            raise RuntimeError("no recognizer to update yet: ensure_recognizer(env) builds it")
         started = time.perf_counter()
         self.recognizer.update(costs)
         self.recognizer_seconds += time.perf_counter() - started

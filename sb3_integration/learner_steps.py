@@ -14,9 +14,11 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, Protocol
 
-__all__ = ["GradientStepGate", "LearnerRewardHost", "planned_gradient_steps"]
+import numpy as np
+
+__all__ = ["GradientStepGate", "LearnerReward", "LearnerRewardHost", "planned_gradient_steps"]
 
 
 def planned_gradient_steps(model: Any, rollout_steps: int) -> int:
@@ -62,14 +64,28 @@ class GradientStepGate:
             model.gradient_steps = 0
 
 
+class LearnerReward(Protocol):
+    """What :class:`LearnerRewardHost` calls on a learner-side reward (:class:`~sb3_integration.gaifo.GAIfOReward`
+    is one). An attribute ``model`` (the model it is attached to), when present, saves a second ``attach``."""
+
+    def attach(self, model: Any) -> None: ...
+
+    def rewards(self, next_observations: np.ndarray) -> np.ndarray: ...
+
+    def train_steps(self, n: int) -> int: ...
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
 class LearnerRewardHost:
-    """A learner-side reward (``attach(model)``, ``rewards(next_observations)``, ``train_steps(n)``,
-    ``state_dict()``, ``load_state_dict()``) bound to a model and trained alongside it.
+    """A :class:`LearnerReward` bound to a model and trained alongside it.
 
     :param reward: the learner-side reward, or ``None`` (the buffer writes the wrapper's rewards)
     """
 
-    def __init__(self, reward: Any = None) -> None:
+    def __init__(self, reward: LearnerReward | None = None) -> None:
         self.reward = reward
         self.pending_state: dict[str, Any] | None = None
         self.n_steps = 0  # reward.train_steps taken through this host

@@ -56,6 +56,7 @@ from ads_wrappers.schedules import (
 from sb3_integration.bco import BCO, BCOPolicy, bco_preset
 from sb3_integration.discount import DEFAULT_RULE, update_mode_for_rule
 from sb3_integration.gaifo import gaifo_reward
+from sb3_integration.learner_steps import LearnerReward
 
 __all__ = [
     "REWARDS",
@@ -77,7 +78,7 @@ __all__ = [
 
 
 #: ``factory(expert_observations, hidden)`` -> a learner-side reward (``hidden``: the learner's MLP sizes or None)
-LearnerRewardFactory = Callable[[Sequence[Any], "Sequence[int] | None"], Any]
+LearnerRewardFactory = Callable[[Sequence[Any], "Sequence[int] | None"], LearnerReward]
 
 
 class UnknownMethodError(ValueError):
@@ -183,7 +184,9 @@ class Method:
         """The registry entry of a learner of its own (``None`` for reward x schedule methods)."""
         return None if self.learner is None else LEARNERS[self.learner]
 
-    def make_learner_reward(self, expert_observations: Sequence[Any], hidden: Sequence[int] | None = None) -> Any:
+    def make_learner_reward(
+        self, expert_observations: Sequence[Any], hidden: Sequence[int] | None = None
+    ) -> LearnerReward | None:
         """The learner-side reward object for these demos (``None`` for wrapper-side rewards such as OT)."""
         return None if self.learner_reward is None else self.learner_reward(expert_observations, hidden)
 
