@@ -237,6 +237,9 @@ class BYOL(nn.Module):
     :param projection_dim: output size of the projector and predictor (BYOL: 256).
     """
 
+    mean: torch.Tensor
+    std: torch.Tensor
+
     def __init__(
         self,
         encoder: nn.Module,

@@ -157,7 +157,7 @@ class DemoSet:
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
         path.parent.mkdir(parents=True, exist_ok=True)
-        payload = self._to_payload()
+        payload: dict[str, Any] = self._to_payload()  # array names, never np.savez's own keywords
         writer = np.savez_compressed if compressed else np.savez
         return atomic_write(path, lambda f: writer(f, **payload))
 

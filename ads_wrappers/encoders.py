@@ -293,6 +293,11 @@ class ResNet50Trunk(nn.Module):
     :class:`ResNet50Encoder` and into ``torchvision.models.resnet50`` (``strict=False`` for ``fc``).
     """
 
+    layer1: nn.Sequential
+    layer2: nn.Sequential
+    layer3: nn.Sequential
+    layer4: nn.Sequential
+
     def __init__(self) -> None:
         super().__init__()
         self.conv1 = nn.Conv2d(3, 64, kernel_size=7, stride=2, padding=3, bias=False)
@@ -359,6 +364,9 @@ class ResNet50Encoder(ResNet50Trunk):
     :param progress: show the download progress bar for ``weights="imagenet"``.
     :param pool: average the ``layer4`` map over space (``(B, 2048)`` output) instead of flattening it.
     """
+
+    mean: torch.Tensor
+    std: torch.Tensor
 
     def __init__(
         self,

@@ -14,10 +14,11 @@ import json
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.envs.registration import EnvSpec
 
 from ads_wrappers.demo_checks import DemoValidationError, metadata_json
 
@@ -157,13 +158,13 @@ def _episode_buffer(minari: Any, i: int, obs: np.ndarray, action_space: gym.spac
     )
 
 
-def _env_action_space(env: str | gym.Env | Any | None) -> gym.spaces.Box | None:
+def _env_action_space(env: str | EnvSpec | gym.Env | None) -> gym.spaces.Box | None:
     """The action space of ``env`` (an env, or an id / spec built once here) when it is a Box, else ``None``."""
     if env is None:
         return None
     space = getattr(env, "action_space", None)
     if space is None:
-        made = gym.make(env)
+        made = gym.make(cast("str | EnvSpec", env))  # what has no action space is an id or a spec
         space = made.action_space
         made.close()
     return space if isinstance(space, gym.spaces.Box) else None
@@ -175,7 +176,7 @@ def save_minari_demos(
     *,
     observation_space: gym.spaces.Box | None = None,
     action_space: gym.spaces.Box | None = None,
-    env: str | gym.Env | Any | None = None,
+    env: str | EnvSpec | gym.Env | None = None,
     description: str | None = None,
     author: str | None = None,
     author_email: str | None = None,

@@ -134,9 +134,9 @@ class OTRewarder:
             if self._pad is not None:
                 np.copyto(c, pad_value, where=np.broadcast_to(self._pad, c.shape))
             return torch.from_numpy(c if self.dtype == torch.float64 else c.astype(np.float32))
-        c = torch_pairwise_costs(x, self._flat, self.metric).to(self.dtype)
+        on_device = torch_pairwise_costs(x, self._flat, self.metric).to(self.dtype)
         pad = (torch.arange(length, device=self.device) >= self.demo_lengths.unsqueeze(1)).unsqueeze(1)
-        return c.view(n, num, length).transpose(0, 1).masked_fill(pad, pad_value)
+        return on_device.view(n, num, length).transpose(0, 1).masked_fill(pad, pad_value)
 
     @torch.no_grad()
     def compute(self, features: np.ndarray | torch.Tensor) -> OTResult:

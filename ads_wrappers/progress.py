@@ -128,9 +128,10 @@ _LOWEST_SCORE = 1.0
 def _ranges(values: Sequence[int]) -> str:
     """``[1, 2, 3, 7, 9, 10]`` -> ``"1-3, 7, 9-10"`` (sorted integers)."""
     parts: list[str] = []
-    start = prev = None
+    start: int | None = None
+    prev: int | None = None
     for v in [*values, None]:
-        if start is not None and (v is None or v != prev + 1):
+        if start is not None and prev is not None and (v is None or v != prev + 1):
             parts.append(str(start) if start == prev else f"{start}-{prev}")
             start = None
         if start is None:

@@ -7,11 +7,44 @@
 from __future__ import annotations
 
 import contextlib
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 import torch
 
 from ads_wrappers.costs import one_blas_thread
+
+A = TypeVar("A", np.ndarray, torch.Tensor)
+
+
+class _Backend(Protocol[A]):
+    """The array operations :func:`_sinkhorn` uses, on arrays ``A`` of one library (NumPy or torch)."""
+
+    def asarray(self, x: torch.Tensor) -> A: ...
+
+    def to_torch(self, x: A) -> torch.Tensor: ...
+
+    def where(self, cond: A, x: Any, y: Any) -> A: ...
+
+    def exp(self, x: A) -> A: ...
+
+    def log(self, x: A) -> A: ...
+
+    def ones(self, shape: tuple[int, ...]) -> A: ...
+
+    def lse(self, x: A, axis: int) -> A: ...
+
+    def log_kernel(self, cost: torch.Tensor, valid: A, epsilon: float) -> A: ...
+
+    def first_iteration(self, log_k: A, valid: A, log_a: float, log_b: A) -> tuple[A, A, A]: ...
+
+    def transposed_kernel(self, kernel: A, valid: A, lengths: A, n: int) -> A: ...
+
+    def plan_from_scaling(self, kernel: A, u: A, v: A, valid: A, n: int) -> A: ...
+
+    def scaling_steps(self, kernel: A, kernel_t: A, u: A, steps: int) -> tuple[A, A]: ...
+
+    def all_in(self, x: A, lo: float, hi: float) -> bool: ...
 
 
 class _NumpySinkhorn:
@@ -210,8 +243,8 @@ class _TorchSinkhorn:
         return bool(lo < x.min().item() and x.max().item() < hi)
 
 
-def _sinkhorn_backend(like: torch.Tensor, backend: str) -> _NumpySinkhorn | _TorchSinkhorn:
-    """The backend for costs ``like``: ``"auto"`` is NumPy on CPU, torch elsewhere."""
+def _sinkhorn_backend(like: torch.Tensor, backend: str) -> _Backend[Any]:
+    """The backend for costs ``like`` (its arrays NumPy or torch): ``"auto"`` is NumPy on CPU, torch elsewhere."""
     if backend not in ("auto", "numpy", "torch"):
         raise ValueError(f"Unknown Sinkhorn backend {backend!r}: use 'auto', 'numpy' or 'torch'.")
     if backend == "numpy" and like.device.type != "cpu":

@@ -59,8 +59,9 @@ def encode_frames(
     frames = np.asarray(frames)
     if encoder is None:
         return frames.reshape(len(frames), -1).astype(np.float32, copy=False)
-    if hasattr(encoder, "encode"):
-        return np.asarray(encoder.encode(frames, batch_size=batch_size), dtype=np.float32)
+    encode = getattr(encoder, "encode", None)
+    if encode is not None:
+        return np.asarray(encode(frames, batch_size=batch_size), dtype=np.float32)
     outs = []
     device = None
     if isinstance(encoder, torch.nn.Module):
@@ -69,10 +70,11 @@ def encode_frames(
     with torch.no_grad():
         for start in range(0, len(frames), batch_size):
             batch = frames[start : start + batch_size]
-            if device is not None:
-                batch = torch.as_tensor(batch, device=device)
-                batch = batch if batch.is_floating_point() else batch.float()
-            out = encoder(batch)
+            if isinstance(encoder, torch.nn.Module):  # fed tensors on its device
+                tensor = torch.as_tensor(batch, device=device)
+                out = encoder(tensor if tensor.is_floating_point() else tensor.float())
+            else:
+                out = encoder(batch)
             if isinstance(out, torch.Tensor):
                 out = out.detach().float().cpu().numpy()
             outs.append(np.asarray(out, dtype=np.float32).reshape(min(batch_size, len(frames) - start), -1))
@@ -130,13 +132,14 @@ def _check_on_unclaimed(on_unclaimed: str) -> None:
         raise ValueError(f"on_unclaimed must be one of {_ON_UNCLAIMED}, got {on_unclaimed!r}.")
 
 
-def _check_box_space(space: gym.spaces.Space) -> None:
-    """Raise a ``TypeError`` unless the env's observation space is a ``Box`` (the frames OT compares)."""
+def _check_box_space(space: gym.spaces.Space) -> gym.spaces.Box:
+    """``space`` if the env's observation space is a ``Box`` (the frames OT compares), else a ``TypeError``."""
     if not isinstance(space, gym.spaces.Box):
         raise TypeError(
             f"ADSRewardWrapper needs a Box observation space, got {space}: flatten "
             "dict observations first (gymnasium.wrappers.FlattenObservation)."
         )
+    return space
 
 
 def _demo_cost_frames(
@@ -295,8 +298,7 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             _disable_deepcopy=True,  # a deep copy would duplicate the demos (and a shared rewarder)
         )
         gym.Wrapper.__init__(self, env)
-        _check_box_space(env.observation_space)
-        demos, demo_frames = _demo_cost_frames(demos, env.observation_space, cost_view)
+        demos, demo_frames = _demo_cost_frames(demos, _check_box_space(env.observation_space), cost_view)
         metric = resolve_metric(metric, demo_frames[0].ndim - 1, encoder)
         self.encoder = encoder
         self.cost_view = cost_view
@@ -424,8 +426,8 @@ class ADSRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                     f"The {type(self.reward_source).__name__} reward source needs the env's reward of each of the "
                     f"{len(frames) - 1} steps, got shape {env_rewards.shape}: pass env_rewards=."
                 )
-        costs = self.rewarder.costs(self._encode(frames, "Features of the episode"), pad_value=np.inf)
-        costs = costs.cpu().numpy().astype(np.float64, copy=False)
+        costs_t = self.rewarder.costs(self._encode(frames, "Features of the episode"), pad_value=np.inf)
+        costs = costs_t.cpu().numpy().astype(np.float64, copy=False)
         lengths = self.demo_lengths
         if horizon is None or horizon + 1 >= costs.shape[2]:
             result = self.reward_source(costs, lengths)

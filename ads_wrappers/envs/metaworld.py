@@ -30,13 +30,14 @@ import os
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 from metaworld.env_dict import ALL_V3_ENVIRONMENTS  # noqa: E402
+from metaworld.sawyer_xyz_env import SawyerXYZEnv  # noqa: E402
 
 from ads_wrappers.envs import _EXPORTS  # noqa: E402
 from ads_wrappers.envs.metaworld_tasks import DEFAULT_CAMERA, DEFAULT_EPISODE_LENGTH, check_task, task_spec  # noqa: E402
@@ -151,15 +152,13 @@ class MetaWorldWrapper(gym.Wrapper):
     ) -> None:
         super().__init__(env)
         settings = dataclasses.replace(settings or MetaWorldSettings(), **overrides)
-        settings = dataclasses.replace(
-            settings,
-            episode_length=DEFAULT_EPISODE_LENGTH if settings.episode_length is None else settings.episode_length,
-            camera=DEFAULT_CAMERA if settings.camera is None else settings.camera,
-        )
+        episode_length = DEFAULT_EPISODE_LENGTH if settings.episode_length is None else settings.episode_length
+        camera = DEFAULT_CAMERA if settings.camera is None else settings.camera
+        settings = dataclasses.replace(settings, episode_length=episode_length, camera=camera)
         self.settings = settings
         self.obs_type = _check_obs_type(obs_type)
-        self.camera = settings.camera
-        self.episode_length = int(settings.episode_length)
+        self.camera = camera
+        self.episode_length = int(episode_length)
         self.action_repeat = int(settings.action_repeat)
         self.max_agent_steps = math.ceil(self.episode_length / self.action_repeat)
         self.img_size = int(settings.img_size)
@@ -168,7 +167,7 @@ class MetaWorldWrapper(gym.Wrapper):
         self.fast_render = settings.fast_render
         self.render_cost_view = render_cost_view
 
-        base = self.env.unwrapped
+        base = self._base
         base.max_path_length = max(int(base.max_path_length), self.episode_length)
         if self.fast_render:
             apply_fast_render(base.model)
@@ -184,13 +183,18 @@ class MetaWorldWrapper(gym.Wrapper):
         fps = 1.0 / (float(getattr(base, "dt", 0.0125)) * self.action_repeat)
         self.metadata = {**self.metadata, "render_fps": int(round(fps))}
 
+    @property
+    def _base(self) -> SawyerXYZEnv:
+        """The Meta-World env this wrapper is built around (``make_metaworld_env``'s)."""
+        return cast(SawyerXYZEnv, self.env.unwrapped)
+
     # -- spaces and observations -------------------------------------------------------------
 
     def _make_observation_space(self) -> gym.spaces.Box:
         if self.obs_type == "pixels":
             shape = (3 * self.frame_stack, self.img_size, self.img_size)
             return gym.spaces.Box(0, 255, shape=shape, dtype=np.uint8)
-        inner = self.env.observation_space
+        inner = cast(gym.spaces.Box, self.env.observation_space)  # Meta-World's states
         low = np.asarray(inner.low, dtype=np.float32)
         high = np.asarray(inner.high, dtype=np.float32)
         return gym.spaces.Box(low, high, dtype=np.float32)
@@ -199,7 +203,7 @@ class MetaWorldWrapper(gym.Wrapper):
         """Agent observation after a reset or a step (renders a frame for pixel observations)."""
         if self.obs_type == "state":
             return state.copy()
-        frame = self._agent_renderer.render(self.env.unwrapped.data).transpose(2, 0, 1)
+        frame = self._agent_renderer.render(self._base.data).transpose(2, 0, 1)
         if reset:
             self._frames.extend([frame] * self.frame_stack)
         else:
@@ -218,7 +222,7 @@ class MetaWorldWrapper(gym.Wrapper):
         :return: ``(observation, info)``, info holding ``success`` (False) and ``state``
         """
         if seed is not None:
-            self.env.unwrapped.seed(int(seed))
+            self._base.seed(int(seed))
         raw_obs, info = self.env.reset(options=options)
         self._env_steps = 0
         self._agent_steps = 0
@@ -241,7 +245,8 @@ class MetaWorldWrapper(gym.Wrapper):
             raise RuntimeError("Call reset() before step() (the episode is over or never started).")
         n_repeats = min(self.action_repeat, self.episode_length - self._env_steps)
         total_reward, success, terminated = 0.0, False, False
-        raw_obs, info = None, {}
+        raw_obs: Any = None
+        info: dict[str, Any] = {}
         for _ in range(n_repeats):
             raw_obs, reward, terminated, _, info = self.env.step(action)
             self._env_steps += 1
@@ -277,7 +282,7 @@ class MetaWorldWrapper(gym.Wrapper):
         if self._cost_view is None:
             if self._needs_reset and self._agent_steps == 0:
                 raise RuntimeError("Call reset() before cost_view().")
-            image = self._cost_renderer.render(self.env.unwrapped.data)
+            image = self._cost_renderer.render(self._base.data)
             image.flags.writeable = False
             self._cost_view = image
         return self._cost_view
@@ -293,11 +298,11 @@ class MetaWorldWrapper(gym.Wrapper):
         return self._state.copy()
 
     @property
-    def render_mode(self) -> str | None:
+    def render_mode(self) -> str | None:  # type: ignore[override]  # gym.Wrapper's is an attribute
         """Always ``"rgb_array"``: :meth:`render` returns the cost view."""
         return "rgb_array"
 
-    def render(self) -> np.ndarray:  # type: ignore[override]
+    def render(self) -> np.ndarray:
         """The cost view (see :meth:`cost_view`), e.g. for video recording."""
         return np.array(self.cost_view())
 
@@ -330,7 +335,7 @@ def _validate_positive(**values: int) -> None:
 # --------------------------------------------------------------------------------------------
 
 
-def _make_base_env(task: str, seed: int | None) -> gym.Env:
+def _make_base_env(task: str, seed: int | None) -> SawyerXYZEnv:
     """Goal-observable Meta-World env that draws a new seeded task variation at every reset."""
     env = ALL_V3_ENVIRONMENTS[task]()
     env._partially_observable = False  # goal position in the state (the experts need it)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import difflib
 import os
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -17,6 +18,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 from metaworld.env_dict import ALL_V3_ENVIRONMENTS  # noqa: E402
 from metaworld.policies import ENV_POLICY_MAP  # noqa: E402
+from metaworld.policies.policy import Policy  # noqa: E402
 
 from ads_wrappers.envs import _EXPORTS  # noqa: E402
 
@@ -141,7 +143,8 @@ class ExpertPolicy:
 
     def __init__(self, task: str) -> None:
         self.task = check_task(task)
-        self._policy = ENV_POLICY_MAP[self.task]()
+        policy: Callable[[], Policy] = ENV_POLICY_MAP[self.task]  # each entry a concrete subclass
+        self._policy = policy()
 
     def __call__(self, state: np.ndarray) -> np.ndarray:
         """Action of the scripted expert, clipped to the action space ``[-1, 1]^4``.

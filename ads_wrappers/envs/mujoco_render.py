@@ -138,7 +138,7 @@ class CameraRenderer:
         _LIVE_RENDERERS.discard(self)
 
 
-def check_camera(model: mujoco.MjModel, camera: str) -> None:
+def check_camera(model: mujoco.MjModel, camera: str | None) -> None:
     """Raise a ``ValueError`` when ``camera`` is not a camera of ``model``."""
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
     if camera not in names:
