@@ -73,7 +73,7 @@ from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import is_image_space
-from stable_baselines3.common.type_aliases import RolloutReturn, Schedule, TrainFreq, TrainFrequencyUnit
+from stable_baselines3.common.type_aliases import PyTorchObs, RolloutReturn, Schedule, TrainFreq, TrainFrequencyUnit
 from torch import nn
 
 from sb3_integration.buffers import ADSReplayBuffer
@@ -175,8 +175,10 @@ class BCOPolicy(BasePolicy):
         self.inverse = InverseDynamicsModel(observation_space, action_dim, self.inverse_net_arch, activation_fn)
         lr = lr_schedule(1)
         actor_params = list(self.actor_features.parameters()) + list(self.actor.parameters())
-        self.actor_optimizer = optimizer_class(actor_params, lr=lr, **self.optimizer_kwargs)
-        self.inverse_optimizer = optimizer_class(self.inverse.parameters(), lr=lr, **self.optimizer_kwargs)
+        # every torch optimiser takes lr; type[Optimizer] (SB3's annotation) does not say so
+        self.actor_optimizer = optimizer_class(actor_params, lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
+        inverse_params = self.inverse.parameters()
+        self.inverse_optimizer = optimizer_class(inverse_params, lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -192,7 +194,7 @@ class BCOPolicy(BasePolicy):
     def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
         return self._predict(obs, deterministic)
 
-    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
+    def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         """The scaled action in ``[-1, 1]`` (deterministic whatever ``deterministic`` says)."""
         return self.actor(self.actor_features(observation))
 
@@ -296,7 +298,7 @@ class BCO(OffPolicyAlgorithm):
         if getattr(self.replay_buffer, "optimize_memory_usage", False):
             raise ValueError("BCO reads the buffer's next_observations: use optimize_memory_usage=False")
         if self.exploration_noise > 0 and self.action_noise is None:
-            n = int(np.prod(self.action_space.shape))
+            n = int(np.prod(self.action_space.shape or ()))
             self.action_noise = NormalActionNoise(np.zeros(n), self.exploration_noise * np.ones(n))
 
     def _excluded_save_params(self) -> list[str]:
@@ -307,7 +309,7 @@ class BCO(OffPolicyAlgorithm):
 
     def set_demos(self, demos: Sequence[np.ndarray]) -> None:
         """The expert's agent observations: one ``(T + 1, *obs_shape)`` array per demo (``T >= 1``)."""
-        shape = tuple(self.observation_space.shape)
+        shape = tuple(self.observation_space.shape or ())
         firsts, nexts = [], []
         for i, demo in enumerate(demos):
             demo = np.asarray(demo)
@@ -365,8 +367,9 @@ class BCO(OffPolicyAlgorithm):
     def agent_transitions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """All stored ``(obs, scaled action, next_obs)`` of the buffer, flattened over the env columns."""
         buf = self.replay_buffer
+        assert buf is not None, "the replay buffer is built by _setup_model"
         n = buf.buffer_size if buf.full else buf.pos
-        shape = tuple(self.observation_space.shape)
+        shape = tuple(self.observation_space.shape or ())
 
         def flat(x: np.ndarray) -> np.ndarray:
             return x[:n].reshape(-1, *x.shape[2:])
@@ -394,7 +397,7 @@ class BCO(OffPolicyAlgorithm):
     @th.no_grad()
     def infer_demo_actions(self) -> np.ndarray:
         """The inverse model's scaled actions for every demo pair ``(o_t, o_{t+1})``."""
-        if self._demo_obs is None:
+        if self._demo_obs is None or self._demo_next_obs is None:
             raise ValueError("BCO has no demos: pass demos= or call set_demos(demo_set.observations)")
         self.policy.set_training_mode(False)
         out = []

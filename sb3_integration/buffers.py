@@ -213,7 +213,7 @@ class ADSReplayBuffer(NStepReplayBuffer):
 
     def _relabel_episode(self, e: int, last_pos: int, info: dict[str, Any] | None) -> None:
         ads = info.get(self.info_key) if info else None
-        if ads is None:
+        if info is None or ads is None:
             raise MissingADSInfoError(missing_ads_message(e, self.info_key))
         raw = check_payload(ads)["rewards"]
         override = getattr(self, "_reward_override", None)
@@ -315,10 +315,10 @@ class ADSReplayBuffer(NStepReplayBuffer):
 
     def set_reward_scale(self, scale: float, rescale_existing: bool = True) -> None:
         """Fix the reward scale; already relabelled rewards are rescaled to match."""
-        old = self.scale.value
-        self.scale.value = RewardScale(self.scale.target, scale).value
-        if rescale_existing and old is not None and self.n_ready > 0:
-            self.rewards[self.ready] *= np.float32(self.scale.value / old)
+        old, new = self.scale.value, RewardScale(self.scale.target, scale).value
+        self.scale.value = new
+        if rescale_existing and old is not None and new is not None and self.n_ready > 0:
+            self.rewards[self.ready] *= np.float32(new / old)
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         if "scale" not in state:  # a buffer pickled before RewardScale: a float (or None) reward_scale
@@ -434,6 +434,7 @@ class ADSReplayBuffer(NStepReplayBuffer):
 
     def _gather_observations(
         self, batch_inds: np.ndarray, last_slots: np.ndarray, env_indices: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Storage hook: ``(obs of batch_inds, next_obs of last_slots)`` of the given env columns."""
+    ) -> tuple[Any, Any]:
+        """Storage hook: ``(obs of batch_inds, next_obs of last_slots)`` of the given env columns (arrays here,
+        tensors in :class:`~sb3_integration.frame_buffer.ADSFrameReplayBuffer`)."""
         return self.observations[batch_inds, env_indices], self.next_observations[last_slots, env_indices]

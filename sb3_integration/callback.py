@@ -78,7 +78,7 @@ from __future__ import annotations
 import warnings
 from collections import deque
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -223,6 +223,8 @@ class ADSCallback(BaseCallback):
     :param verbose: 1 prints every change of k
     """
 
+    model: OffPolicyAlgorithm  # check_model refuses any other
+
     def __init__(
         self,
         recognizer: Recognizer | None = None,
@@ -303,6 +305,11 @@ class ADSCallback(BaseCallback):
         buffer = getattr(self.model, "replay_buffer", None) if self.model is not None else None
         return None if buffer is None else buffer.reward_scale
 
+    @property
+    def _buffer(self) -> ADSReplayBuffer:
+        """The model's replay buffer, an ADSReplayBuffer (``check_model`` saw to it when attaching)."""
+        return cast(ADSReplayBuffer, self.model.replay_buffer)
+
     def ungated_gradient_steps(self) -> Any:
         """Within the block ``model.gradient_steps`` has the user's value even while gated (to save it)."""
         return self.gate.ungated(self.model)
@@ -371,10 +378,12 @@ class ADSCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         infos, dones = self.locals["infos"], self.locals["dones"]
+        episodes = self._episodes
+        assert episodes is not None, "attach() builds the accumulator before the first step"
         self._rollout_steps += len(dones)
         costs = []
         for e, info in enumerate(infos):
-            record = self._episodes.step(e, info, bool(dones[e]))
+            record = episodes.step(e, info, bool(dones[e]))
             if record is not None:
                 costs.append(self._account(record, info))
         if costs and self.update_mode == "episodes":
@@ -400,7 +409,7 @@ class ADSCallback(BaseCallback):
         return record.costs
 
     def _proxy_return(self, record: EpisodeRecord) -> float:
-        scale = self.model.replay_buffer.scale
+        scale = self._buffer.scale
         scale.fit(record.rewards)  # a no-op once fixed; the buffer fits the same way in add()
         return scale.episode_return(record.rewards)
 

@@ -87,11 +87,11 @@ class ADSEvaluation:
             self.next_eval_step = (steps // self.eval_freq + 1) * self.eval_freq
 
     def due(self, steps: int) -> bool:
-        return self.vec is not None and steps >= self.next_eval_step
+        return self.vec is not None and self.next_eval_step is not None and steps >= self.next_eval_step
 
     def advance(self, steps: int) -> None:
         """Move the clock past ``steps`` (after an evaluation at ``steps``)."""
-        while self.next_eval_step <= steps:
+        while self.next_eval_step is not None and self.next_eval_step <= steps:
             self.next_eval_step += self.eval_freq
 
     def run(self, model: Any) -> list[EpisodeRecord]:

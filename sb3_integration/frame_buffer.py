@@ -111,7 +111,7 @@ class ADSFrameReplayBuffer(ADSReplayBuffer):
             info_key=info_key,
         )
         self.observation_space = observation_space
-        self.obs_shape = tuple(observation_space.shape)
+        self.obs_shape = tuple(observation_space.shape or ())
         k = self.frame_stack
         default = self._default_capacity(self.buffer_size)
         self.frame_capacity = int(default if frame_capacity is None else frame_capacity)
@@ -247,10 +247,11 @@ class ADSFrameReplayBuffer(ADSReplayBuffer):
     ) -> tuple[th.Tensor, th.Tensor]:
         return self._gather(batch_inds, env_indices, False), self._gather(last_slots, env_indices, True)
 
-    def _normalize_obs(self, obs: Any, env: Any = None) -> Any:
+    @staticmethod
+    def _normalize_obs(obs: Any, env: Any = None) -> Any:
         if env is None:
             return obs
-        return super()._normalize_obs(obs.numpy() if isinstance(obs, th.Tensor) else obs, env)
+        return ADSReplayBuffer._normalize_obs(obs.numpy() if isinstance(obs, th.Tensor) else obs, env)
 
     def to_torch(self, array: Any, copy: bool = True) -> th.Tensor:
         """As SB3's, but gathered stacks (already fresh tensors) are only moved to the device."""

@@ -210,16 +210,19 @@ class GAIfOReward:
 
     def train_step(self, expert_obs: np.ndarray, agent_obs: np.ndarray) -> dict[str, float]:
         """One Adam step on BCE(expert -> 1, agent -> 0) + gradient penalty, on these observations."""
+        discriminator, optimizer = self.discriminator, self.optimizer
+        if discriminator is None or optimizer is None:
+            raise RuntimeError("GAIfOReward: call attach(model) first")
         expert, agent = self.features(expert_obs), self.features(agent_obs)
-        d_expert, d_agent = self.discriminator(expert), self.discriminator(agent)
+        d_expert, d_agent = discriminator(expert), discriminator(agent)
         bce = F.binary_cross_entropy_with_logits(d_expert, th.ones_like(d_expert)) + F.binary_cross_entropy_with_logits(
             d_agent, th.zeros_like(d_agent)
         )
-        penalty = gradient_penalty(self.discriminator, expert, agent, self.gp_weight)
+        penalty = gradient_penalty(discriminator, expert, agent, self.gp_weight)
         loss = bce + penalty
-        self.optimizer.zero_grad(set_to_none=True)
+        optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        self.optimizer.step()
+        optimizer.step()
         self.n_steps += 1
         self.last_loss = {"bce": bce.item(), "gradient_penalty": penalty.item()}
         return dict(self.last_loss)
@@ -227,7 +230,7 @@ class GAIfOReward:
     def train_steps(self, n: int) -> int:
         """``n`` discriminator steps (expert batch vs as many ready agent observations); returns the steps taken
         (0 while the replay buffer holds no ready transition)."""
-        if self.discriminator is None:
+        if self.discriminator is None or self.expert is None:
             raise RuntimeError("GAIfOReward: call attach(model) first")
         if n <= 0 or self.model.replay_buffer.n_ready == 0:
             return 0
@@ -258,7 +261,7 @@ class GAIfOReward:
             return
         if state.get("discriminator") is not None:
             self.discriminator.load_state_dict(state["discriminator"])
-        if state.get("optimizer") is not None:
+        if state.get("optimizer") is not None and self.optimizer is not None:
             self.optimizer.load_state_dict(state["optimizer"])
         self.n_steps = int(state.get("n_steps", 0))
 

@@ -97,8 +97,8 @@ def load_jax_weights(model: Any, weights: dict[str, th.Tensor]) -> None:
     for name, state in restored.items():  # everything fits: now change the model
         setattr(model.policy if name in vars(model.policy) else model, name, state)
     model.key = keys.pop(_KEY)
-    for name, key in keys.items():
-        setattr(model.policy, name.removeprefix("policy/"), key)
+    for name, prng_key in keys.items():
+        setattr(model.policy, name.removeprefix("policy/"), prng_key)
 
 
 def _is_leaf(value: Any) -> bool:

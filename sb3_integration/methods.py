@@ -40,6 +40,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
 from ads_wrappers.rewards import REWARD_SOURCES
 from ads_wrappers.schedules import (
     ADSGamma,
@@ -146,7 +148,7 @@ class LearnerEntry:
     description: str
     section: str
     reward: str = "ot"
-    algorithm: type | None = field(default=None, repr=False)
+    algorithm: type[OffPolicyAlgorithm] | None = field(default=None, repr=False)
     policy: Any = field(default=None, repr=False)
     preset: Callable[..., dict[str, Any]] | None = field(default=None, repr=False)
     takes_demos: bool = False
@@ -403,9 +405,11 @@ def parse_method(name: str) -> Method:
     :raises UnknownMethodError: for a name the registry cannot parse, naming close matches
     """
     if name in LEARNERS:
-        entry = LEARNERS[name]
-        schedule = ConstantGamma(0.99)
-        return Method(name, entry.reward, schedule, _update_mode(schedule), entry.description, entry.section, name)
+        learner = LEARNERS[name]
+        schedule: Schedule = ConstantGamma(0.99)
+        return Method(
+            name, learner.reward, schedule, _update_mode(schedule), learner.description, learner.section, name
+        )
     rewards = sorted((r for r in REWARDS if name == r or name.startswith(r + "-")), key=len, reverse=True)
     if not rewards:
         raise _unknown(name)
@@ -439,7 +443,9 @@ def methods_help() -> str:
     lines += [f"    {r.name:<18} {r.description} [{r.section}]" for r in REWARDS.values()]
     lines.append("  schedules:")
     for entry in SCHEDULE_KINDS:
-        _, description = entry.build(re.fullmatch(entry.pattern, entry.example))
+        example = re.fullmatch(entry.pattern, entry.example)
+        assert example is not None, f"the example {entry.example!r} of a schedule kind matches its pattern"
+        _, description = entry.build(example)
         usage = f"-{entry.usage}" if entry.usage else "(none)"
         lines.append(f"    {usage:<18} {description} (e.g. {_join('ot', entry.example)}) [{entry.section}]")
     if LEARNERS:

@@ -42,14 +42,15 @@ import pickle
 import warnings
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from ads_wrappers.atomic import atomic_write
 from ads_wrappers.scale import RewardScale
+from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.callback import ADSCallback
 from sb3_integration.jax_weights import JaxWeightsError, is_jax_model, jax_weights, load_jax_weights
 
@@ -79,7 +80,7 @@ class UntrustedRunError(CheckpointError):
 # ---------------------------------------------------------------------------------------------- saving
 def save_run(
     path_dir: str | os.PathLike[str],
-    model: BaseAlgorithm,
+    model: OffPolicyAlgorithm,
     callback: ADSCallback,
     save_replay_buffer: bool = True,
     export_sb3_zip: bool = True,
@@ -106,7 +107,7 @@ def save_run(
         state["model"] = _model_counters(model)
     weights["learner_reward"] = learner_reward
     atomic_write(path / WEIGHTS_FILE, lambda f: th.save(weights, f))
-    buffer = model.replay_buffer
+    buffer = cast(ADSReplayBuffer, model.replay_buffer)  # the buffer ADSCallback checked
     if save_replay_buffer:
         _save_buffer(path / BUFFER_FILE, buffer)
     else:
@@ -148,7 +149,7 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"cannot save {type(value).__name__} in {STATE_FILE}: {value!r}")
 
 
-def _model_weights(model: BaseAlgorithm) -> dict[str, Any]:
+def _model_weights(model: OffPolicyAlgorithm) -> dict[str, Any]:
     """State dicts of the networks and optimisers plus the torch variables (SB3's own split)."""
     _, variable_names = model._get_torch_save_params()
     variables = {name: _attr(model, name).detach().clone() for name in variable_names}
@@ -158,7 +159,7 @@ def _model_weights(model: BaseAlgorithm) -> dict[str, Any]:
     return weights
 
 
-def _model_counters(model: BaseAlgorithm) -> dict[str, Any]:
+def _model_counters(model: OffPolicyAlgorithm) -> dict[str, Any]:
     return {
         "class": type(model).__name__,
         "library": "sbx" if is_jax_model(model) else "torch",  # SBX's TD3 is not SB3's, though both are TD3
@@ -243,13 +244,13 @@ def _save_buffer(path: Path, buffer: Any) -> None:
     arrays: dict[str, np.ndarray] = {}
     header = {"class": type(buffer).__name__, "state": _encode(state, arrays, "a")}
     arrays[_HEADER] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
-    atomic_write(path, lambda f: np.savez(f, **arrays))
+    atomic_write(path, lambda f: np.savez(f, **cast(dict[str, Any], arrays)))  # names, never savez's keywords
 
 
 # ---------------------------------------------------------------------------------------------- loading
 def load_run(
     path_dir: str | os.PathLike[str],
-    model: BaseAlgorithm | type[BaseAlgorithm],
+    model: OffPolicyAlgorithm | type[OffPolicyAlgorithm],
     env=None,
     *,
     eval_env=None,
@@ -260,7 +261,7 @@ def load_run(
     buffer_size: int | None = None,
     trust: bool = False,
     **load_kwargs: Any,
-) -> tuple[BaseAlgorithm, ADSCallback]:
+) -> tuple[OffPolicyAlgorithm, ADSCallback]:
     """Load a run saved by :func:`save_run` -> ``(model, callback)``, ready to ``learn`` on.
 
     :param path_dir: run directory
@@ -302,8 +303,9 @@ def load_run(
         _load_buffer(path, model, trust, legacy)
     if buffer_size is not None and buffer_size > model.buffer_size:
         model.buffer_size = int(buffer_size)
-    if hasattr(model.replay_buffer, "enlarge"):
-        model.replay_buffer.enlarge(int(model.buffer_size))
+    enlarge = getattr(model.replay_buffer, "enlarge", None)
+    if enlarge is not None:
+        enlarge(int(model.buffer_size))
     _restore_scale(model.replay_buffer, state.get("reward_scale"))
     try:
         callback = ADSCallback.from_state_dict(
@@ -431,7 +433,9 @@ def _check_recognizer_config(state: dict[str, Any]) -> None:
             )
 
 
-def _load_sb3_zip(path: Path, algo_class: type, env, device: str, trust: bool, kwargs: dict) -> BaseAlgorithm:
+def _load_sb3_zip(
+    path: Path, algo_class: type[OffPolicyAlgorithm], env, device: str | th.device, trust: bool, kwargs: dict
+) -> OffPolicyAlgorithm:
     if not trust:
         raise _untrusted(path, [MODEL_FILE])
     if not (path / MODEL_FILE).is_file():
@@ -442,7 +446,7 @@ def _load_sb3_zip(path: Path, algo_class: type, env, device: str, trust: bool, k
         raise _damaged(path / MODEL_FILE, err) from None
 
 
-def load_weights(path_dir: str | os.PathLike[str], model: BaseAlgorithm) -> dict[str, Any]:
+def load_weights(path_dir: str | os.PathLike[str], model: OffPolicyAlgorithm) -> dict[str, Any]:
     """Load the networks and optimisers saved by :func:`save_run` into ``model`` (built with the run's
     settings), without unpickling anything; return the saved weights file's contents.
 
@@ -487,7 +491,7 @@ def _comparable(key: str, value: Any) -> Any:
     return _LEARNS_AS.get(value, value) if key == "class" else value
 
 
-def _load_weights(path: Path, model: BaseAlgorithm, state: dict[str, Any]) -> None:
+def _load_weights(path: Path, model: OffPolicyAlgorithm, state: dict[str, Any]) -> None:
     saved = state.get("model", {})
     mine = _model_counters(model)
     for key in ("class", "library", "n_envs", "observation_shape", "action_shape"):
@@ -505,8 +509,8 @@ def _load_weights(path: Path, model: BaseAlgorithm, state: dict[str, Any]) -> No
         state["learner_reward"] = weights["learner_reward"]
 
 
-def _load_buffer(path: Path, model: BaseAlgorithm, trust: bool, legacy: bool) -> None:
-    buffer = model.replay_buffer
+def _load_buffer(path: Path, model: OffPolicyAlgorithm, trust: bool, legacy: bool) -> None:
+    buffer = cast(ADSReplayBuffer, model.replay_buffer)  # a model of an ADS run
     file = path / (LEGACY_BUFFER_FILE if legacy else BUFFER_FILE)
     if not file.exists():
         return
@@ -515,7 +519,7 @@ def _load_buffer(path: Path, model: BaseAlgorithm, trust: bool, legacy: bool) ->
             model.load_replay_buffer(file)
         except Exception as err:
             raise _damaged(file, err) from None
-        buffer = model.replay_buffer
+        buffer = cast(ADSReplayBuffer, model.replay_buffer)
     else:
         _read_buffer(file, buffer)
     if model.env is not None and buffer.n_envs != model.env.num_envs:
@@ -576,7 +580,7 @@ def _check_buffer_state(buffer: Any, saved: Any) -> None:
             raise TypeError(f"{key} is {str(value)[:40]!r}, not a whole number")
         if isinstance(mine, np.ndarray) and not (isinstance(value, np.ndarray) and value.ndim == mine.ndim):
             raise TypeError(f"{key} is not an array of {mine.ndim} dimensions")
-    size = saved.get("buffer_size")
+    size: Any = saved.get("buffer_size")  # absent: the comparisons below raise TypeError
     for key in ("pos", "n_ready"):
         if key in saved and not 0 <= saved[key] <= size * max(int(saved.get("n_envs", 1)), 1):
             raise ValueError(f"{key} {saved[key]} lies outside the buffer's {size} rows")

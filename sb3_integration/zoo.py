@@ -246,6 +246,7 @@ class ADSZooCallback(ADSCallback):
     def _make_eval_env(self) -> VecEnv:
         """One ADS-wrapped env like the training envs, behind the training VecEnv's wrappers it needs."""
         train = self.model.get_env()
+        assert train is not None, "SB3 sets the model's env before the callback starts"
         spec = train.get_attr("zoo_env_spec", indices=0)[0]
         kwargs = train.get_attr("zoo_kwargs", indices=0)[0]
         if spec is None:
@@ -267,13 +268,15 @@ class ADSZooCallback(ADSCallback):
 
     def evaluate(self) -> dict[str, float]:
         """ADS's evaluation (``ADSCallback.evaluate``) after syncing observation normalisation."""
-        if isinstance(self.evaluation.vec, VecNormalize):
-            sync_envs_normalization(self.model.get_env(), self.evaluation.vec)
+        train = self.model.get_env()
+        if train is not None and isinstance(self.evaluation.vec, VecNormalize):
+            sync_envs_normalization(train, self.evaluation.vec)
         return super().evaluate()
 
     def _on_training_end(self) -> None:
         super()._on_training_end()
-        directory = self.save_path or _first(self.model.get_env().get_attr("run_dir", indices=0))
+        train = self.model.get_env()
+        directory = self.save_path or (_first(train.get_attr("run_dir", indices=0)) if train is not None else None)
         if directory is not None:
             path = Path(directory) / SUMMARY_FILE
             text = json.dumps(self.summary(), indent=2, sort_keys=True)
@@ -281,7 +284,7 @@ class ADSZooCallback(ADSCallback):
 
     def summary(self) -> dict[str, Any]:
         """k, gamma, counters, last evaluation and what the replay buffer holds (``ads_summary.json``)."""
-        buf = self.model.replay_buffer
+        buf = self._buffer
         ready = buf.rewards[buf.ready]
         return {
             "k": self.k,

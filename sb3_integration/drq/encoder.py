@@ -76,7 +76,7 @@ class DrQEncoder(BaseFeaturesExtractor):
     def to_channels_last(self) -> DrQEncoder:
         """Convolution weights in channels-last memory format, in place (the same values and Parameter
         objects): oneDNN's faster CPU kernels; :meth:`forward` then keeps every activation channels-last."""
-        self.to(memory_format=th.channels_last)
+        self.to(memory_format=th.channels_last)  # type: ignore[call-overload]  # torch's overloads omit it
         self.channels_last = True
         return self
 
