@@ -26,8 +26,9 @@ import shutil
 import stat
 import tempfile
 from collections.abc import Callable
+from io import BufferedWriter, TextIOWrapper
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 try:
     import fcntl
@@ -52,7 +53,7 @@ _PROC_FD = "/proc/self/fd"
 _NO_TMPFILE = {errno.EOPNOTSUPP, errno.EISDIR, errno.EINVAL, errno.ENOENT, errno.ENOSYS}
 
 
-def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], Any], mode: int | None = None) -> Path:
+def atomic_write(path: str | os.PathLike[str], write: Callable[[BufferedWriter], Any], mode: int | None = None) -> Path:
     """Create or replace ``path`` with what ``write(file)`` writes into a binary file object.
 
     :param path: destination (parent folders are created)
@@ -93,7 +94,7 @@ def _lock(fd: int) -> None:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
 
 
-def _write_unnamed(fd: int, path: Path, write: Callable[[IO[bytes]], Any], mode: int) -> None:
+def _write_unnamed(fd: int, path: Path, write: Callable[[BufferedWriter], Any], mode: int) -> None:
     """Fill the unnamed file ``fd``, then name it and move it over ``path``."""
     try:
         _lock(fd)  # so that the short-lived name below is never taken for a stale one
@@ -130,7 +131,7 @@ def _link_and_replace(fd: int, path: Path) -> None:
         os.close(dir_fd)
 
 
-def _write_named(path: Path, write: Callable[[IO[bytes]], Any], mode: int) -> None:
+def _write_named(path: Path, write: Callable[[BufferedWriter], Any], mode: int) -> None:
     """Fallback: fill a named ``.NAME.XXXX.tmp`` beside ``path``, then move it over ``path``."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -227,7 +228,7 @@ def atomic_write_json(path: str | os.PathLike[str], payload: Any, **dump_kwargs:
     return atomic_write_text(path, json.dumps(payload, **dump_kwargs))
 
 
-def open_no_follow(path: str | os.PathLike[str], truncate: bool = False) -> IO[str]:
+def open_no_follow(path: str | os.PathLike[str], truncate: bool = False) -> TextIOWrapper:
     """Open (or create) the regular file ``path`` for reading and writing text, never through a symbolic link.
 
     For files written in place (a lock, a log appended to): a link planted at ``path`` would make the

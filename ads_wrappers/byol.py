@@ -33,6 +33,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Iterable
+from typing import TypedDict
 
 import torch
 import torch.nn.functional as F
@@ -44,6 +45,7 @@ __all__ = [
     "BYOL",
     "VIEW1",
     "VIEW2",
+    "View",
     "augment",
     "byol_loss",
     "ema_update_",
@@ -51,10 +53,18 @@ __all__ = [
     "target_decay",
 ]
 
+
+class View(TypedDict):
+    """The probabilities that tell one of BYOL's two views from the other (keyword arguments of :func:`augment`)."""
+
+    blur_prob: float
+    solarize_prob: float
+
+
 #: BYOL's first view: blur always, never solarize.
-VIEW1 = {"blur_prob": 1.0, "solarize_prob": 0.0}
+VIEW1: View = {"blur_prob": 1.0, "solarize_prob": 0.0}
 #: BYOL's second view: blur 10 %, solarize 20 %.
-VIEW2 = {"blur_prob": 0.1, "solarize_prob": 0.2}
+VIEW2: View = {"blur_prob": 0.1, "solarize_prob": 0.2}
 
 _LUMA = (0.299, 0.587, 0.114)
 _RGB_TO_YIQ = ((0.299, 0.587, 0.114), (0.596, -0.274, -0.322), (0.211, -0.523, 0.312))

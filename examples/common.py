@@ -219,7 +219,7 @@ def read_eval_csv(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
                     f"{path}: not an eval.csv written by examples.train (no {' or '.join(map(repr, missing))} "
                     f"column; found {found})"
                 )
-            rows = []
+            rows: list[dict[str, Any]] = []
             for row in reader:
                 if len(rows) >= MAX_EVAL_ROWS:
                     raise EvalCsvError(

@@ -27,6 +27,7 @@ from ads_wrappers.demos import AttemptsExhaustedError, DemoCollectionError, Demo
 from ads_wrappers.envs.metaworld import (
     OBS_TYPES,
     MetaWorldSettings,
+    ObsType,
     make_metaworld_env,
     metaworld_cost_view,
     metaworld_state_view,
@@ -51,7 +52,7 @@ __all__ = [
 def generate_demos(
     task: str,
     num_demos: int = 10,
-    obs_type: str = "state",
+    obs_type: ObsType = "state",
     seed: int | None = 0,
     *,
     settings: MetaWorldSettings | None = None,

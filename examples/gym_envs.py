@@ -27,7 +27,7 @@ import sys
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, SupportsFloat
 
 import cv2
 import gymnasium as gym
@@ -50,7 +50,7 @@ __all__ = [
 class SuccessFlag(gym.Wrapper):
     """Copies ``info["is_success"]`` (SB3's key) to ``info["success"]`` (the key ADS reads) if only it is set."""
 
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         if "success" not in info and "is_success" in info:
             info = {**info, "success": info["is_success"]}
@@ -104,7 +104,7 @@ class PixelObservation(gym.Wrapper):
         self._frames.extend([frame] * self.frame_stack)
         return self._observation(), {**info, "state": state}
 
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         state, reward, terminated, truncated, info = self.env.step(action)
         self._frames.append(self._frame())
         return self._observation(), reward, terminated, truncated, {**info, "state": state}

@@ -78,7 +78,7 @@ def _record(value: Any, where: str) -> Any:
     raise SettingsError(f"{where}: {type(value).__name__} {value!r} cannot be recorded in config.json.")
 
 
-def rebuild(recorded: Mapping[str, Any], where: str = "") -> dict[str, Any]:
+def rebuild(recorded: object, where: str = "") -> dict[str, Any]:
     """The keyword arguments a :func:`record` describes.
 
     :raises SettingsError: for a class this version does not know, or a malformed entry (naming it)

@@ -22,9 +22,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from tqdm.auto import tqdm
 
 from ads_wrappers.atomic import open_no_follow
@@ -163,7 +163,7 @@ def clean_stale_checkpoints(directory: Path) -> list[Path]:
 
 
 def save_checkpoint(
-    directory: Path, model: BaseAlgorithm, ads_callback: ADSCallback, save_buffer: bool, state: dict[str, Any]
+    directory: Path, model: OffPolicyAlgorithm, ads_callback: ADSCallback, save_buffer: bool, state: dict[str, Any]
 ) -> Path:
     """``save_run`` into a temporary directory, then swap it in (the previous checkpoint stays until then)."""
     final, tmp, old = directory / CHECKPOINT_DIR, directory / TMP_CHECKPOINT, directory / OLD_CHECKPOINT
@@ -200,6 +200,8 @@ class RunMonitor(BaseCallback):
     :param wall_offset: wall time of the run before this process (resume)
     :param video: records the first episode of the final evaluation (``None``: no video)
     """
+
+    model: OffPolicyAlgorithm  # the learner the ADSCallback trains
 
     def __init__(
         self,

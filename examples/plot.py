@@ -151,11 +151,11 @@ def plot_run(rows: Sequence[dict], path: str | os.PathLike[str], *, title: str =
 
     :return: the path, or ``None`` when no row has a gamma or k
     """
-    series = {}
+    series: dict[str, np.ndarray] = {}
     for key in ("gamma", "k"):
-        points = [(int(r["frames"]), float(r[key])) for r in rows if r.get(key) is not None]
-        if points:
-            series[key] = np.array(points)
+        pairs = [(int(r["frames"]), float(r[key])) for r in rows if r.get(key) is not None]
+        if pairs:
+            series[key] = np.array(pairs)
     if not series:
         return None
     fig = Figure(figsize=(4.6 * len(series), 3.2))

@@ -21,6 +21,7 @@ from typing import Any
 import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from ads_wrappers import ADSRewardWrapper
@@ -203,7 +204,7 @@ def vec_env_class(spec: RunSpec) -> type[DummyVecEnv] | type[SubprocVecEnv]:
 
 def make_envs(
     spec: RunSpec, demos: DemoSet, demo_path: Path, encoder: Any, device: str, start_steps: int
-) -> tuple[DummyVecEnv | SubprocVecEnv, DummyVecEnv]:
+) -> tuple[DummyVecEnv | SubprocVecEnv, DummyVecEnv | SubprocVecEnv]:
     """``(training envs, evaluation env)``: Meta-World wrapped by ``ADSRewardWrapper(Monitor(env), demos)``.
 
     The method's reward source (``--method``) relabels both; a truncating schedule later shortens the
@@ -223,7 +224,7 @@ def make_envs(
 # --------------------------------------------------------------------------------------------------
 # Learner
 # --------------------------------------------------------------------------------------------------
-_PIXEL_CPU = {"buffer_size": 50_000, "batch_size": 128, "policy_kwargs": {"net_arch": [256, 256]}}
+_PIXEL_CPU: dict[str, Any] = {"buffer_size": 50_000, "batch_size": 128, "policy_kwargs": {"net_arch": [256, 256]}}
 
 
 def _learner_hyperparams(spec: RunSpec) -> dict[str, Any]:
@@ -233,7 +234,9 @@ def _learner_hyperparams(spec: RunSpec) -> dict[str, Any]:
         buffer_size = spec.buffer_size
     else:
         buffer_size = 150_000 if spec.preset == "paper" else _PIXEL_CPU["buffer_size"]
-    return spec.method_spec.learner_entry.preset(
+    entry = spec.method_spec.learner_entry
+    assert entry is not None and entry.preset is not None, "a learner of its own registers its preset"
+    return entry.preset(
         spec.total_steps,
         spec.action_repeat,
         buffer_size=buffer_size,
@@ -285,11 +288,12 @@ def run_transitions(spec: RunSpec) -> int:
     return max(1, per_env) * spec.n_envs
 
 
-def algo(spec: RunSpec) -> tuple[type, Any]:
+def algo(spec: RunSpec) -> tuple[type[OffPolicyAlgorithm], Any]:
     """``(algorithm class, policy)`` for the observation type and ``--algo`` (the registry's, for a learner of
     its own such as ``--method bco``)."""
     entry = spec.method_spec.learner_entry
     if entry is not None:
+        assert entry.algorithm is not None, "a learner of its own registers its algorithm"
         return entry.algorithm, entry.policy
     if spec.obs == "pixels":
         return (DrQTD3, DrQTD3Policy) if spec.algo == "td3" else (DrQSAC, DrQSACPolicy)

@@ -21,7 +21,8 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any
 
-from ads_wrappers.envs.metaworld import MetaWorldSettings
+from ads_wrappers.costs import Metric
+from ads_wrappers.envs.metaworld import MetaWorldSettings, ObsType
 from ads_wrappers.envs.metaworld_subgoals import subgoals_for
 from ads_wrappers.envs.metaworld_tasks import task_spec
 from ads_wrappers.envs.mujoco_render import METAWORLD_CAMERAS
@@ -204,7 +205,7 @@ class RunSpec:
     env: str | None
     env_kwargs: str | None
     method: str  #: the method's name (its registry entry: :attr:`method_spec`)
-    obs: str
+    obs: ObsType
     frames: int
     seed: int
     logdir: Path
@@ -291,7 +292,7 @@ class RunSpec:
         return "render" if self.uses_cost_view else ("state" if self.cost_encoder == "state" else None)
 
     @property
-    def cost_metric(self) -> str:
+    def cost_metric(self) -> Metric:
         """Cosine between image features or raw pixels, Euclidean between states (as the reference code)."""
         if self.cost_encoder == "state":
             return "euclidean"

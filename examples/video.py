@@ -35,7 +35,7 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, SupportsFloat
 
 import cv2
 import gymnasium as gym
@@ -46,6 +46,9 @@ from ads_wrappers.contract import INFO_KEY
 from ads_wrappers.demos import DemoSet
 
 from .common import CliParser, int_arg
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 __all__ = [
     "VIDEO_FILE",
@@ -81,7 +84,7 @@ class EpisodeRecorder(gym.Wrapper):
 
         super().__init__(env)
         self._world = find_metaworld_wrapper(env)
-        self._renderer = CameraRenderer(self._world.unwrapped.model, self._world.camera, size, fast=True)
+        self._renderer = CameraRenderer(self._world.base_env.model, self._world.camera, size, fast=True)
         self.frames: list[np.ndarray] = []
         self.successes: list[bool] = []  # info["success"] after each frame (False at the reset)
         self.final_info: dict[str, Any] | None = None  # the info of the episode's last step
@@ -93,7 +96,7 @@ class EpisodeRecorder(gym.Wrapper):
         return self.final_info is not None
 
     def _render(self) -> np.ndarray:
-        return self._renderer.render(self._world.unwrapped.data)
+        return self._renderer.render(self._world.base_env.data)
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
@@ -102,7 +105,7 @@ class EpisodeRecorder(gym.Wrapper):
             self.frames, self.successes = [self._render()], [False]
         return obs, info
 
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         if self._recording:
             self.frames.append(self._render())
@@ -162,12 +165,12 @@ def demo_frames(demos: DemoSet, index: int, size: int = 128) -> tuple[np.ndarray
                 break
         else:
             return None, f"no recorded reset seed is known to reproduce demo {index}"
-        renderer = CameraRenderer(env.unwrapped.model, settings.for_task(meta["task"]).camera, size, fast=True)
+        renderer = CameraRenderer(env.base_env.model, env.camera, size, fast=True)
         try:
-            frames, states = [renderer.render(env.unwrapped.data)], [obs]
+            frames, states = [renderer.render(env.base_env.data)], [obs]
             for _ in range(len(target) - 1):
                 obs, _, terminated, truncated, info = env.step(policy(info["state"]))
-                frames.append(renderer.render(env.unwrapped.data))
+                frames.append(renderer.render(env.base_env.data))
                 states.append(obs)
                 if terminated or truncated:
                     break
@@ -306,7 +309,7 @@ class FinalEvalVideo:
         """Disarm and write the GIF of the recorded episode (``None`` when none ended)."""
         recorder = self.recorder
         self.disarm()
-        if recorder is None or not recorder.done:
+        if recorder is None or recorder.final_info is None:  # none ended
             return None
         index = matched_demo(recorder.final_info.get(INFO_KEY))
         if index is None:
@@ -351,7 +354,7 @@ def _read_config(path: Path) -> dict[str, Any]:
     return config
 
 
-def _load_policy(algo_class: type, path: Path) -> Any:
+def _load_policy(algo_class: type[OffPolicyAlgorithm], path: Path) -> Any:
     """The SB3 model saved at ``path``, on the CPU."""
     try:
         return algo_class.load(path, device="cpu")
@@ -438,7 +441,7 @@ def render_final_policy(
             f"{model} is an SB3 zip, which is unpickled to load it and so can run any code its author put in "
             "it: pass --trust-checkpoint if you trust who wrote it (the run's own checkpoint needs no trust)."
         )
-    if not spec.demos.is_file():
+    if spec.demos is None or not spec.demos.is_file():
         raise FileNotFoundError(f"the run's demos {spec.demos} are missing (they are needed for the matched demo).")
     try:
         demos, _ = load_demos(spec)  # the run's first num_demos demos, checked against its settings
@@ -456,7 +459,7 @@ def render_final_policy(
     while not recorder.done:
         action, _ = policy.predict(obs, deterministic=True)
         obs, *_ = recorder.step(action)
-    index = matched_demo(recorder.final_info.get(INFO_KEY))
+    index = matched_demo((recorder.final_info or {}).get(INFO_KEY))
     demo, how = demo_frames(demos, int(index), size) if index is not None else (None, "no payload")
     if demo is None:
         _log(f"the agent side alone: {how}")

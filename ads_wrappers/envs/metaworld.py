@@ -111,7 +111,7 @@ def _check_obs_type(obs_type: str) -> ObsType:
     """Return ``obs_type`` if it is ``"state"`` or ``"pixels"``, raise a ``ValueError`` otherwise."""
     if obs_type not in OBS_TYPES:
         raise ValueError(f"Unknown obs_type {obs_type!r}; expected one of {list(OBS_TYPES)}.")
-    return obs_type  # type: ignore[return-value]
+    return cast(ObsType, obs_type)  # one of OBS_TYPES
 
 
 # --------------------------------------------------------------------------------------------
@@ -167,7 +167,7 @@ class MetaWorldWrapper(gym.Wrapper):
         self.fast_render = settings.fast_render
         self.render_cost_view = render_cost_view
 
-        base = self._base
+        base = self.base_env
         base.max_path_length = max(int(base.max_path_length), self.episode_length)
         if self.fast_render:
             apply_fast_render(base.model)
@@ -184,7 +184,7 @@ class MetaWorldWrapper(gym.Wrapper):
         self.metadata = {**self.metadata, "render_fps": int(round(fps))}
 
     @property
-    def _base(self) -> SawyerXYZEnv:
+    def base_env(self) -> SawyerXYZEnv:
         """The Meta-World env this wrapper is built around (``make_metaworld_env``'s)."""
         return cast(SawyerXYZEnv, self.env.unwrapped)
 
@@ -203,7 +203,7 @@ class MetaWorldWrapper(gym.Wrapper):
         """Agent observation after a reset or a step (renders a frame for pixel observations)."""
         if self.obs_type == "state":
             return state.copy()
-        frame = self._agent_renderer.render(self._base.data).transpose(2, 0, 1)
+        frame = self._agent_renderer.render(self.base_env.data).transpose(2, 0, 1)
         if reset:
             self._frames.extend([frame] * self.frame_stack)
         else:
@@ -222,7 +222,7 @@ class MetaWorldWrapper(gym.Wrapper):
         :return: ``(observation, info)``, info holding ``success`` (False) and ``state``
         """
         if seed is not None:
-            self._base.seed(int(seed))
+            self.base_env.seed(int(seed))
         raw_obs, info = self.env.reset(options=options)
         self._env_steps = 0
         self._agent_steps = 0
@@ -282,7 +282,7 @@ class MetaWorldWrapper(gym.Wrapper):
         if self._cost_view is None:
             if self._needs_reset and self._agent_steps == 0:
                 raise RuntimeError("Call reset() before cost_view().")
-            image = self._cost_renderer.render(self._base.data)
+            image = self._cost_renderer.render(self.base_env.data)
             image.flags.writeable = False
             self._cost_view = image
         return self._cost_view
