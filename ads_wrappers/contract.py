@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import uuid
 import weakref
-from typing import Any, TypedDict
+from typing import Any, TypedDict, cast
 
 import numpy as np
 
@@ -144,7 +144,7 @@ def check_payload(payload: Any) -> ADSPayload:
     index = payload["demo_index"]
     if not isinstance(index, int | np.integer) or not 0 <= index < n:
         raise PayloadError(f"info[{INFO_KEY!r}]['demo_index'] must be an int in [0, {n}), got {index!r}.")
-    return payload  # type: ignore[return-value]
+    return cast(ADSPayload, payload)  # each field checked above
 
 
 def make_payload(

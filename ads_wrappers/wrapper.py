@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 import gymnasium as gym
 import numpy as np
@@ -89,7 +89,7 @@ def resolve_metric(metric: str, frame_ndim: int, encoder: object | None) -> Metr
         metric = "euclidean" if frame_ndim == 1 and encoder is None else "cosine"
     if metric not in METRICS:
         raise ValueError(f"Unknown metric {metric!r}: use 'auto' or one of {METRICS}.")
-    return metric  # type: ignore[return-value]
+    return cast(Metric, metric)  # one of METRICS
 
 
 def demos_outside_bounds(observations: Sequence[np.ndarray], space: gym.spaces.Box, margin: float = 0.05) -> str | None:

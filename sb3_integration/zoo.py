@@ -27,7 +27,7 @@ import os
 import weakref
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -43,9 +43,10 @@ from stable_baselines3.common.vec_env import (
 )
 
 from ads_wrappers.atomic import atomic_write
+from ads_wrappers.costs import Metric
 from ads_wrappers.demos import DemoSet
 from ads_wrappers.ot import OTRewarder
-from ads_wrappers.wrapper import ADSRewardWrapper
+from ads_wrappers.wrapper import ADSRewardWrapper, OnUnclaimed
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.callback import ADSCallback
 from sb3_integration.methods import parse_method
@@ -124,11 +125,11 @@ class ADSZooWrapper(ADSRewardWrapper):
         self,
         env: gym.Env,
         demos: str | os.PathLike[str] | DemoSet,
-        metric: str = "auto",
+        metric: Metric | Literal["auto"] = "auto",
         reward: str = "ot",
         epsilon: float = 0.01,
         n_iters: int = 100,
-        on_unclaimed: str = "warn",
+        on_unclaimed: OnUnclaimed = "warn",
     ) -> None:
         if isinstance(demos, DemoSet):
             demo_set, rewarder_key = demos, None  # in-memory demos: no shared features
@@ -138,11 +139,11 @@ class ADSZooWrapper(ADSRewardWrapper):
         super().__init__(
             env,
             demo_set,
-            metric=metric,  # type: ignore[arg-type]
+            metric=metric,
             epsilon=epsilon,
             n_iters=n_iters,
             reward=reward,
-            on_unclaimed=on_unclaimed,  # type: ignore[arg-type]
+            on_unclaimed=on_unclaimed,
             rewarder=None if rewarder_key is None else _REWARDERS.get(rewarder_key),
         )
         if rewarder_key is not None:
