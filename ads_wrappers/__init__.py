@@ -106,4 +106,5 @@ if TYPE_CHECKING:  # the table's names, eagerly, for type checkers (test_structu
     from .wrapper import UnclaimedRewardsError as UnclaimedRewardsError
 
 
-__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
+if not TYPE_CHECKING:  # a type checker sees the names above, so a misspelt one is an error
+    __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
