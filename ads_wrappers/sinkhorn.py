@@ -24,7 +24,7 @@ class _Backend(Protocol[A]):
 
     def to_torch(self, x: A) -> torch.Tensor: ...
 
-    def where(self, cond: A, x: Any, y: Any) -> A: ...
+    def where(self, cond: A, x: A | float, y: A | float) -> A: ...
 
     def exp(self, x: A) -> A: ...
 
@@ -42,7 +42,7 @@ class _Backend(Protocol[A]):
 
     def plan_from_scaling(self, kernel: A, u: A, v: A, valid: A, n: int) -> A: ...
 
-    def scaling_steps(self, kernel: A, kernel_t: A, u: A, steps: int) -> tuple[A, A]: ...
+    def scaling_steps(self, kernel: A, kernel_t: A, u: A, steps: int) -> tuple[A, A | None]: ...
 
     def all_in(self, x: A, lo: float, hi: float) -> bool: ...
 
@@ -70,7 +70,7 @@ class _NumpySinkhorn:
         return torch.from_numpy(x)
 
     @staticmethod
-    def where(cond: np.ndarray, x, y) -> np.ndarray:
+    def where(cond: np.ndarray, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
         return np.where(cond, x, y)
 
     @staticmethod
@@ -138,7 +138,9 @@ class _NumpySinkhorn:
         return kernel
 
     @staticmethod
-    def scaling_steps(kernel: np.ndarray, kernel_t: np.ndarray, u: np.ndarray, steps: int):
+    def scaling_steps(
+        kernel: np.ndarray, kernel_t: np.ndarray, u: np.ndarray, steps: int
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         """``steps`` iterations of ``v = 1 / (kernel_t u)``, ``u = 1 / (kernel v)``."""
         v = None
         for _ in range(steps):
@@ -172,7 +174,7 @@ class _TorchSinkhorn:
         return x
 
     @staticmethod
-    def where(cond: torch.Tensor, x, y) -> torch.Tensor:
+    def where(cond: torch.Tensor, x: torch.Tensor | float, y: torch.Tensor | float) -> torch.Tensor:
         return torch.where(cond, x, y)
 
     @staticmethod
@@ -229,7 +231,9 @@ class _TorchSinkhorn:
         return kernel * (u * (1.0 / n)) * v.transpose(1, 2)
 
     @staticmethod
-    def scaling_steps(kernel: torch.Tensor, kernel_t: torch.Tensor, u: torch.Tensor, steps: int):
+    def scaling_steps(
+        kernel: torch.Tensor, kernel_t: torch.Tensor, u: torch.Tensor, steps: int
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """``steps`` iterations of ``v = 1 / (kernel_t u)``, ``u = 1 / (kernel v)``."""
         v = None
         for _ in range(steps):
@@ -364,7 +368,12 @@ def sinkhorn_stabilized(
 
 
 def _sinkhorn(
-    cost: torch.Tensor, epsilon: float, n_iters: int, col_lengths, check_every: int, backend: str
+    cost: torch.Tensor,
+    epsilon: float,
+    n_iters: int,
+    col_lengths: torch.Tensor | None,
+    check_every: int,
+    backend: str,
 ) -> torch.Tensor:
     """:func:`sinkhorn_stabilized` on a batch ``(B, n, m)`` of costs (the maths is in its docstring).
 

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import matplotlib
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.ticker import EngFormatter, MaxNLocator
 
@@ -126,12 +127,12 @@ def task_grid(n_panels: int, panel: tuple[float, float]) -> tuple[Figure, np.nda
     return fig, axes
 
 
-def _savefig(fig, path: Path, dpi: int) -> Path:
+def _savefig(fig: Figure, path: Path, dpi: int) -> Path:
     """Save ``fig`` as PNG atomically (never a half-written image)."""
     return atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=dpi))
 
 
-def _style_axis(ax, key: str, title: str, ylabel: str) -> None:
+def _style_axis(ax: Axes, key: str, title: str, ylabel: str) -> None:
     """Title, labels, frame ticks, limits and grid of one panel of ``key``."""
     ax.set_title(title)
     ax.set_xlabel("environment frames")

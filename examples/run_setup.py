@@ -179,8 +179,8 @@ def _make_vec_env(
 ) -> DummyVecEnv | SubprocVecEnv:
     reward = spec.method_spec.wrapper_reward  # "none" (zeros, costs only) for learner-side rewards
 
-    def make(seed: int):
-        def thunk():
+    def make(seed: int) -> Callable[[], ADSRewardWrapper]:
+        def thunk() -> ADSRewardWrapper:
             rewarder = shared.get("rewarder")
             wrapper = make_env(spec, demos, encoder, seed, device=device, reward=reward, rewarder=rewarder)
             shared.setdefault("rewarder", wrapper.rewarder)  # in this process only (not SubprocVecEnv workers)

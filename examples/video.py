@@ -48,6 +48,8 @@ from ads_wrappers.demos import DemoSet
 from .common import CliParser, int_arg
 
 if TYPE_CHECKING:
+    from io import BufferedWriter
+
     from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 __all__ = [
@@ -244,7 +246,7 @@ def write_gif(path: str | Path, frames: Sequence[np.ndarray], fps: float = 20.0)
     images = [Image.fromarray(np.ascontiguousarray(f)) for f in frames]
     duration = max(20, int(round(1000.0 / fps)))
 
-    def write(f) -> None:
+    def write(f: BufferedWriter) -> None:
         images[0].save(f, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0)
 
     return atomic_write(path, write)

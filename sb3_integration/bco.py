@@ -63,17 +63,20 @@ saved with the model: call :meth:`BCO.set_demos` after :meth:`BCO.load`.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import PyTorchObs, RolloutReturn, Schedule, TrainFreq, TrainFrequencyUnit
+from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
 from sb3_integration.buffers import ADSReplayBuffer
@@ -340,13 +343,22 @@ class BCO(OffPolicyAlgorithm):
         step = self.next_update_step()
         return step is not None and self.num_timesteps >= step
 
-    def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1):
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
         # Random actions until the first update (the pre-demonstration phase), then the policy.
         warmup = self.num_timesteps + 1 if self.n_bco_updates == 0 else 0
         return super()._sample_action(warmup, action_noise, n_envs)
 
     def collect_rollouts(
-        self, env, callback, train_freq, replay_buffer, action_noise=None, learning_starts=0, log_interval=None
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        train_freq: TrainFreq,
+        replay_buffer: ReplayBuffer,
+        action_noise: ActionNoise | None = None,
+        learning_starts: int = 0,
+        log_interval: int | None = None,
     ) -> RolloutReturn:
         if self._update_due():  # SB3 skipped train() (gated while no episode had ended) or a resumed run
             self._bco_update()
@@ -377,7 +389,9 @@ class BCO(OffPolicyAlgorithm):
         obs, next_obs, actions = flat(buf.observations), flat(buf.next_observations), flat(buf.actions)
         return obs.reshape(-1, *shape), actions.reshape(len(obs), -1), next_obs.reshape(-1, *shape)
 
-    def _fit(self, optimizer: th.optim.Optimizer, loss_fn, arrays: list[np.ndarray], epochs: int) -> float:
+    def _fit(
+        self, optimizer: th.optim.Optimizer, loss_fn: Callable[..., th.Tensor], arrays: list[np.ndarray], epochs: int
+    ) -> float:
         n = len(arrays[0])
         last = float("nan")
         for _ in range(epochs):

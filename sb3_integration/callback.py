@@ -333,7 +333,7 @@ class ADSCallback(BaseCallback):
     def _init_callback(self) -> None:
         check_model(self.model, self.info_key)
 
-    def attach(self, model) -> None:
+    def attach(self, model: OffPolicyAlgorithm) -> None:
         """Bind to ``model`` now (``learn`` does it too): recognizer, gamma, consumer registration.
 
         Used by :func:`sb3_integration.persistence.load_run` so that a loaded model already has the
@@ -565,7 +565,12 @@ class ADSCallback(BaseCallback):
 
     @classmethod
     def from_state_dict(
-        cls, state: dict[str, Any], *, recognizer: Recognizer | None = None, eval_env=None, **overrides: Any
+        cls,
+        state: dict[str, Any],
+        *,
+        recognizer: Recognizer | None = None,
+        eval_env: gym.Env | VecEnv | None = None,
+        **overrides: Any,
     ) -> ADSCallback:
         """A callback configured and restored from :meth:`state_dict` (``overrides`` replace config)."""
         kwargs = dict(state.get("config", {}))

@@ -113,7 +113,9 @@ class ADSEvaluation:
         )
         return records
 
-    def summarise(self, records: Sequence[EpisodeRecord], steps: int, proxy_return: Callable[[EpisodeRecord], float]):
+    def summarise(
+        self, records: Sequence[EpisodeRecord], steps: int, proxy_return: Callable[[EpisodeRecord], float]
+    ) -> dict[str, float]:
         """Count the evaluation at ``steps`` and set ``last_eval`` from its records."""
         self.n_evals += 1
         self.last_eval_step = int(steps)

@@ -47,6 +47,7 @@ from typing import Any, cast
 import numpy as np
 import torch as th
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.type_aliases import GymEnv
 
 from ads_wrappers.atomic import atomic_write
 from ads_wrappers.scale import RewardScale
@@ -251,9 +252,9 @@ def _save_buffer(path: Path, buffer: Any) -> None:
 def load_run(
     path_dir: str | os.PathLike[str],
     model: OffPolicyAlgorithm | type[OffPolicyAlgorithm],
-    env=None,
+    env: GymEnv | None = None,
     *,
-    eval_env=None,
+    eval_env: GymEnv | None = None,
     recognizer: Any = None,
     load_replay_buffer: bool = True,
     device: str = "auto",
@@ -434,14 +435,14 @@ def _check_recognizer_config(state: dict[str, Any]) -> None:
 
 
 def _load_sb3_zip(
-    path: Path, algo_class: type[OffPolicyAlgorithm], env, device: str | th.device, trust: bool, kwargs: dict
+    path: Path, algo: type[OffPolicyAlgorithm], env: GymEnv | None, device: str | th.device, trust: bool, kwargs: dict
 ) -> OffPolicyAlgorithm:
     if not trust:
         raise _untrusted(path, [MODEL_FILE])
     if not (path / MODEL_FILE).is_file():
         raise CheckpointError(f"{path / MODEL_FILE} is missing: pass a model built with the run's settings instead.")
     try:
-        return algo_class.load(path / MODEL_FILE, env=env, device=device, **kwargs)
+        return algo.load(path / MODEL_FILE, env=env, device=device, **kwargs)
     except (OSError, ValueError, KeyError, RuntimeError, zipfile.BadZipFile, pickle.UnpicklingError) as err:
         raise _damaged(path / MODEL_FILE, err) from None
 
