@@ -307,6 +307,11 @@ class ResNet50Trunk(nn.Module):
         files of a few hundred kilobytes, for tests of the loading code.
     """
 
+    layer1: nn.Sequential
+    layer2: nn.Sequential
+    layer3: nn.Sequential
+    layer4: nn.Sequential
+
     def __init__(self, width: int = RESNET50_WIDTH) -> None:
         super().__init__()
         if int(width) < 1:
@@ -381,6 +386,9 @@ class ResNet50Encoder(ResNet50Trunk):
         own (:func:`resnet50_width`: torchvision's and R3M's are 64), and an explicit width it does not have
         is refused as a shape mismatch.
     """
+
+    mean: torch.Tensor
+    std: torch.Tensor
 
     def __init__(
         self,

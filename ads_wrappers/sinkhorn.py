@@ -7,11 +7,44 @@
 from __future__ import annotations
 
 import contextlib
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 import torch
 
 from ads_wrappers.costs import one_blas_thread
+
+A = TypeVar("A", np.ndarray, torch.Tensor)
+
+
+class _Backend(Protocol[A]):
+    """The array operations :func:`_sinkhorn` uses, on arrays ``A`` of one library (NumPy or torch)."""
+
+    def asarray(self, x: torch.Tensor) -> A: ...
+
+    def to_torch(self, x: A) -> torch.Tensor: ...
+
+    def where(self, cond: A, x: A | float, y: A | float) -> A: ...
+
+    def exp(self, x: A) -> A: ...
+
+    def log(self, x: A) -> A: ...
+
+    def ones(self, shape: tuple[int, ...]) -> A: ...
+
+    def lse(self, x: A, axis: int) -> A: ...
+
+    def log_kernel(self, cost: torch.Tensor, valid: A, epsilon: float) -> A: ...
+
+    def first_iteration(self, log_k: A, valid: A, log_a: float, log_b: A) -> tuple[A, A, A]: ...
+
+    def transposed_kernel(self, kernel: A, valid: A, lengths: A, n: int) -> A: ...
+
+    def plan_from_scaling(self, kernel: A, u: A, v: A, valid: A, n: int) -> A: ...
+
+    def scaling_steps(self, kernel: A, kernel_t: A, u: A, steps: int) -> tuple[A, A | None]: ...
+
+    def all_in(self, x: A, lo: float, hi: float) -> bool: ...
 
 
 class _NumpySinkhorn:
@@ -37,7 +70,7 @@ class _NumpySinkhorn:
         return torch.from_numpy(x)
 
     @staticmethod
-    def where(cond: np.ndarray, x, y) -> np.ndarray:
+    def where(cond: np.ndarray, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
         return np.where(cond, x, y)
 
     @staticmethod
@@ -105,7 +138,9 @@ class _NumpySinkhorn:
         return kernel
 
     @staticmethod
-    def scaling_steps(kernel: np.ndarray, kernel_t: np.ndarray, u: np.ndarray, steps: int):
+    def scaling_steps(
+        kernel: np.ndarray, kernel_t: np.ndarray, u: np.ndarray, steps: int
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         """``steps`` iterations of ``v = 1 / (kernel_t u)``, ``u = 1 / (kernel v)``."""
         v = None
         for _ in range(steps):
@@ -139,7 +174,7 @@ class _TorchSinkhorn:
         return x
 
     @staticmethod
-    def where(cond: torch.Tensor, x, y) -> torch.Tensor:
+    def where(cond: torch.Tensor, x: torch.Tensor | float, y: torch.Tensor | float) -> torch.Tensor:
         return torch.where(cond, x, y)
 
     @staticmethod
@@ -196,7 +231,9 @@ class _TorchSinkhorn:
         return kernel * (u * (1.0 / n)) * v.transpose(1, 2)
 
     @staticmethod
-    def scaling_steps(kernel: torch.Tensor, kernel_t: torch.Tensor, u: torch.Tensor, steps: int):
+    def scaling_steps(
+        kernel: torch.Tensor, kernel_t: torch.Tensor, u: torch.Tensor, steps: int
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """``steps`` iterations of ``v = 1 / (kernel_t u)``, ``u = 1 / (kernel v)``."""
         v = None
         for _ in range(steps):
@@ -210,8 +247,8 @@ class _TorchSinkhorn:
         return bool(lo < x.min().item() and x.max().item() < hi)
 
 
-def _sinkhorn_backend(like: torch.Tensor, backend: str) -> _NumpySinkhorn | _TorchSinkhorn:
-    """The backend for costs ``like``: ``"auto"`` is NumPy on CPU, torch elsewhere."""
+def _sinkhorn_backend(like: torch.Tensor, backend: str) -> _Backend[Any]:
+    """The backend for costs ``like`` (its arrays NumPy or torch): ``"auto"`` is NumPy on CPU, torch elsewhere."""
     if backend not in ("auto", "numpy", "torch"):
         raise ValueError(f"Unknown Sinkhorn backend {backend!r}: use 'auto', 'numpy' or 'torch'.")
     if backend == "numpy" and like.device.type != "cpu":
@@ -331,7 +368,12 @@ def sinkhorn_stabilized(
 
 
 def _sinkhorn(
-    cost: torch.Tensor, epsilon: float, n_iters: int, col_lengths, check_every: int, backend: str
+    cost: torch.Tensor,
+    epsilon: float,
+    n_iters: int,
+    col_lengths: torch.Tensor | None,
+    check_every: int,
+    backend: str,
 ) -> torch.Tensor:
     """:func:`sinkhorn_stabilized` on a batch ``(B, n, m)`` of costs (the maths is in its docstring).
 

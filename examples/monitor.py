@@ -23,10 +23,10 @@ import shutil
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
-from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from tqdm.auto import tqdm
 
 from ads_wrappers.atomic import open_no_follow
@@ -170,7 +170,7 @@ def clean_stale_checkpoints(directory: Path) -> list[Path]:
 
 
 def save_checkpoint(
-    directory: Path, model: BaseAlgorithm, ads_callback: ADSCallback, save_buffer: bool, state: dict[str, Any]
+    directory: Path, model: OffPolicyAlgorithm, ads_callback: ADSCallback, save_buffer: bool, state: dict[str, Any]
 ) -> Path:
     """``save_run`` into a temporary directory, then swap it in (the previous checkpoint stays until then)."""
     final, tmp, old = directory / CHECKPOINT_DIR, directory / TMP_CHECKPOINT, directory / OLD_CHECKPOINT
@@ -362,7 +362,10 @@ class Checkpoints(EvalEventCallback):
             "time": time.strftime("%Y-%m-%d %H:%M:%S"),
             **({STOPPED_AT_SUCCESS_KEY: self.spec.stop_at_success} if log.stopped_at is not None else {}),
         }
-        path = save_checkpoint(self.directory, self.model, self.parent, self.spec.save_buffer, state)
+        ads = self.parent
+        if not isinstance(ads, ADSCallback):
+            raise RuntimeError("Checkpoints saves the run of its parent, an ADSCallback (add_callback_after_eval)")
+        path = save_checkpoint(self.directory, cast(OffPolicyAlgorithm, self.model), ads, self.spec.save_buffer, state)
         self.last_checkpoint_frames = self.frames
         self.evals_since_checkpoint = 0
         return path
@@ -383,6 +386,8 @@ class RunMonitor:
     :param wall_offset: wall time of the run before this process (resume)
     :param video: records the first episode of the final evaluation (``None``: no video)
     """
+
+    model: OffPolicyAlgorithm  # the learner the ADSCallback trains
 
     def __init__(
         self,

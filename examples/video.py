@@ -36,7 +36,7 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, SupportsFloat
 
 import cv2
 import gymnasium as gym
@@ -48,6 +48,11 @@ from ads_wrappers.demos import DemoSet
 from sb3_integration.evaluation import EvalEventCallback, EvalResult
 
 from .common import CliParser, int_arg
+
+if TYPE_CHECKING:
+    from io import BufferedWriter
+
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 __all__ = [
     "VIDEO_FILE",
@@ -83,7 +88,7 @@ class EpisodeRecorder(gym.Wrapper):
 
         super().__init__(env)
         self._world = find_metaworld_wrapper(env)
-        self._renderer = CameraRenderer(self._world.unwrapped.model, self._world.camera, size, fast=True)
+        self._renderer = CameraRenderer(self._world.base_env.model, self._world.camera, size, fast=True)
         self.frames: list[np.ndarray] = []
         self.successes: list[bool] = []  # info["success"] after each frame (False at the reset)
         self.final_info: dict[str, Any] | None = None  # the info of the episode's last step
@@ -95,7 +100,7 @@ class EpisodeRecorder(gym.Wrapper):
         return self.final_info is not None
 
     def _render(self) -> np.ndarray:
-        return self._renderer.render(self._world.unwrapped.data)
+        return self._renderer.render(self._world.base_env.data)
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
@@ -104,7 +109,7 @@ class EpisodeRecorder(gym.Wrapper):
             self.frames, self.successes = [self._render()], [False]
         return obs, info
 
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         if self._recording:
             self.frames.append(self._render())
@@ -164,12 +169,12 @@ def demo_frames(demos: DemoSet, index: int, size: int = 128) -> tuple[np.ndarray
                 break
         else:
             return None, f"no recorded reset seed is known to reproduce demo {index}"
-        renderer = CameraRenderer(env.unwrapped.model, settings.for_task(meta["task"]).camera, size, fast=True)
+        renderer = CameraRenderer(env.base_env.model, env.camera, size, fast=True)
         try:
-            frames, states = [renderer.render(env.unwrapped.data)], [obs]
+            frames, states = [renderer.render(env.base_env.data)], [obs]
             for _ in range(len(target) - 1):
                 obs, _, terminated, truncated, info = env.step(policy(info["state"]))
-                frames.append(renderer.render(env.unwrapped.data))
+                frames.append(renderer.render(env.base_env.data))
                 states.append(obs)
                 if terminated or truncated:
                     break
@@ -243,7 +248,7 @@ def write_gif(path: str | Path, frames: Sequence[np.ndarray], fps: float = 20.0)
     images = [Image.fromarray(np.ascontiguousarray(f)) for f in frames]
     duration = max(20, int(round(1000.0 / fps)))
 
-    def write(f) -> None:
+    def write(f: BufferedWriter) -> None:
         images[0].save(f, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0)
 
     return atomic_write(path, write)
@@ -311,7 +316,7 @@ class FinalEvalVideo(EvalEventCallback):
         """Write the GIF of the recorded episode and free the recorder (``None`` when no episode ended)."""
         recorder = self.recorder
         self._close()
-        if recorder is None or not recorder.done:
+        if recorder is None or recorder.final_info is None:  # none ended
             return None
         index = matched_demo(recorder.final_info.get(INFO_KEY))
         if index is None:
@@ -356,7 +361,7 @@ def _read_config(path: Path) -> dict[str, Any]:
     return config
 
 
-def _load_policy(algo_class: type, path: Path) -> Any:
+def _load_policy(algo_class: type[OffPolicyAlgorithm], path: Path) -> Any:
     """The SB3 model saved at ``path``, on the CPU."""
     try:
         return algo_class.load(path, device="cpu")
@@ -443,7 +448,7 @@ def render_final_policy(
             f"{model} is an SB3 zip, which is unpickled to load it and so can run any code its author put in "
             "it: pass --trust-checkpoint if you trust who wrote it (the run's own checkpoint needs no trust)."
         )
-    if not spec.demos.is_file():
+    if spec.demos is None or not spec.demos.is_file():
         raise FileNotFoundError(f"the run's demos {spec.demos} are missing (they are needed for the matched demo).")
     try:
         demos, _ = load_demos(spec)  # the run's first num_demos demos, checked against its settings
@@ -461,7 +466,7 @@ def render_final_policy(
     while not recorder.done:
         action, _ = policy.predict(obs, deterministic=True)
         obs, *_ = recorder.step(action)
-    index = matched_demo(recorder.final_info.get(INFO_KEY))
+    index = matched_demo((recorder.final_info or {}).get(INFO_KEY))
     demo, how = demo_frames(demos, int(index), size) if index is not None else (None, "no payload")
     if demo is None:
         _log(f"the agent side alone: {how}")

@@ -63,17 +63,20 @@ saved with the model: call :meth:`BCO.set_demos` after :meth:`BCO.load`.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import is_image_space
-from stable_baselines3.common.type_aliases import RolloutReturn, Schedule, TrainFreq, TrainFrequencyUnit
+from stable_baselines3.common.type_aliases import PyTorchObs, RolloutReturn, Schedule, TrainFreq, TrainFrequencyUnit
+from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
 from ads_wrappers.frames import frames_to_steps
@@ -176,8 +179,10 @@ class BCOPolicy(BasePolicy):
         self.inverse = InverseDynamicsModel(observation_space, action_dim, self.inverse_net_arch, activation_fn)
         lr = lr_schedule(1)
         actor_params = list(self.actor_features.parameters()) + list(self.actor.parameters())
-        self.actor_optimizer = optimizer_class(actor_params, lr=lr, **self.optimizer_kwargs)
-        self.inverse_optimizer = optimizer_class(self.inverse.parameters(), lr=lr, **self.optimizer_kwargs)
+        # every torch optimiser takes lr; type[Optimizer] (SB3's annotation) does not say so
+        self.actor_optimizer = optimizer_class(actor_params, lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
+        inverse_params = self.inverse.parameters()
+        self.inverse_optimizer = optimizer_class(inverse_params, lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -193,7 +198,7 @@ class BCOPolicy(BasePolicy):
     def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
         return self._predict(obs, deterministic)
 
-    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
+    def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         """The scaled action in ``[-1, 1]`` (deterministic whatever ``deterministic`` says)."""
         return self.actor(self.actor_features(observation))
 
@@ -297,7 +302,7 @@ class BCO(OffPolicyAlgorithm):
         if getattr(self.replay_buffer, "optimize_memory_usage", False):
             raise ValueError("BCO reads the buffer's next_observations: use optimize_memory_usage=False")
         if self.exploration_noise > 0 and self.action_noise is None:
-            n = int(np.prod(self.action_space.shape))
+            n = int(np.prod(self.action_space.shape or ()))
             self.action_noise = NormalActionNoise(np.zeros(n), self.exploration_noise * np.ones(n))
 
     def _excluded_save_params(self) -> list[str]:
@@ -308,7 +313,7 @@ class BCO(OffPolicyAlgorithm):
 
     def set_demos(self, demos: Sequence[np.ndarray]) -> None:
         """The expert's agent observations: one ``(T + 1, *obs_shape)`` array per demo (``T >= 1``)."""
-        shape = tuple(self.observation_space.shape)
+        shape = tuple(self.observation_space.shape or ())
         firsts, nexts = [], []
         for i, demo in enumerate(demos):
             demo = np.asarray(demo)
@@ -339,13 +344,22 @@ class BCO(OffPolicyAlgorithm):
         step = self.next_update_step()
         return step is not None and self.num_timesteps >= step
 
-    def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1):
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
         # Random actions until the first update (the pre-demonstration phase), then the policy.
         warmup = self.num_timesteps + 1 if self.n_bco_updates == 0 else 0
         return super()._sample_action(warmup, action_noise, n_envs)
 
     def collect_rollouts(
-        self, env, callback, train_freq, replay_buffer, action_noise=None, learning_starts=0, log_interval=None
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        train_freq: TrainFreq,
+        replay_buffer: ReplayBuffer,
+        action_noise: ActionNoise | None = None,
+        learning_starts: int = 0,
+        log_interval: int | None = None,
     ) -> RolloutReturn:
         if self._update_due():  # SB3 skipped train() (gated while no episode had ended) or a resumed run
             self._bco_update()
@@ -366,8 +380,9 @@ class BCO(OffPolicyAlgorithm):
     def agent_transitions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """All stored ``(obs, scaled action, next_obs)`` of the buffer, flattened over the env columns."""
         buf = self.replay_buffer
+        assert buf is not None, "the replay buffer is built by _setup_model"
         n = buf.buffer_size if buf.full else buf.pos
-        shape = tuple(self.observation_space.shape)
+        shape = tuple(self.observation_space.shape or ())
 
         def flat(x: np.ndarray) -> np.ndarray:
             return x[:n].reshape(-1, *x.shape[2:])
@@ -375,7 +390,9 @@ class BCO(OffPolicyAlgorithm):
         obs, next_obs, actions = flat(buf.observations), flat(buf.next_observations), flat(buf.actions)
         return obs.reshape(-1, *shape), actions.reshape(len(obs), -1), next_obs.reshape(-1, *shape)
 
-    def _fit(self, optimizer: th.optim.Optimizer, loss_fn, arrays: list[np.ndarray], epochs: int) -> float:
+    def _fit(
+        self, optimizer: th.optim.Optimizer, loss_fn: Callable[..., th.Tensor], arrays: list[np.ndarray], epochs: int
+    ) -> float:
         n = len(arrays[0])
         last = float("nan")
         for _ in range(epochs):
@@ -395,7 +412,7 @@ class BCO(OffPolicyAlgorithm):
     @th.no_grad()
     def infer_demo_actions(self) -> np.ndarray:
         """The inverse model's scaled actions for every demo pair ``(o_t, o_{t+1})``."""
-        if self._demo_obs is None:
+        if self._demo_obs is None or self._demo_next_obs is None:
             raise ValueError("BCO has no demos: pass demos= or call set_demos(demo_set.observations)")
         self.policy.set_training_mode(False)
         out = []

@@ -81,7 +81,7 @@ from __future__ import annotations
 import warnings
 from collections import deque
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -91,12 +91,13 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from ads_wrappers.contract import INFO_KEY
 from ads_wrappers.episodes import DEFAULT_SUBGOAL_KEYS, EpisodeAccumulator, EpisodeRecord
+from ads_wrappers.progress import Recognizer
 from ads_wrappers.schedules import Schedule, check_gamma
 from ads_wrappers.subgoals import SubGoal, as_subgoals
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.discount import RULE_UPDATE_MODES, UPDATE_MODES, DiscountController, update_mode_for_rule
-from sb3_integration.evaluation import ADSEvaluation, EvalEventCallback, EvalResult
-from sb3_integration.learner_steps import GradientStepGate, LearnerRewardHost, planned_gradient_steps
+from sb3_integration.evaluation import ADSEvaluation, EvalEventCallback, EvalResult, demo_progress
+from sb3_integration.learner_steps import GradientStepGate, LearnerReward, LearnerRewardHost, planned_gradient_steps
 
 __all__ = ["ADSCallback"]
 
@@ -193,8 +194,7 @@ class ADSCallback(BaseCallback):
     >>> model.replay_buffer.reward_scale is not None  # fixed by the first episode, held by the buffer
     True
 
-    :param recognizer: a ``ProgressRecognizer`` (anything with ``k``, ``gamma``, ``update(costs)``,
-        ``last_agent_score``, ``last_ref_score``, ``state_dict()``, ``load_state_dict()``); ``None``
+    :param recognizer: a :class:`~ads_wrappers.progress.Recognizer` (e.g. a ``ProgressRecognizer``); ``None``
         -> built at training start by the training env's wrapper, ``make_recognizer(**recognizer_kwargs)``
     :param update_mode: ``"episodes"`` (paper), ``"eval"`` (reference code) or ``None``: derived
         from the recognizer's rule (``rule_name``, or ``recognizer_kwargs["rule"]``): paper ->
@@ -221,18 +221,19 @@ class ADSCallback(BaseCallback):
     :param stats_window: training episodes averaged in the logged statistics
     :param eval_at_end: evaluate when ``learn`` ends unless the last evaluation was at that step (with
         ``eval_env``), so the final policy is always evaluated
-    :param learner_reward: a learner-side reward (``attach(model)``, ``rewards(next_observations)``,
-        ``train_steps(n)``, ``state_dict()``, ``load_state_dict()``), e.g. GAIfO's discriminator; ``None``:
-        the buffer writes the wrapper's rewards
+    :param learner_reward: a :class:`~sb3_integration.learner_steps.LearnerReward`, e.g. GAIfO's
+        discriminator; ``None``: the buffer writes the wrapper's rewards
     :param callback_after_eval: children (SB3 callbacks): each gets this callback's hooks after its own work;
         an :class:`~sb3_integration.evaluation.EvalEventCallback` also gets every evaluation's result
         (``on_eval``; ``False`` stops training) and may wrap the first env of an evaluation's episodes
     :param verbose: 1 prints every change of k
     """
 
+    model: OffPolicyAlgorithm  # check_model refuses any other
+
     def __init__(
         self,
-        recognizer: Any = None,
+        recognizer: Recognizer | None = None,
         *,
         update_mode: str | None = None,
         eval_env: gym.Env | VecEnv | None = None,
@@ -247,7 +248,7 @@ class ADSCallback(BaseCallback):
         success_min_steps: int = 3,
         subgoal_keys: Sequence[SubGoal | str] = DEFAULT_SUBGOAL_KEYS,
         stats_window: int = 100,
-        learner_reward: Any = None,
+        learner_reward: LearnerReward | None = None,
         eval_at_end: bool = True,
         callback_after_eval: BaseCallback | Sequence[BaseCallback] | None = None,
         verbose: int = 0,
@@ -294,6 +295,11 @@ class ADSCallback(BaseCallback):
             child.parent = self
             self.children.append(child)
 
+    @property
+    def _buffer(self) -> ADSReplayBuffer:
+        """The model's replay buffer, an ADSReplayBuffer (``check_model`` saw to it when attaching)."""
+        return cast(ADSReplayBuffer, self.model.replay_buffer)
+
     def ungated_gradient_steps(self) -> Any:
         """Within the block ``model.gradient_steps`` has the user's value even while gated (to save it)."""
         return self.gate.ungated(self.model)
@@ -308,7 +314,7 @@ class ADSCallback(BaseCallback):
         for child in self.children:
             child.init_callback(self.model)
 
-    def attach(self, model) -> None:
+    def attach(self, model: OffPolicyAlgorithm) -> None:
         """Bind to ``model`` now (``learn`` does it too): recognizer, gamma, consumer registration.
 
         Used by :func:`sb3_integration.persistence.load_run` so that a loaded model already has the
@@ -368,15 +374,17 @@ class ADSCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         infos, dones = self.locals["infos"], self.locals["dones"]
+        episodes = self._episodes
+        assert episodes is not None, "attach() builds the accumulator before the first step"
         self._rollout_steps += len(dones)
         costs, checked = [], []
         for e, info in enumerate(infos):
-            record = self._episodes.step(e, info, bool(dones[e]))
+            record = episodes.step(e, info, bool(dones[e]))
             if record is not None:
                 costs.append(self._account(record, info))
                 checked.append(info[self.info_key])
         if checked:  # validated by the accumulator: the buffer's add() of this step does not check them again
-            self.model.replay_buffer.payloads_checked(checked)
+            self._buffer.payloads_checked(checked)
         if costs and self.update_mode == "episodes":
             self._update_recognizer(costs)
         self.discount.apply(self.model, self.verbose)  # schedules in frames move on every step
@@ -404,7 +412,7 @@ class ADSCallback(BaseCallback):
         return record.costs
 
     def _proxy_return(self, record: EpisodeRecord) -> float:
-        scale = self.model.replay_buffer.scale
+        scale = self._buffer.scale
         scale.fit(record.rewards)  # a no-op once fixed; the buffer fits the same way in add()
         return scale.episode_return(record.rewards)
 
@@ -424,12 +432,14 @@ class ADSCallback(BaseCallback):
         if self.update_mode == "eval":
             self._update_recognizer([r.costs for r in records])
         discount = self.discount
+        progress = demo_progress(discount.recognizer, discount.k, records)
         result = EvalResult(
             step=int(self.model.num_timesteps),
             index=self.evaluation.n_evals + 1,
             final=bool(final),
             **self.evaluation.measure(records, self._proxy_return),
-            **self._demo_progress(records),
+            demo_progress=progress["demo_progress"],
+            prefix_fraction=progress["prefix_fraction"],
             gamma=discount.gamma,
             k=discount.k,
             horizon=discount.horizon,
@@ -442,21 +452,6 @@ class ADSCallback(BaseCallback):
             if isinstance(child, EvalEventCallback):
                 self._continue_training = child.on_eval(result) and self._continue_training
         return result
-
-    def _demo_progress(self, records: Sequence[EpisodeRecord]) -> dict[str, float | None]:
-        """How far along the demos the agent is: ``demo_progress`` (the recognizer's k over ``max_k``) and
-        ``prefix_fraction`` (the mean over the episodes of :meth:`ProgressRecognizer.matched_prefix` over
-        ``max_k``: each episode on its own, uncapped), for any method; ``None`` for a recognizer without them."""
-        recognizer = self.recognizer
-        max_k = getattr(recognizer, "max_k", None)
-        progress: dict[str, float | None] = {"demo_progress": None, "prefix_fraction": None}
-        if not max_k or self.k is None:
-            return progress
-        progress["demo_progress"] = float(self.k) / max_k
-        if hasattr(recognizer, "matched_prefix") and records:
-            matched = [recognizer.matched_prefix(r.costs) for r in records]
-            progress["prefix_fraction"] = float(np.mean(matched)) / max_k
-        return progress
 
     # ------------------------------------------------------------------ logging
     def relabel_seconds(self) -> float:
@@ -575,7 +570,12 @@ class ADSCallback(BaseCallback):
 
     @classmethod
     def from_state_dict(
-        cls, state: dict[str, Any], *, recognizer: Any = None, eval_env=None, **overrides: Any
+        cls,
+        state: dict[str, Any],
+        *,
+        recognizer: Recognizer | None = None,
+        eval_env: gym.Env | VecEnv | None = None,
+        **overrides: Any,
     ) -> ADSCallback:
         """A callback configured and restored from :meth:`state_dict` (``overrides`` replace config)."""
         kwargs = dict(state.get("config", {}))

@@ -54,7 +54,7 @@ class EvalResult:
     :param rates: sub-goal rates by column (``SubGoal.column``, e.g. ``"near_object_rate"``)
     :param demo_progress: the recognizer's k over ``max_k`` (``None`` for a recognizer without them)
     :param prefix_fraction: the episodes' mean matched prefix over ``max_k`` (``None`` likewise)
-    :param gamma: the discount in force after the evaluation
+    :param gamma: the discount in force after the evaluation (``None`` before one was applied)
     :param k: the recognizer's k after the evaluation
     :param horizon: the training envs' truncated horizon (``None``: full)
     :param relabel_s: cumulative seconds of relabelling (training and eval wrappers)
@@ -71,7 +71,7 @@ class EvalResult:
     rates: Mapping[str, float]
     demo_progress: float | None
     prefix_fraction: float | None
-    gamma: float
+    gamma: float | None
     k: int | None
     horizon: int | None
     relabel_s: float
@@ -177,11 +177,11 @@ class ADSEvaluation:
             self.next_eval_step = (steps // self.eval_freq + 1) * self.eval_freq
 
     def due(self, steps: int) -> bool:
-        return self.vec is not None and steps >= self.next_eval_step
+        return self.vec is not None and self.next_eval_step is not None and steps >= self.next_eval_step
 
     def advance(self, steps: int) -> None:
         """Move the clock past ``steps`` (after an evaluation at ``steps``)."""
-        while self.next_eval_step <= steps:
+        while self.next_eval_step is not None and self.next_eval_step <= steps:
             self.next_eval_step += self.eval_freq
 
     def is_final(self, steps: int) -> bool:
@@ -211,6 +211,8 @@ class ADSEvaluation:
     def _episode_env(self, wrappers: Sequence[EnvWrapper]) -> VecEnv:
         """The eval env, or with ``wrappers`` a ``DummyVecEnv`` over its envs, the first one wrapped."""
         vec = self.vec
+        if vec is None:
+            raise RuntimeError("ADSEvaluation has no eval env: give ADSCallback an eval_env to evaluate")
         if not wrappers:
             return vec
         pending = any(s is not None for s in getattr(vec, "_seeds", ())) or any(getattr(vec, "_options", ()))
@@ -222,7 +224,7 @@ class ADSEvaluation:
         for wrap in wrappers:
             first = wrap(first)
         envs = [first, *vec.envs[1:]]
-        return DummyVecEnv([lambda env=env: env for env in envs])
+        return DummyVecEnv([_returning(env) for env in envs])
 
     def measure(
         self, records: Sequence[EpisodeRecord], proxy_return: Callable[[EpisodeRecord], float]
@@ -248,3 +250,23 @@ class ADSEvaluation:
         self.last_eval_step = int(result.step)
         self.last_eval = result.summary()
         self.last_result = result
+
+
+def _returning(env: gym.Env) -> Callable[[], gym.Env]:
+    """An env factory that returns ``env`` itself (a ``DummyVecEnv`` over envs that exist)."""
+    return lambda: env
+
+
+def demo_progress(recognizer: Any, k: int | None, records: Sequence[EpisodeRecord]) -> dict[str, float | None]:
+    """How far along the demos the agent is: ``demo_progress`` (the recognizer's k over ``max_k``) and
+    ``prefix_fraction`` (the mean over the episodes of :meth:`ProgressRecognizer.matched_prefix` over ``max_k``:
+    each episode on its own, uncapped), for any method; ``None`` for a recognizer without them."""
+    max_k = getattr(recognizer, "max_k", None)
+    progress: dict[str, float | None] = {"demo_progress": None, "prefix_fraction": None}
+    if not max_k or k is None:
+        return progress
+    progress["demo_progress"] = float(k) / max_k
+    if hasattr(recognizer, "matched_prefix") and records:
+        matched = [recognizer.matched_prefix(r.costs) for r in records]
+        progress["prefix_fraction"] = float(np.mean(matched)) / max_k
+    return progress

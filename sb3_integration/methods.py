@@ -40,6 +40,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
 from ads_wrappers.rewards import REWARD_SOURCES
 from ads_wrappers.schedules import (
     ADSGamma,
@@ -56,6 +58,7 @@ from ads_wrappers.schedules import (
 from sb3_integration.bco import BCO, BCOPolicy, bco_preset
 from sb3_integration.discount import DEFAULT_RULE, update_mode_for_rule
 from sb3_integration.gaifo import gaifo_reward
+from sb3_integration.learner_steps import LearnerReward
 
 __all__ = [
     "REWARDS",
@@ -77,7 +80,7 @@ __all__ = [
 
 
 #: ``factory(expert_observations, hidden)`` -> a learner-side reward (``hidden``: the learner's MLP sizes or None)
-LearnerRewardFactory = Callable[[Sequence[Any], "Sequence[int] | None"], Any]
+LearnerRewardFactory = Callable[[Sequence[Any], "Sequence[int] | None"], LearnerReward]
 
 
 class UnknownMethodError(ValueError):
@@ -145,7 +148,7 @@ class LearnerEntry:
     description: str
     section: str
     reward: str = "ot"
-    algorithm: type | None = field(default=None, repr=False)
+    algorithm: type[OffPolicyAlgorithm] | None = field(default=None, repr=False)
     policy: Any = field(default=None, repr=False)
     preset: Callable[..., dict[str, Any]] | None = field(default=None, repr=False)
     takes_demos: bool = False
@@ -183,7 +186,9 @@ class Method:
         """The registry entry of a learner of its own (``None`` for reward x schedule methods)."""
         return None if self.learner is None else LEARNERS[self.learner]
 
-    def make_learner_reward(self, expert_observations: Sequence[Any], hidden: Sequence[int] | None = None) -> Any:
+    def make_learner_reward(
+        self, expert_observations: Sequence[Any], hidden: Sequence[int] | None = None
+    ) -> LearnerReward | None:
         """The learner-side reward object for these demos (``None`` for wrapper-side rewards such as OT)."""
         return None if self.learner_reward is None else self.learner_reward(expert_observations, hidden)
 
@@ -400,9 +405,11 @@ def parse_method(name: str) -> Method:
     :raises UnknownMethodError: for a name the registry cannot parse, naming close matches
     """
     if name in LEARNERS:
-        entry = LEARNERS[name]
-        schedule = ConstantGamma(0.99)
-        return Method(name, entry.reward, schedule, _update_mode(schedule), entry.description, entry.section, name)
+        learner = LEARNERS[name]
+        schedule: Schedule = ConstantGamma(0.99)
+        return Method(
+            name, learner.reward, schedule, _update_mode(schedule), learner.description, learner.section, name
+        )
     rewards = sorted((r for r in REWARDS if name == r or name.startswith(r + "-")), key=len, reverse=True)
     if not rewards:
         raise _unknown(name)
@@ -436,7 +443,9 @@ def methods_help() -> str:
     lines += [f"    {r.name:<18} {r.description} [{r.section}]" for r in REWARDS.values()]
     lines.append("  schedules:")
     for entry in SCHEDULE_KINDS:
-        _, description = entry.build(re.fullmatch(entry.pattern, entry.example))
+        example = re.fullmatch(entry.pattern, entry.example)
+        assert example is not None, f"the example {entry.example!r} of a schedule kind matches its pattern"
+        _, description = entry.build(example)
         usage = f"-{entry.usage}" if entry.usage else "(none)"
         lines.append(f"    {usage:<18} {description} (e.g. {_join('ot', entry.example)}) [{entry.section}]")
     if LEARNERS:

@@ -26,7 +26,7 @@ import os
 import weakref
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -42,9 +42,10 @@ from stable_baselines3.common.vec_env import (
 )
 
 from ads_wrappers.atomic import atomic_write_json
+from ads_wrappers.costs import Metric
 from ads_wrappers.demos import DemoSet
 from ads_wrappers.ot import OTRewarder
-from ads_wrappers.wrapper import ADSRewardWrapper
+from ads_wrappers.wrapper import ADSRewardWrapper, OnUnclaimed
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.callback import ADSCallback
 from sb3_integration.evaluation import EvalResult
@@ -124,11 +125,11 @@ class ADSZooWrapper(ADSRewardWrapper):
         self,
         env: gym.Env,
         demos: str | os.PathLike[str] | DemoSet,
-        metric: str = "auto",
+        metric: Metric | Literal["auto"] = "auto",
         reward: str = "ot",
         epsilon: float = 0.01,
         n_iters: int = 100,
-        on_unclaimed: str = "warn",
+        on_unclaimed: OnUnclaimed = "warn",
     ) -> None:
         if isinstance(demos, DemoSet):
             demo_set, rewarder_key = demos, None  # in-memory demos: no shared features
@@ -138,11 +139,11 @@ class ADSZooWrapper(ADSRewardWrapper):
         super().__init__(
             env,
             demo_set,
-            metric=metric,  # type: ignore[arg-type]
+            metric=metric,
             epsilon=epsilon,
             n_iters=n_iters,
             reward=reward,
-            on_unclaimed=on_unclaimed,  # type: ignore[arg-type]
+            on_unclaimed=on_unclaimed,
             rewarder=None if rewarder_key is None else _REWARDERS.get(rewarder_key),
         )
         if rewarder_key is not None:
@@ -246,6 +247,7 @@ class ADSZooCallback(ADSCallback):
     def _make_eval_env(self) -> VecEnv:
         """One ADS-wrapped env like the training envs, behind the training VecEnv's wrappers it needs."""
         train = self.model.get_env()
+        assert train is not None, "SB3 sets the model's env before the callback starts"
         spec = train.get_attr("zoo_env_spec", indices=0)[0]
         kwargs = train.get_attr("zoo_kwargs", indices=0)[0]
         if spec is None:
@@ -267,20 +269,22 @@ class ADSZooCallback(ADSCallback):
 
     def evaluate(self, final: bool = False) -> EvalResult:
         """ADS's evaluation (``ADSCallback.evaluate``) after syncing observation normalisation."""
-        if isinstance(self.evaluation.vec, VecNormalize):
-            sync_envs_normalization(self.model.get_env(), self.evaluation.vec)
+        train = self.model.get_env()
+        if train is not None and isinstance(self.evaluation.vec, VecNormalize):
+            sync_envs_normalization(train, self.evaluation.vec)
         return super().evaluate(final)
 
     def _on_training_end(self) -> None:
         super()._on_training_end()
-        directory = self.save_path or _first(self.model.get_env().get_attr("run_dir", indices=0))
+        train = self.model.get_env()
+        directory = self.save_path or (_first(train.get_attr("run_dir", indices=0)) if train is not None else None)
         if directory is not None:
             path = Path(directory) / SUMMARY_FILE
             atomic_write_json(path, self.summary(), sort_keys=True)
 
     def summary(self) -> dict[str, Any]:
         """k, gamma, counters, last evaluation and what the replay buffer holds (``ads_summary.json``)."""
-        buf = self.model.replay_buffer
+        buf = self._buffer
         ready = buf.rewards[buf.ready]
         discount, evaluation = self.discount, self.evaluation
         return {
