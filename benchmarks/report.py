@@ -177,10 +177,11 @@ def _refuse(run: RunInfo, err: Exception) -> None:
     ) from None
 
 
-def _wall_per_100k(rows: Sequence[dict]) -> float:
+def _per_100k(rows: Sequence[dict], clock: str = "wall_time_s") -> float:
+    """Seconds of ``clock`` (``wall_time_s`` or ``cpu_time_s``) per 100k frames over the whole run."""
     last = rows[-1]
-    wall, frames = last.get("wall_time_s"), last.get("frames")
-    return float(wall) / float(frames) * 1e5 if wall and frames else math.nan
+    seconds, frames = last.get(clock), last.get("frames")
+    return float(seconds) / float(frames) * 1e5 if seconds and frames else math.nan
 
 
 def cost_shares(data: dict) -> list[dict]:
@@ -256,7 +257,9 @@ def _per_seed(runs: dict, seeds: list[int], threshold: float, key: str) -> dict[
             "mean_return": np.array([mean_success(runs[s], key) for s in seeds]),
             "final_return": np.array([final_success(runs[s], key=key) for s in seeds]),
         }
-    per_seed["wall_per_100k_frames_s"] = np.array([_wall_per_100k(runs[s]) for s in seeds])
+    per_seed["wall_per_100k_frames_s"] = np.array([_per_100k(runs[s]) for s in seeds])
+    if all(runs[s][-1].get("cpu_time_s") is not None for s in seeds):  # runs that record their CPU time
+        per_seed["cpu_per_100k_frames_s"] = np.array([_per_100k(runs[s], "cpu_time_s") for s in seeds])
     for sub in SCORE_LABELS:
         if all(any(r.get(sub) is not None for r in runs[s]) for s in seeds):
             per_seed[sub] = np.array([mean_success(runs[s], sub) for s in seeds])
@@ -392,12 +395,13 @@ def _score_tables(summary: dict) -> list[str]:
     thr, diverged = summary["threshold"], _diverged(summary)
     lines = []
     extra = [key for key in SCORE_LABELS if any(key in e for e in summary["table"])]  # logged by some run
+    cpu = any("cpu_per_100k_frames_s" in e for e in summary["table"])  # runs that record their CPU time
     if any("mean_success" in e for e in summary["table"]):
         lines = [
             "| task | method | seeds | mean success over evals [95% CI] | final success (last 3) | "
             f"median frames to {thr:.0%} (k frames) | {''.join(SCORE_LABELS[k] + ' | ' for k in extra)}"
-            "wall s / 100k frames |",
-            "|---|---|---|---|---|---|" + "---|" * len(extra) + "---|",
+            "wall s / 100k frames |" + (" CPU s / 100k frames |" if cpu else ""),
+            "|---|---|---|---|---|---|" + "---|" * len(extra) + "---|" + ("---|" if cpu else ""),
         ]
     for e in (e for e in summary["table"] if "mean_success" in e):
         sub = "".join((_fmt(e[key]) if key in e else "-") + " | " for key in extra)
@@ -405,6 +409,7 @@ def _score_tables(summary: dict) -> list[str]:
             f"| {e['task']} | {e['method']} | {_seeds(e, diverged)} | {_fmt(e['mean_success'])} | "
             f"{_fmt(e['final_success'])} | {_fmt(e['frames_to_threshold'], 0, 1000.0)} | {sub}"
             f"{_fmt(e['wall_per_100k_frames_s'], 0)} |"
+            + (f" {_fmt(e['cpu_per_100k_frames_s'], 0) if 'cpu_per_100k_frames_s' in e else '-'} |" if cpu else "")
         )
     returns = [e for e in summary["table"] if "mean_return" in e]
     if returns:

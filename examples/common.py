@@ -72,7 +72,8 @@ __all__ = [
 #: ``near_object_rate`` / ``grasp_rate`` are Meta-World's own flags (on some tasks on by construction:
 #: ``ads_wrappers.envs.metaworld_subgoals.BY_CONSTRUCTION``); ``subgoal_<stage>_rate`` the task's real sub-goals;
 #: ``demo_progress`` the recognizer's k over the demo length, ``prefix_fraction`` the mean matched-prefix
-#: fraction of the evaluation's episodes (:meth:`ads_wrappers.progress.ProgressRecognizer.matched_prefix`).
+#: fraction of the evaluation's episodes (:meth:`ads_wrappers.progress.ProgressRecognizer.matched_prefix`);
+#: ``wall_time_s`` / ``cpu_time_s`` the run's wall and CPU seconds so far (empty CPU: resumed from an older run).
 EVAL_FIELDS: tuple[str, ...] = (
     "frames",
     "agent_steps",
@@ -92,6 +93,7 @@ EVAL_FIELDS: tuple[str, ...] = (
     "subgoal_reach_rate",
     "subgoal_grasp_rate",
     "subgoal_move_rate",
+    "cpu_time_s",
 )
 
 #: Columns every reader of ``eval.csv`` needs (a file without them is refused, naming the column).

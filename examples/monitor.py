@@ -135,7 +135,7 @@ def read_train_state(checkpoint: Path | None) -> dict[str, Any]:
     """The ``train_state.json`` of ``checkpoint`` (frames, agent steps, wall time, ...); ``{}`` for none.
 
     :raises CheckpointError: naming the file, for one that cannot be read or is not a JSON object whose
-        ``frames`` / ``agent_steps`` / ``wall_time_s`` are finite numbers >= 0
+        ``frames`` / ``agent_steps`` / ``wall_time_s`` / ``cpu_time_s`` are finite numbers >= 0
     """
     if checkpoint is None:
         return {}
@@ -144,7 +144,7 @@ def read_train_state(checkpoint: Path | None) -> dict[str, Any]:
         state = json.loads(path.read_text(encoding="utf-8"))
         if not isinstance(state, dict):
             raise ValueError(f"a JSON {type(state).__name__}, not an object")
-        for key in ("frames", "agent_steps", "wall_time_s"):
+        for key in ("frames", "agent_steps", "wall_time_s", "cpu_time_s"):
             value = state.get(key, 0)
             if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < 1e15:
                 raise ValueError(f"{key} is {str(value)[:40]!r}, not a number of this run")
@@ -248,26 +248,52 @@ class ProgressBar(EvalEventCallback):
         self.close()
 
 
+class RunClock:
+    """A run's wall and CPU seconds, those before a resume included (``train_state.json`` carries both).
+
+    CPU seconds are this process's (``time.process_time``: every thread; the workers of a ``SubprocVecEnv`` not
+    counted). A run resumed from a checkpoint that recorded no CPU time has none (``cpu()`` is ``None``).
+
+    :param wall_offset: wall seconds of the run before this process
+    :param cpu_offset: CPU seconds of the run before this process (``None``: unknown)
+    """
+
+    def __init__(self, wall_offset: float = 0.0, cpu_offset: float | None = 0.0) -> None:
+        self.wall_offset = float(wall_offset)
+        self.cpu_offset = None if cpu_offset is None else float(cpu_offset)
+        self.wall_started, self.cpu_started = time.time(), time.process_time()
+
+    @classmethod
+    def resumed(cls, state: dict[str, Any]) -> RunClock:
+        """The clock of a run that continues from the ``train_state.json`` ``state`` (``{}``: a new run)."""
+        cpu = state.get("cpu_time_s", None if state.get("frames") else 0.0)
+        return cls(state.get("wall_time_s", 0.0), cpu)
+
+    def wall(self) -> float:
+        """Wall seconds of training so far."""
+        return self.wall_offset + time.time() - self.wall_started
+
+    def cpu(self) -> float | None:
+        """CPU seconds of training so far (``None``: unknown, the run began before they were recorded)."""
+        if self.cpu_offset is None:
+            return None
+        return self.cpu_offset + time.process_time() - self.cpu_started
+
+
 class EvalLog(EvalEventCallback):
     """One ``eval.csv`` row and ``eval/*`` log entries per evaluation; ``--stop-at-success``; ``gamma_k.png``.
 
     :param directory: the run directory
     :param spec: the run (:class:`~examples.run_spec.RunSpec`)
     :param rows: ``eval.csv`` rows so far (appended to)
-    :param wall_offset: wall time of the run before this process (resume)
+    :param clock: the run's wall and CPU seconds (resumed ones included)
     """
 
-    def __init__(self, directory: Path, spec: RunSpec, rows: list[dict[str, Any]], wall_offset: float) -> None:
+    def __init__(self, directory: Path, spec: RunSpec, rows: list[dict[str, Any]], clock: RunClock) -> None:
         super().__init__()
-        self.directory, self.spec, self.rows = directory, spec, rows
-        self.wall_offset = float(wall_offset)
-        self.started = time.time()
+        self.directory, self.spec, self.rows, self.clock = directory, spec, rows, clock
         #: frames of the evaluation whose success reached ``--stop-at-success`` (``None``: not stopped)
         self.stopped_at: int | None = None
-
-    def wall_time(self) -> float:
-        """Seconds of training, including those before a resume."""
-        return self.wall_offset + time.time() - self.started
 
     def row(self, result: EvalResult) -> dict[str, Any]:
         """The ``eval.csv`` row of ``result``."""
@@ -280,7 +306,7 @@ class EvalLog(EvalEventCallback):
             "proxy_reward_mean": result.proxy_reward_mean,
             "gamma": result.gamma,
             "k": result.k,
-            "wall_time_s": round(self.wall_time(), 3),
+            "wall_time_s": round(self.clock.wall(), 3),
             "near_object_rate": rates.get("near_object_rate"),
             "grasp_rate": rates.get("grasp_success_rate"),
             "horizon": result.horizon,  # agent steps of training episodes (empty: the task's full horizon)
@@ -289,13 +315,14 @@ class EvalLog(EvalEventCallback):
             "demo_progress": result.demo_progress,
             "prefix_fraction": result.prefix_fraction,
             **{key: rates.get(key) for key in EVAL_FIELDS if key.startswith("subgoal_")},
+            "cpu_time_s": _rounded(self.clock.cpu(), 3),
         }
 
     def _on_eval(self, result: EvalResult) -> bool:
         row = self.row(result)
         self.rows.append(row)
         write_eval_csv(self.directory / EVAL_FILE, self.rows)
-        timers = ("wall_time_s", "relabel_s", "recognizer_s")  # time/*, logged by the ADSCallback
+        timers = ("wall_time_s", "relabel_s", "recognizer_s", "cpu_time_s")  # time/*, or cumulative clocks
         for key in (k for k in EVAL_FIELDS[2:] if k not in timers):  # success_rate .. sub-goals, demo progress
             if row[key] is not None:
                 self.logger.record(f"eval/{key}", row[key])
@@ -357,7 +384,8 @@ class Checkpoints(EvalEventCallback):
         state = {
             "frames": self.frames,
             "agent_steps": int(self.model.num_timesteps),
-            "wall_time_s": log.wall_time(),
+            "wall_time_s": log.clock.wall(),
+            **({"cpu_time_s": cpu} if (cpu := log.clock.cpu()) is not None else {}),
             "eval_rows": len(log.rows),
             "time": time.strftime("%Y-%m-%d %H:%M:%S"),
             **({STOPPED_AT_SUCCESS_KEY: self.spec.stop_at_success} if log.stopped_at is not None else {}),
@@ -383,7 +411,7 @@ class RunMonitor:
     :param spec: the run (:class:`~examples.run_spec.RunSpec`)
     :param total_frames: the frame budget (progress bar)
     :param rows: ``eval.csv`` rows so far (appended to)
-    :param wall_offset: wall time of the run before this process (resume)
+    :param clock: the run's wall and CPU seconds (resumed ones included)
     :param video: records the first episode of the final evaluation (``None``: no video)
     """
 
@@ -395,12 +423,12 @@ class RunMonitor:
         spec: RunSpec,
         total_frames: int,
         rows: list[dict[str, Any]],
-        wall_offset: float,
+        clock: RunClock,
         video: FinalEvalVideo | None = None,
     ) -> None:
         self.directory = directory
         self.progress = ProgressBar(spec, total_frames)
-        self.log = EvalLog(directory, spec, rows, wall_offset)
+        self.log = EvalLog(directory, spec, rows, clock)
         self.checkpoints = Checkpoints(directory, spec, self.log)
         self.video = video
 
@@ -408,3 +436,7 @@ class RunMonitor:
     def callbacks(self) -> list[EvalEventCallback]:
         """The children to add to the ADSCallback (``add_callback_after_eval``)."""
         return [c for c in (self.progress, self.log, self.checkpoints, self.video) if c is not None]
+
+
+def _rounded(value: float | None, digits: int) -> float | None:
+    return None if value is None else round(value, digits)

@@ -120,7 +120,7 @@ from .common import (
     write_json,
 )
 from .learner_settings import learner_settings
-from .monitor import RunMonitor
+from .monitor import RunClock, RunMonitor
 from .run_demos import check_same_demos, load_demos
 from .run_dir import CONFIG_FILE, check_writable, file_digest, prepare_run_dir
 from .run_learn import (
@@ -440,8 +440,8 @@ def _train(spec: RunSpec, device: str, directory: Path, saved_config: dict | Non
             print(f"{directory}: already at {done} frames (>= --frames {spec.frames}).", file=sys.stderr)
         return directory
     video = FinalEvalVideo(demos, directory / VIDEO_FILE) if spec.video else None
-    wall_s = start_state.get("wall_time_s", 0.0)
-    monitor = RunMonitor(directory, spec, steps_to_frames(total_steps, spec.action_repeat), rows, wall_s, video)
+    clock = RunClock.resumed(start_state)
+    monitor = RunMonitor(directory, spec, steps_to_frames(total_steps, spec.action_repeat), rows, clock, video)
     ads_callback.add_callback_after_eval(*monitor.callbacks)
     learn_run(spec, model, ads_callback, monitor, total_steps, resumed=checkpoint is not None)
     venv.close()

@@ -91,6 +91,23 @@ def test_report_on_known_runs(tmp_path):
     assert summary["improvement"]["ot"]["estimate"] == pytest.approx(1.0)
     text = (tmp_path / "report.md").read_text()
     assert "| task-v3 | ot-ads | 3 |" in text and "P(improvement)" in text
+    assert "cpu_per_100k_frames_s" not in by_method["ot"] and "CPU s / 100k" not in text  # runs without CPU time
+
+
+def test_report_gives_cpu_seconds_of_runs_that_record_them(tmp_path):
+    _fake_study(tmp_path)
+    for seed in (1, 2, 3):
+        path = run_path(tmp_path, "task-v3", "ot", seed) / "eval.csv"
+        rows = read_eval_csv(path)
+        for i, row in enumerate(rows):
+            row["cpu_time_s"] = 4.0 * (i + 1)
+        write_eval_csv(path, rows)
+    summary = report.main([str(tmp_path), "--reps", "300"])
+    by_method = {e["method"]: e for e in summary["table"]}
+    assert by_method["ot"]["cpu_per_100k_frames_s"]["estimate"] == pytest.approx(4.0 * 3 / 3000 * 1e5)
+    assert "cpu_per_100k_frames_s" not in by_method["ot-ads"]
+    text = (tmp_path / "report.md").read_text()
+    assert "CPU s / 100k frames" in text and "| 400 [400, 400] |" in text
     cell = summary["per_task_improvement"][0]
     assert (cell["task"], cell["other"], cell["estimate"]) == ("task-v3", "ot", pytest.approx(1.0))
     for name in (

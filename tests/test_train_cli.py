@@ -100,6 +100,7 @@ def test_resume_continues_from_the_saved_frame_count(state_run, capsys):
     assert after["reward_scale"] == before["reward_scale"]  # the first episode's scale is kept
     assert after["k"] >= before["k"]
     assert rows[3]["wall_time_s"] >= rows[2]["wall_time_s"]
+    assert rows[2]["cpu_time_s"] > 0 and rows[3]["cpu_time_s"] >= rows[2]["cpu_time_s"]  # carried over the resume
     with open(directory / "progress.csv", newline="") as f:
         steps = [float(r["time/total_timesteps"]) for r in csv.DictReader(f) if r.get("time/total_timesteps")]
     assert max(steps) > 128 and steps == sorted(steps)  # one continued progress.csv
