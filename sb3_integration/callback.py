@@ -96,7 +96,7 @@ from ads_wrappers.schedules import Schedule, check_gamma
 from ads_wrappers.subgoals import SubGoal, as_subgoals
 from sb3_integration.buffers import ADSReplayBuffer
 from sb3_integration.discount import RULE_UPDATE_MODES, UPDATE_MODES, DiscountController, update_mode_for_rule
-from sb3_integration.evaluation import ADSEvaluation, EvalEventCallback, EvalResult, demo_progress
+from sb3_integration.evaluation import ADSEvaluation, EvalEventCallback, EvalResult, demo_progress, eval_event_child
 from sb3_integration.learner_steps import GradientStepGate, LearnerReward, LearnerRewardHost, planned_gradient_steps
 
 __all__ = ["ADSCallback"]
@@ -223,9 +223,9 @@ class ADSCallback(BaseCallback):
         ``eval_env``), so the final policy is always evaluated
     :param learner_reward: a :class:`~sb3_integration.learner_steps.LearnerReward`, e.g. GAIfO's
         discriminator; ``None``: the buffer writes the wrapper's rewards
-    :param callback_after_eval: children (SB3 callbacks): each gets this callback's hooks after its own work;
-        an :class:`~sb3_integration.evaluation.EvalEventCallback` also gets every evaluation's result
-        (``on_eval``; ``False`` stops training) and may wrap the first env of an evaluation's episodes
+    :param callback_after_eval: children, :class:`~sb3_integration.evaluation.EvalEventCallback` s: each gets
+        every evaluation's result (``on_eval``; ``False`` stops training) and this callback's other hooks after its
+        own work, and may wrap the first env of an evaluation's episodes
     :param verbose: 1 prints every change of k
     """
 
@@ -250,7 +250,7 @@ class ADSCallback(BaseCallback):
         stats_window: int = 100,
         learner_reward: LearnerReward | None = None,
         eval_at_end: bool = True,
-        callback_after_eval: BaseCallback | Sequence[BaseCallback] | None = None,
+        callback_after_eval: EvalEventCallback | Sequence[EvalEventCallback] | None = None,
         verbose: int = 0,
     ):
         super().__init__(verbose=verbose)
@@ -288,10 +288,14 @@ class ADSCallback(BaseCallback):
         buffer = getattr(self.model, "replay_buffer", None) if self.model is not None else None
         return None if buffer is None else buffer.reward_scale
 
-    def add_callback_after_eval(self, *callbacks: BaseCallback) -> None:
-        """Add children (before ``learn``): each gets the callback's hooks after the callback's own work and, an
-        :class:`~sb3_integration.evaluation.EvalEventCallback`, every evaluation's result (``parent``: this one)."""
-        for child in callbacks:
+    def add_callback_after_eval(self, *callbacks: EvalEventCallback) -> None:
+        """Add children (before ``learn``): each gets every evaluation's result and the callback's other hooks
+        after the callback's own work (``parent``: this one).
+
+        :raises TypeError: for a child that is not an :class:`~sb3_integration.evaluation.EvalEventCallback`
+            (an SB3 callback such as ``StopTrainingOnRewardThreshold`` reads ``EvalCallback``'s attributes)
+        """
+        for child in map(eval_event_child, callbacks):
             child.parent = self
             self.children.append(child)
 

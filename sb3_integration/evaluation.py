@@ -113,6 +113,21 @@ class EvalEventCallback(BaseCallback):
         return True
 
 
+def eval_event_child(child: object) -> EvalEventCallback:
+    """``child`` as a child of an ADSCallback.
+
+    :raises TypeError: for anything but an :class:`EvalEventCallback` (an SB3 callback such as
+        ``StopTrainingOnRewardThreshold`` reads ``EvalCallback``'s own attributes)
+    """
+    if not isinstance(child, EvalEventCallback):
+        raise TypeError(
+            f"callback_after_eval: {type(child).__name__} is not an EvalEventCallback. ADSCallback's children "
+            "subclass sb3_integration.evaluation.EvalEventCallback (_on_eval(result) after each evaluation); "
+            "an SB3 callback that runs on every step goes beside it: model.learn(callback=[ads, yours])"
+        )
+    return child
+
+
 class ADSEvaluation:
     """The evaluation env, its clock and its last summary.
 

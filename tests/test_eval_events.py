@@ -174,3 +174,10 @@ def test_a_checkpoint_holds_the_discount_once_and_load_recomputes_it(tmp_path):
     fresh = make_model(env=dummy(horizons=(10,)), gamma=0.3)
     loaded, cb2 = load_run(tmp_path / "run", fresh, eval_env=FakeADSEnv(horizons=(6,)), recognizer=FakeRecognizer())
     assert loaded.gamma == loaded.replay_buffer.gamma == cb2.gamma == cb.gamma == 0.2 ** (1 / cb.k) != 0.5
+
+
+def test_a_child_that_is_no_eval_event_callback_is_refused():
+    from stable_baselines3.common.callbacks import StopTrainingOnRewardThreshold
+
+    with pytest.raises(TypeError, match="not an EvalEventCallback.*learn\\(callback=\\[ads, yours\\]\\)"):
+        ADSCallback(FakeRecognizer(k=2), callback_after_eval=StopTrainingOnRewardThreshold(1.0))
