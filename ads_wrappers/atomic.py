@@ -241,10 +241,19 @@ def json_plain(value: Any, where: str = "") -> Any:
     and tuples lists; dict keys must be str, int, float, bool or ``None`` (as :func:`json.dumps` takes them).
 
     :param where: the key path of ``value`` in the document (for the error)
-    :raises TypeError: for anything else, naming its key path (e.g. ``hyperparameters.policy_kwargs``)
+    :raises TypeError: for anything else, naming its key path (e.g. ``hyperparameters.policy_kwargs``), and
+        for a dict or list that contains itself
     """
+    return _plain(value, where, frozenset())
+
+
+def _plain(value: Any, where: str, ancestors: frozenset[int]) -> Any:
     if isinstance(value, _JSON_SCALARS):
         return value
+    if isinstance(value, Mapping | list | tuple):
+        if id(value) in ancestors:
+            raise TypeError(f"cannot write JSON: {where or 'the document'} contains itself (a cycle)")
+        ancestors = ancestors | {id(value)}
     if isinstance(value, Mapping):
         out = {}
         for key, item in value.items():
@@ -252,14 +261,14 @@ def json_plain(value: Any, where: str = "") -> Any:
                 key = key.item()
             if not isinstance(key, _JSON_SCALARS):
                 raise TypeError(f"{where or 'the document'} has a key of type {type(key).__name__}: {key!r:.80}")
-            out[key] = json_plain(item, f"{where}.{key}" if where else str(key))
+            out[key] = _plain(item, f"{where}.{key}" if where else str(key), ancestors)
         return out
     if isinstance(value, list | tuple):
-        return [json_plain(item, f"{where}[{i}]") for i, item in enumerate(value)]
+        return [_plain(item, f"{where}[{i}]", ancestors) for i, item in enumerate(value)]
     if isinstance(value, np.ndarray):
-        return json_plain(value.tolist(), where)
+        return _plain(value.tolist(), where, ancestors)
     if isinstance(value, np.generic):
-        return json_plain(value.item(), where)
+        return _plain(value.item(), where, ancestors)
     if isinstance(value, os.PathLike):
         return os.fspath(value)
     raise TypeError(

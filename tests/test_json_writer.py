@@ -62,6 +62,20 @@ def test_anything_else_raises_naming_the_file_and_the_key(tmp_path, doc, where):
     assert not (tmp_path / "other.json").exists()
 
 
+def test_a_document_that_contains_itself_is_refused_naming_where_and_shared_parts_are_not(tmp_path):
+    loop: dict = {"a": 1}
+    loop["inner"] = {"back": loop}
+    with pytest.raises(TypeError, match=r"inner.back contains itself"):
+        atomic_write_json(tmp_path / "loop.json", {"hyperparameters": loop})
+    rows: list = [1]
+    rows.append(rows)
+    with pytest.raises(TypeError, match=r"rows\[1\] contains itself"):
+        json_plain({"rows": rows})
+    shared = [1, 2]  # the same list twice is not a cycle
+    assert json_plain({"a": shared, "b": (shared, shared)}) == {"a": [1, 2], "b": [[1, 2], [1, 2]]}
+    assert not (tmp_path / "loop.json").exists()
+
+
 def test_layout_indent_sorted_keys_final_newline(tmp_path):
     write_json(tmp_path / "a.json", {"b": 1, "a": [np.float64(0.25)]})
     assert (tmp_path / "a.json").read_text() == '{\n  "a": [\n    0.25\n  ],\n  "b": 1\n}\n'
