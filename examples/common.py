@@ -61,6 +61,7 @@ __all__ = [
     "fraction_arg",
     "int_arg",
     "read_eval_csv",
+    "reaches_stop",
     "refuse_links",
     "seed_arg",
     "run_path",
@@ -101,6 +102,13 @@ REQUIRED_EVAL_FIELDS: tuple[str, ...] = ("frames", "success_rate")
 
 #: ``train_state.json``'s key, present when ``--stop-at-success`` ended the run (its value: the success level)
 STOPPED_AT_SUCCESS_KEY = "stopped_at_success"
+
+
+def reaches_stop(level: float | None, success_rate: float | None) -> bool:
+    """Whether an evaluation of ``success_rate`` ends a run under ``--stop-at-success level`` (``None``: no
+    level, or an env without a success signal: never)."""
+    return level is not None and success_rate is not None and success_rate >= level
+
 
 #: The most rows an ``eval.csv`` may hold (a reader refuses more at once, before it spends memory on them).
 MAX_EVAL_ROWS = 100_000

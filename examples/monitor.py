@@ -35,7 +35,7 @@ from sb3_integration.callback import ADSCallback
 from sb3_integration.evaluation import EvalEventCallback, EvalResult
 from sb3_integration.persistence import CheckpointError, save_run
 
-from .common import EVAL_FIELDS, STOPPED_AT_SUCCESS_KEY, atomic_write_text, write_eval_csv, write_json
+from .common import EVAL_FIELDS, STOPPED_AT_SUCCESS_KEY, atomic_write_text, reaches_stop, write_eval_csv, write_json
 from .run_spec import RunSpec
 from .video import FinalEvalVideo
 
@@ -329,8 +329,7 @@ class EvalLog(EvalEventCallback):
         self.logger.record("time/frames", row["frames"])
         self.logger.record("time/total_timesteps", result.step)
         self.logger.dump(step=result.step)
-        level, success = self.spec.stop_at_success, row["success_rate"]
-        if level is None or success is None or success < level:
+        if not reaches_stop(self.spec.stop_at_success, row["success_rate"]):
             return True
         self.stopped_at = row["frames"]  # training stops here
         return False

@@ -439,7 +439,7 @@ def _train(spec: RunSpec, device: str, directory: Path, saved_config: dict | Non
             done = steps_to_frames(model.num_timesteps, spec.action_repeat)
             print(f"{directory}: already at {done} frames (>= --frames {spec.frames}).", file=sys.stderr)
         return directory
-    video = FinalEvalVideo(demos, directory / VIDEO_FILE) if spec.video else None
+    video = FinalEvalVideo(demos, directory / VIDEO_FILE, stop_at_success=spec.stop_at_success) if spec.video else None
     clock = RunClock.resumed(start_state)
     monitor = RunMonitor(directory, spec, steps_to_frames(total_steps, spec.action_repeat), rows, clock, video)
     ads_callback.add_callback_after_eval(*monitor.callbacks)

@@ -47,7 +47,7 @@ from ads_wrappers.contract import INFO_KEY
 from ads_wrappers.demos import DemoSet
 from sb3_integration.evaluation import EvalEventCallback, EvalResult
 
-from .common import CliParser, int_arg
+from .common import CliParser, int_arg, reaches_stop
 
 if TYPE_CHECKING:
     from io import BufferedWriter
@@ -266,28 +266,42 @@ def read_gif(path: str | Path) -> np.ndarray:
 # The final evaluation
 # --------------------------------------------------------------------------------------------------
 class FinalEvalVideo(EvalEventCallback):
-    """A child of the run's ADSCallback: records the first episode of the final evaluation and writes the GIF.
+    """A child of the run's ADSCallback: records the first episode of the run's last evaluation and writes the GIF.
 
     It gives the final evaluation an :class:`EpisodeRecorder` for its first env (:meth:`episode_wrapper`; the
     evaluation runs its episodes through it, the eval env itself is not changed) and writes the GIF when that
-    evaluation's result comes (:meth:`on_eval`).
+    evaluation's result comes (:meth:`on_eval`). Under ``--stop-at-success`` any evaluation can be the last
+    (the one whose success reaches the level ends the run), so then every evaluation's first episode is
+    recorded (a 128 px fast render of one episode) and the GIF is written by the final one or by the one
+    that stops the run (:func:`~examples.common.reaches_stop`).
 
     :param demos: the run's demos
     :param path: the GIF to write
     :param size: side of each panel (pixels)
     :param fps: GIF frame rate
+    :param stop_at_success: the run's ``--stop-at-success`` level (``None``: the run ends at its budget)
     """
 
-    def __init__(self, demos: DemoSet, path: str | Path, size: int = 128, fps: float = 20.0) -> None:
+    def __init__(
+        self,
+        demos: DemoSet,
+        path: str | Path,
+        size: int = 128,
+        fps: float = 20.0,
+        stop_at_success: float | None = None,
+    ) -> None:
         super().__init__()
         self.demos, self.path = demos, Path(path)
         self.size, self.fps = int(size), float(fps)
+        self.stop_at_success = stop_at_success
         self.recorder: EpisodeRecorder | None = None
         self._disabled = False
 
     def episode_wrapper(self, final: bool) -> Callable[[gym.Env], gym.Env] | None:
-        """The recorder for a final evaluation's first env; ``None`` for the others (or an env it cannot record)."""
-        return self._record if final and not self._disabled else None
+        """The recorder for the first env of an evaluation that can be the last; ``None`` for the others (or an
+        env it cannot record)."""
+        can_be_last = final or self.stop_at_success is not None
+        return self._record if can_be_last and not self._disabled else None
 
     def _record(self, env: gym.Env) -> gym.Env:
         self._close()
@@ -305,8 +319,10 @@ class FinalEvalVideo(EvalEventCallback):
             self.recorder = None
 
     def _on_eval(self, result: EvalResult) -> bool:
-        if result.final:
+        if result.final or reaches_stop(self.stop_at_success, result.success_rate):
             self.write()
+        else:
+            self._close()  # recorded in case it was the last; it was not
         return True
 
     def _on_training_end(self) -> None:

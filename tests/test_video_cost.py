@@ -214,3 +214,34 @@ def test_final_policy_gif_of_a_saved_run(video_run, tmp_path, capsys):
     with pytest.raises(SystemExit):
         video_main([str(tmp_path)])  # no config.json: a usage error
     assert "config.json not found" in capsys.readouterr().err
+
+
+def test_a_run_stopped_by_stop_at_success_writes_the_gif_of_its_last_evaluation(tmp_path, video_run):
+    """Under ``--stop-at-success`` any evaluation can be the last: the one that stops the run writes the GIF."""
+    demos = video_run[0] / "demos"
+    argv = [*TINY, "--demo-dir", str(demos), "--logdir", str(tmp_path / "runs"), "--stop-at-success", "0"]
+    argv[argv.index("--frames") + 1] = "384"  # evaluations at 128, 256, 384: the first stops it
+    directory = train_main(argv)
+    assert [r["frames"] for r in read_eval_csv(directory / "eval.csv")] == [128]
+    assert read_gif(directory / VIDEO_FILE).shape == (64, 128 + CAPTION_HEIGHT, 2 * 128, 3)
+
+
+def test_a_level_never_reached_writes_the_gif_at_the_final_evaluation_only(tmp_path, video_run, monkeypatch):
+    from examples import video
+
+    written: list[int] = []
+    original = video.FinalEvalVideo.write
+
+    def counting(self):
+        written.append(int(self.model.num_timesteps))
+        return original(self)
+
+    monkeypatch.setattr(video.FinalEvalVideo, "write", counting)
+    demos = video_run[0] / "demos"
+    argv = [*TINY, "--demo-dir", str(demos), "--logdir", str(tmp_path / "runs"), "--stop-at-success", "1"]
+    argv[argv.index("--frames") + 1] = "256"
+    directory = train_main(argv)
+    rows = read_eval_csv(directory / "eval.csv")
+    assert [r["frames"] for r in rows] == [128, 256] and all(r["success_rate"] < 1 for r in rows)
+    assert written == [128]  # agent steps of the final evaluation (action repeat 2); the first was discarded
+    assert read_gif(directory / VIDEO_FILE).shape[0] == 64
