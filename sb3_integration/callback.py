@@ -131,8 +131,13 @@ def resolve_update_mode(update_mode: str | None, rule: str | None, has_eval_env:
     return update_mode
 
 
-def check_model(model: Any, info_key: str) -> ADSReplayBuffer:
-    """The model's ADS replay buffer, after checking the model can be trained with ADS (n-step copied over)."""
+def adopt_model(model: Any, info_key: str) -> ADSReplayBuffer:
+    """Check that ``model`` can be trained with ADS and return its ADS replay buffer, which takes the algorithm's
+    ``n_steps`` when only the algorithm sets one (the one change it makes; a conflict is refused).
+
+    :raises TypeError: an on-policy algorithm, or a buffer that is not an :class:`ADSReplayBuffer`
+    :raises ValueError: reward normalisation, another ``info_key``, gamma outside (0, 1), two ``n_steps``
+    """
     if not isinstance(model, OffPolicyAlgorithm):
         raise TypeError(
             f"ADSCallback needs an off-policy algorithm with a replay buffer (SAC, TD3, DDPG, TQC, "
@@ -229,7 +234,7 @@ class ADSCallback(BaseCallback):
     :param verbose: 1 prints every change of k
     """
 
-    model: OffPolicyAlgorithm  # check_model refuses any other
+    model: OffPolicyAlgorithm  # adopt_model refuses any other
 
     def __init__(
         self,
@@ -301,7 +306,7 @@ class ADSCallback(BaseCallback):
 
     @property
     def _buffer(self) -> ADSReplayBuffer:
-        """The model's replay buffer, an ADSReplayBuffer (``check_model`` saw to it when attaching)."""
+        """The model's replay buffer, an ADSReplayBuffer (``adopt_model`` saw to it when attaching)."""
         return cast(ADSReplayBuffer, self.model.replay_buffer)
 
     def ungated_gradient_steps(self) -> Any:
@@ -314,7 +319,7 @@ class ADSCallback(BaseCallback):
 
     # ------------------------------------------------------------------ setup
     def _init_callback(self) -> None:
-        check_model(self.model, self.info_key)
+        adopt_model(self.model, self.info_key)
         for child in self.children:
             child.init_callback(self.model)
 
@@ -325,7 +330,7 @@ class ADSCallback(BaseCallback):
         restored gamma before ``learn`` is called.
         """
         self.model = model
-        check_model(model, self.info_key)
+        adopt_model(model, self.info_key)
         self._bind(model.get_env())
         self.discount.apply(model, self.verbose)
 
