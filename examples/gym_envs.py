@@ -201,13 +201,28 @@ def _import_function(spec: str, flag: str, expected: str) -> Callable[..., Any]:
     if not sep or not module_name or not function:
         raise ValueError(f"{flag} {spec!r}: give {expected}")
     try:
-        module = importlib.import_module(module_name)
+        module = _import_module(module_name)
     except ImportError as err:
         raise ValueError(f"{flag} {spec!r}: cannot import {module_name} ({err})") from None
     fn = getattr(module, function, None)
     if not callable(fn):
         raise ValueError(f"{flag} {spec!r}: {module_name} has no function {function}")
     return UserFunction(fn, f"{flag} {spec}")
+
+
+def _import_module(name: str) -> Any:
+    """``importlib.import_module``; ``examples.X`` (a checkout's name) falls back to ``ads_examples.X``, the name
+    the installed commands (``ads-train``, ``ads-demos``) see the same scripts under."""
+    try:
+        return importlib.import_module(name)
+    except ModuleNotFoundError as err:
+        top, _, rest = name.partition(".")
+        if top != "examples" or err.name not in ("examples", name):
+            raise
+        try:
+            return importlib.import_module("ads_examples" + ("." + rest if rest else ""))
+        except ImportError:
+            raise err from None
 
 
 class UserFunction:

@@ -14,7 +14,7 @@ from ads_wrappers import ADSRewardWrapper  # noqa: E402
 from ads_wrappers.demos import DemoSet  # noqa: E402
 from examples.common import read_eval_csv  # noqa: E402
 from examples.generate_demos import main as demos_main  # noqa: E402
-from examples.gym_envs import SuccessFlag, load_policy, make_gym_env, parse_env_kwargs  # noqa: E402
+from examples.gym_envs import SuccessFlag, load_features, load_policy, make_gym_env, parse_env_kwargs  # noqa: E402
 from examples.train import main as train_main  # noqa: E402
 from tests.test_cli_errors import fails  # noqa: E402
 
@@ -122,6 +122,29 @@ def test_success_flag_and_kwargs():
         make_gym_env("Blackjack-v1")  # Tuple observations
     with pytest.raises(ValueError, match="module:function"):
         load_policy("just_a_name", Env())
+
+
+def test_function_specs_under_the_installed_name_and_the_checkout_name(monkeypatch):
+    """The installed commands see the scripts as ``ads_examples``; ``examples.X:f`` (as the docs write it from a
+    checkout) falls back to it when ``examples`` itself cannot be imported; other failures stay as they are."""
+    import importlib
+
+    from examples import gym_envs
+
+    assert load_features("ads_examples.gym_envs:reacher_goal_features").fn.__name__ == "reacher_goal_features"
+    real = importlib.import_module
+
+    def no_checkout(name, *args):
+        if name == "examples" or name.startswith("examples."):
+            raise ModuleNotFoundError(f"No module named {name.split('.')[0]!r}", name="examples")
+        return real(name, *args)
+
+    monkeypatch.setattr(gym_envs.importlib, "import_module", no_checkout)
+    assert load_features("examples.gym_envs:reacher_goal_features").fn.__name__ == "reacher_goal_features"
+    with pytest.raises(ValueError, match=r"cannot import examples.nothing_here \(No module named 'examples'\)"):
+        load_features("examples.nothing_here:f")
+    with pytest.raises(ValueError, match="cannot import posixpath_not_there"):
+        load_features("posixpath_not_there:f")
 
 
 @pytest.mark.slow
