@@ -250,7 +250,7 @@ def json_plain(value: Any, where: str = "") -> Any:
 def _plain(value: Any, where: str, ancestors: frozenset[int]) -> Any:
     if isinstance(value, _JSON_SCALARS):
         return value
-    if isinstance(value, Mapping | list | tuple):
+    if isinstance(value, Mapping | list | tuple | np.ndarray):
         if id(value) in ancestors:
             raise TypeError(f"cannot write JSON: {where or 'the document'} contains itself (a cycle)")
         ancestors = ancestors | {id(value)}

@@ -212,17 +212,26 @@ def _import_function(spec: str, flag: str, expected: str) -> Callable[..., Any]:
 
 def _import_module(name: str) -> Any:
     """``importlib.import_module``; ``examples.X`` (a checkout's name) falls back to ``ads_examples.X``, the name
-    the installed commands (``ads-train``, ``ads-demos``) see the same scripts under."""
+    the installed commands (``ads-train``, ``ads-demos``) see the same scripts under. Only a missing ``examples.X``
+    (or a package above it) falls back; an import that fails inside the module names what it lacks."""
     try:
         return importlib.import_module(name)
     except ModuleNotFoundError as err:
         top, _, rest = name.partition(".")
-        if top != "examples" or err.name not in ("examples", name):
+        if top != "examples" or not _is_on_path(err.name, name):
             raise
+        alt = "ads_examples" + ("." + rest if rest else "")
         try:
-            return importlib.import_module("ads_examples" + ("." + rest if rest else ""))
-        except ImportError:
-            raise err from None
+            return importlib.import_module(alt)
+        except ModuleNotFoundError as alt_err:
+            if not _is_on_path(alt_err.name, alt):
+                raise  # the installed module exists and lacks a dependency: name it
+            raise ModuleNotFoundError(f"{err} (nor {alt})", name=err.name) from None
+
+
+def _is_on_path(missing: str | None, name: str) -> bool:
+    """Whether ``missing`` is ``name`` or a package above it (``a`` or ``a.b`` for ``a.b.c``)."""
+    return missing is not None and (missing == name or name.startswith(missing + "."))
 
 
 class UserFunction:

@@ -381,7 +381,7 @@ def _env_args(parser: CliParser) -> None:
         "--no-video",
         dest="video",
         action="store_false",
-        help="do not write RUN_DIR/last_eval.gif (the final evaluation's first episode beside its matched demo)",
+        help="do not write RUN_DIR/last_eval.gif (the last evaluation's first episode beside its matched demo)",
     )
 
 

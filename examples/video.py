@@ -1,14 +1,15 @@
 """The per-run video of ``examples.train``: the last evaluation's first episode beside its matched demo.
 
-``RUN_DIR/last_eval.gif`` shows, frame by frame, the task camera of the first episode of the run's final
-evaluation (left) beside the demo that episode matched best (right: the demo with the largest OT score,
-``info["ads"]["demo_index"]``; :func:`matched_demo`), with a caption (frame index, success so far, demo index). Off with
-``--no-video``.
+``RUN_DIR/last_eval.gif`` shows, frame by frame, the task camera of the first episode of the run's last
+evaluation (the final one, or the one that ``--stop-at-success`` stopped the run at; left) beside the demo
+that episode matched best (right: the demo with the largest OT score, ``info["ads"]["demo_index"]``;
+:func:`matched_demo`), with a caption (frame index, success so far, demo index). Off with ``--no-video``.
 
 * Agent side: :class:`EpisodeRecorder`, a Gymnasium wrapper around the first env of the final evaluation's
-  episodes only (:class:`FinalEvalVideo`, a child of the run's ADSCallback, hands it to that evaluation, which
-  runs its episodes through it without changing the eval env), renders the reset frame
-  and every step of one episode with its own small renderer (``size`` px, no shadows or reflections).
+  episodes only (every evaluation's under ``--stop-at-success``; :class:`FinalEvalVideo`, a child of the
+  run's ADSCallback, hands it to that evaluation, which runs its episodes through it without changing the
+  eval env), renders the reset frame and every step of one episode with its own small renderer (``size``
+  px, no shadows or reflections).
   State runs render nothing else, so only that episode (about 64 frames) pays for rendering.
 * Demo side (:func:`demo_frames`): the demos' stored cost views (pixel demos), resized; else, for demos
   recorded by the scripted expert (``examples.generate_demos``: ``metadata["seed"]``, attempt ``a`` reset
@@ -101,6 +102,10 @@ class EpisodeRecorder(gym.Wrapper):
 
     def _render(self) -> np.ndarray:
         return self._renderer.render(self._world.base_env.data)
+
+    def render_now(self) -> np.ndarray:
+        """One frame of the simulator's current state (checks that the renderer works; nothing is recorded)."""
+        return self._render()
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
@@ -294,22 +299,25 @@ class FinalEvalVideo(EvalEventCallback):
         self.demos, self.path = demos, Path(path)
         self.size, self.fps = int(size), float(fps)
         self.stop_at_success = stop_at_success
+        self._no_success_signal = False  # an env without one never stops at a success level
         self.recorder: EpisodeRecorder | None = None
         self._disabled = False
 
     def episode_wrapper(self, final: bool) -> Callable[[gym.Env], gym.Env] | None:
         """The recorder for the first env of an evaluation that can be the last; ``None`` for the others (or an
         env it cannot record)."""
-        can_be_last = final or self.stop_at_success is not None
+        can_be_last = final or (self.stop_at_success is not None and not self._no_success_signal)
         return self._record if can_be_last and not self._disabled else None
 
     def _record(self, env: gym.Env) -> gym.Env:
         self._close()
         try:
             self.recorder = EpisodeRecorder(env, self.size)
-        except (AttributeError, ImportError) as err:
+            self.recorder.render_now()  # a renderer that cannot draw (no GL) is found here, not mid-episode
+        except Exception as err:  # the video is optional: any failure to render turns it off, never the run
+            self._close()
             self._disabled = True
-            _log(f"not recorded: {err}")
+            _log(f"not recorded: {type(err).__name__}: {err}")
             return env
         return self.recorder
 
@@ -319,6 +327,7 @@ class FinalEvalVideo(EvalEventCallback):
             self.recorder = None
 
     def _on_eval(self, result: EvalResult) -> bool:
+        self._no_success_signal = result.success_rate is None
         if result.final or reaches_stop(self.stop_at_success, result.success_rate):
             self.write()
         else:

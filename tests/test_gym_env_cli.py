@@ -141,8 +141,17 @@ def test_function_specs_under_the_installed_name_and_the_checkout_name(monkeypat
 
     monkeypatch.setattr(gym_envs.importlib, "import_module", no_checkout)
     assert load_features("examples.gym_envs:reacher_goal_features").fn.__name__ == "reacher_goal_features"
-    with pytest.raises(ValueError, match=r"cannot import examples.nothing_here \(No module named 'examples'\)"):
+    with pytest.raises(ValueError, match=r"cannot import examples.nothing_here \(No module named 'examples' \(nor "):
         load_features("examples.nothing_here:f")
+
+    def failing_import(name, *args):  # ads_examples.broken exists and imports a package that is missing
+        if name == "ads_examples.broken":
+            raise ModuleNotFoundError("No module named 'no_such_dependency'", name="no_such_dependency")
+        return no_checkout(name, *args)
+
+    monkeypatch.setattr(gym_envs.importlib, "import_module", failing_import)
+    with pytest.raises(ValueError, match="No module named 'no_such_dependency'"):
+        load_features("examples.broken:f")
     with pytest.raises(ValueError, match="cannot import posixpath_not_there"):
         load_features("posixpath_not_there:f")
 

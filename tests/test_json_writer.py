@@ -71,6 +71,10 @@ def test_a_document_that_contains_itself_is_refused_naming_where_and_shared_part
     rows.append(rows)
     with pytest.raises(TypeError, match=r"rows\[1\] contains itself"):
         json_plain({"rows": rows})
+    holder = np.empty(1, dtype=object)
+    holder[0] = holder
+    with pytest.raises(TypeError, match=r"x\[0\] contains itself"):
+        json_plain({"x": holder})
     shared = [1, 2]  # the same list twice is not a cycle
     assert json_plain({"a": shared, "b": (shared, shared)}) == {"a": [1, 2], "b": [[1, 2], [1, 2]]}
     assert not (tmp_path / "loop.json").exists()

@@ -245,3 +245,19 @@ def test_a_level_never_reached_writes_the_gif_at_the_final_evaluation_only(tmp_p
     assert [r["frames"] for r in rows] == [128, 256] and all(r["success_rate"] < 1 for r in rows)
     assert written == [128]  # agent steps of the final evaluation (action repeat 2); the first was discarded
     assert read_gif(directory / VIDEO_FILE).shape[0] == 64
+
+
+def test_a_renderer_that_cannot_draw_turns_the_video_off_not_the_run(tmp_path, video_run, monkeypatch, capsys):
+    from examples import video
+
+    def no_gl(self):
+        raise RuntimeError("gladLoadGL error")
+
+    monkeypatch.setattr(video.EpisodeRecorder, "render_now", no_gl)
+    demos = video_run[0] / "demos"
+    argv = [*TINY, "--demo-dir", str(demos), "--logdir", str(tmp_path / "runs"), "--stop-at-success", "1"]
+    argv[argv.index("--frames") + 1] = "256"
+    directory = train_main(argv)
+    assert [r["frames"] for r in read_eval_csv(directory / "eval.csv")] == [128, 256]
+    assert not (directory / VIDEO_FILE).exists()
+    assert capsys.readouterr().err.count("not recorded: RuntimeError: gladLoadGL error") == 1  # then off
