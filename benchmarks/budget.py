@@ -16,6 +16,9 @@ Usage::
     python -m benchmarks.budget benchmarks/results/ceiling [--level 0.8] [--tolerance 0.1] [--cap 500k]
         [--out benchmarks/results/ceiling/budgets.json]
 
+A study at those budgets reads its runs through :func:`cut_at_budgets` (``benchmarks.report --budgets``): each
+run's evaluations up to its task's budget, so that the pilot's own run serves as a seed of the ceiling up to B.
+
 >>> rows = [{"frames": 10, "success_rate": 0.1}, {"frames": 20, "success_rate": 0.9}]
 >>> budget(rows)["frames"], budget(rows)["rule"]
 (20, 'reached 0.8')
@@ -26,8 +29,10 @@ Usage::
 
 from __future__ import annotations
 
+import json
 import sys
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -36,9 +41,9 @@ import numpy as np
 from ads_wrappers.atomic import atomic_write_json
 from benchmarks.ceiling import CEILING
 from examples.common import CliParser, fraction_arg, frames_arg
-from examples.runs import load_runs, seed_values
+from examples.runs import Run, load_runs, seed_values
 
-__all__ = ["budget", "budgets", "main"]
+__all__ = ["apply_budgets", "budget", "budgets", "budgets_markdown", "cut_at_budgets", "main", "read_budgets"]
 
 Rows = Sequence[Mapping[str, Any]]
 
@@ -81,6 +86,69 @@ def budgets(root: str | Path, **rule: Any) -> dict[str, dict[str, Any]]:
         ]
         out[task] = {**budget(mean_rows, **rule), "seeds": len(seeds), "last_frames": mean_rows[-1]["frames"]}
     return out
+
+
+def read_budgets(path: str | Path) -> dict[str, int | None]:
+    """``{task: frames}`` of a ``budgets.json`` that :func:`main` wrote (``None``: no budget for that task).
+
+    :raises ValueError: naming the file, when it cannot be read or is not such a file
+    """
+    try:
+        table = json.loads(Path(path).read_text(encoding="utf-8"))["budgets"]
+        out = {str(task): entry["frames"] for task, entry in table.items()}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
+        raise ValueError(
+            f"{path}: not a budgets file ({type(err).__name__}: {err}); write one with "
+            "python -m benchmarks.budget PILOT_DIR"
+        ) from None
+    for task, frames in out.items():
+        if frames is not None and (isinstance(frames, bool) or not isinstance(frames, int) or frames <= 0):
+            raise ValueError(
+                f"{path}: the budget of {task} is {frames!r}; expected a positive number of frames or null"
+            )
+    return out
+
+
+def cut_at_budgets(runs: Sequence[Run], table: Mapping[str, int | None]) -> tuple[list[Run], list[str]]:
+    """Each run of a task with a budget, its evaluations cut at that budget (``frames <= B``); and the tasks left
+    out (no budget in ``table``, or none at all), sorted. A run with no evaluation up to B is left out with its
+    rows; the others keep their order."""
+    kept, left_out = [], set()
+    for run in runs:
+        limit = table.get(run.task)
+        if limit is None:
+            left_out.add(run.task)
+            continue
+        rows = tuple(row for row in run.rows if int(row["frames"]) <= limit)
+        if rows:
+            kept.append(run if len(rows) == len(run.rows) else replace(run, rows=rows))
+    return kept, sorted(left_out)
+
+
+def apply_budgets(runs: Sequence[Run], path: str | Path) -> tuple[list[Run], dict[str, Any], list[Path]]:
+    """``benchmarks.report --budgets``: the runs cut at the budgets of the file at ``path``
+    (:func:`cut_at_budgets`); what was applied (``file``, ``frames`` per task kept, ``left_out``); and the
+    directories of the runs cut or left out, whose media (a video of the last evaluation) come after B.
+
+    :raises ValueError: from :func:`read_budgets`
+    """
+    table = read_budgets(path)
+    kept, left_out = cut_at_budgets(runs, table)
+    whole = {id(r) for r in kept}  # cut_at_budgets keeps a run that is not cut as the same object
+    frames = {task: table[task] for task in sorted({r.task for r in kept})}
+    applied = {"file": str(path), "frames": frames, "left_out": left_out}
+    return kept, applied, [r.directory for r in runs if id(r) not in whole]
+
+
+def budgets_markdown(applied: Mapping[str, Any] | None) -> list[str]:
+    """The report's opening line on the budgets :func:`apply_budgets` applied (none: no line)."""
+    if not applied:
+        return []
+    frames = ", ".join(f"{task} {b:,}" for task, b in applied["frames"].items())
+    line = f"Every run is read up to its task's budget (`{applied['file']}`): {frames} frames."
+    if applied["left_out"]:
+        line += f" Left out (no budget): {', '.join(applied['left_out'])}."
+    return [line, ""]
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, dict[str, Any]]:

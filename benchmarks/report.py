@@ -4,6 +4,7 @@ Usage::
 
     python -m benchmarks.report benchmarks/results/study [MORE_DIRS[:LABEL] ...] [--out DIR]
         [--reference ot-ads [gaifo-ads ...]] [--threshold 0.5] [--compare benchmarks/results/study_utd1]
+        [--budgets benchmarks/results/ceiling/budgets.json]
 
 It reads every ``DIR/TASK/METHOD/seedK/eval.csv`` (``DIR:LABEL`` names that directory's methods
 ``LABEL/METHOD``) and writes into ``--out`` (default: the first ``DIR``):
@@ -33,6 +34,10 @@ It reads every ``DIR/TASK/METHOD/seedK/eval.csv`` (``DIR:LABEL`` names that dire
 * ``performance_profile.png``: per method, the fraction of runs whose mean success exceeds each level
   (all tasks, equal weight per task), with a stratified-bootstrap band.
 
+With ``--budgets FILE`` (``python -m benchmarks.budget``) every run is read up to its task's budget and the
+tasks without one are left out (:func:`benchmarks.budget.apply_budgets`): a study at those budgets reads the
+pilot's ceiling run as one of its seeds, its evaluations after B unread.
+
 With ``--compare STUDY_DIR`` the report also places each run among that study's seeds of the same task
 and method, cut at the run's frames (:mod:`benchmarks.placement`): one seed is a coin toss, the study over
 seeds is the result.
@@ -49,14 +54,16 @@ import os
 import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ads_wrappers.atomic import atomic_write_json, atomic_write_text, check_writable_file
-from ads_wrappers.frames import steps_to_frames
+from benchmarks.budget import apply_budgets, budgets_markdown
 from benchmarks.ceiling import ceiling_fractions, ceiling_markdown
 from benchmarks.placement import placement, placement_markdown
 from benchmarks.report_plots import plot_curves, plot_profile, score_key
+from benchmarks.run_notes import failed_runs, short_runs
 from benchmarks.stats import (
     final_success,
     frames_to_threshold,
@@ -134,42 +141,6 @@ def load_study(directories: Sequence[str | Path]) -> list[Run]:
     return runs
 
 
-def failed_runs(runs: Sequence[Run]) -> list[dict]:
-    """The runs that diverged (``failed.json``): they stay in every number, with the evaluations they reached."""
-    return [
-        {"task": r.task, "method": r.method, "seed": r.seed, "last_frames": int(r.rows[-1]["frames"])}
-        for r in runs
-        if r.failed
-    ]
-
-
-def _planned_frames(config: dict) -> int | None:
-    """The frames a ``config.json`` planned (its agent steps times its action repeat); ``None`` if it says none."""
-    try:
-        return steps_to_frames(config.get("total_agent_steps"), config.get("frames_per_agent_step"))
-    except (TypeError, ValueError):  # missing, not whole numbers, or out of range
-        return None
-
-
-def short_runs(runs: Sequence[Run]) -> list[dict]:
-    """The runs whose last evaluation comes before the frames their ``config.json`` planned (cut short, or not
-    finished yet), diverged runs aside; ``stopped_at_success`` is the level of those ``--stop-at-success`` ended on
-    purpose (``None`` for the others)."""
-    out = []
-    for r in runs:
-        config = r.config or {}
-        planned = _planned_frames(config)
-        last = int(r.rows[-1]["frames"])
-        if r.failed or planned is None or last >= planned:
-            continue
-        level = (config.get("args") or {}).get("stop_at_success")
-        success = r.rows[-1].get("success_rate")
-        stopped = level is not None and success is not None and success >= level
-        entry = {"task": r.task, "method": r.method, "seed": r.seed, "last_frames": last, "planned": planned}
-        out.append({**entry, "stopped_at_success": level if stopped else None})
-    return out
-
-
 def _refuse(run: RunInfo, err: Exception) -> None:
     """A report never drops a seed silently: an ``eval.csv`` it cannot read stops it, naming the file."""
     raise ReportError(
@@ -212,13 +183,17 @@ def cost_shares(data: dict) -> list[dict]:
     return out
 
 
-def run_media(directories: Sequence[str | Path], out: Path) -> list[dict]:
+def run_media(directories: Sequence[str | Path], out: Path, skip: Iterable[Path] = ()) -> list[dict]:
     """Each run's ``last_eval.gif`` (else ``final_policy.gif``, from ``python -m examples.video``) and
-    ``gamma_k.png`` that exist, as paths relative to ``out`` (for Markdown)."""
+    ``gamma_k.png`` that exist, as paths relative to ``out`` (for Markdown), except the runs in ``skip``
+    (directories: those cut at a budget, whose video comes after it, or left out)."""
+    skipped = {Path(p).resolve() for p in skip}
     media = []
     for entry in directories:
         path, _, label = str(entry).partition(":")
         for run in find_runs([Path(path)]):
+            if run.path.parent.resolve() in skipped:
+                continue
             files = {}
             for key, name in (("video", "last_eval.gif"), ("video", "final_policy.gif"), ("gamma_k", "gamma_k.png")):
                 candidate = run.path.parent / name
@@ -497,7 +472,8 @@ def _run_lists(summary: dict) -> list[str]:
 
 def to_markdown(summary: dict) -> str:
     """The report as Markdown: scores, probabilities of improvement, per-seed lists, media."""
-    lines = _score_tables(summary) + ceiling_markdown(summary.get("ceiling", []))
+    lines = budgets_markdown(summary.get("budgets")) + _score_tables(summary)
+    lines += ceiling_markdown(summary.get("ceiling", []))
     lines += _improvement_tables(summary) + _run_lists(summary)
     if summary.get("media"):
         lines += _media_markdown(summary["media"])
@@ -526,6 +502,14 @@ def build_parser() -> CliParser:
     parser.add_argument("--threshold", type=success_level, default=0.5, help="success level for 'frames to reach'")
     parser.add_argument("--reps", type=int_arg(1), default=2000, help="bootstrap resamples")
     parser.add_argument(
+        "--budgets",
+        type=Path,
+        default=None,
+        metavar="BUDGETS_JSON",
+        help="cut every run at its task's budget from this file (python -m benchmarks.budget) and leave out the "
+        "tasks without one: a pilot's run then serves as a seed up to B",
+    )
+    parser.add_argument(
         "--compare",
         type=Path,
         default=None,
@@ -535,14 +519,19 @@ def build_parser() -> CliParser:
     return parser
 
 
-def _inputs(args: argparse.Namespace) -> tuple[dict, dict[str, list[dict]], Path]:
-    """The runs' data, the runs that diverged or stopped short, and the output folder, checked before any number
-    is computed.
+def _inputs(args: argparse.Namespace) -> tuple[dict, dict[str, Any], list[Path], Path]:
+    """The runs' data (cut at ``--budgets``), the runs that diverged or stopped short, the run directories whose
+    media are not shown, and the output folder, checked before any number is computed.
 
     :raises ReportError: for a damaged ``eval.csv``, no runs, a ``--reference`` without runs, or an ``--out``
         that cannot be written
     """
-    runs = load_study(args.directories)
+    runs, budgets, skip = load_study(args.directories), None, []
+    if args.budgets is not None:
+        try:
+            runs, budgets, skip = apply_budgets(runs, args.budgets)
+        except ValueError as err:
+            raise ReportError(f"--budgets: {err}") from None
     data = _by_seed(runs)
     if not data:
         raise ReportError(
@@ -561,7 +550,11 @@ def _inputs(args: argparse.Namespace) -> tuple[dict, dict[str, list[dict]], Path
         check_writable_file(out / "report.md")
     except ValueError as err:
         raise ReportError(f"--out: {err} Choose another --out.") from None
-    return data, {"failed": failed_runs(runs), "short": short_runs(runs)}, out
+    caps = budgets["frames"] if budgets else None
+    notes: dict[str, Any] = {"failed": failed_runs(runs), "short": short_runs(runs, caps)}
+    if budgets:
+        notes["budgets"] = budgets
+    return data, notes, skip, out
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
@@ -569,13 +562,13 @@ def main(argv: Sequence[str] | None = None) -> dict:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        data, notes, out = _inputs(args)
+        data, notes, skip, out = _inputs(args)
     except ReportError as err:
         parser.fail(err)
     references = args.reference or ["ot-ads"]
     summary = summarise(data, references, args.threshold, args.reps)
     summary.update(notes)  # the runs that diverged, and those short of their planned frames
-    summary["media"] = run_media(args.directories, out)
+    summary["media"] = run_media(args.directories, out, skip)
     markdown = to_markdown(summary)
     if args.compare is not None:
         try:

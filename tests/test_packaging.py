@@ -72,7 +72,7 @@ def test_examples_import_and_run_under_the_installed_name(tmp_path):
 def test_pytest_prints_its_summary_and_collects_doctests():
     tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
     options = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]
-    assert options["testpaths"] == ["tests", "ads_wrappers", "sb3_integration"]
+    assert options["testpaths"] == ["tests", "ads_wrappers", "sb3_integration", "examples", "benchmarks"]
     assert "--doctest-modules" in options["addopts"] and "-q" not in options["addopts"].split()
     assert options["tmp_path_retention_policy"] == "failed"  # a run writes GBs; keep what failed only
     out = subprocess.run(
