@@ -8,9 +8,12 @@ observations should do better at the same budget. Per task, for every other meth
   over seeds, with a 95 % percentile-bootstrap interval (both groups of seeds resampled, seeded);
 * ``final_fraction`` -- the same on the final success (mean of the last three evaluations);
 * ``frames_to_half`` -- median over seeds of the frames at which a run first reaches half the ceiling's
-  final success (``inf``: fewer than half the seeds ever do); ``None`` when the ceiling's final success is 0.
+  final success (``inf``: fewer than half the seeds ever do); ``None`` when that final success is below
+  :data:`MIN_CEILING`.
 
-A ratio is ``None`` when the ceiling's success is 0 at that budget: there, nothing is learnable to recover.
+A ratio is ``None`` when the ceiling's score is below :data:`MIN_CEILING` at that budget: there, little is
+learnt to recover, and one lucky episode in the denominator turns the ratio into noise (a mean success of 0.01
+makes 0.25 read "25x the ceiling"). The ceiling's own scores stay in the table.
 
 >>> env = {1: ({"frames": 10, "success_rate": 0.5}, {"frames": 20, "success_rate": 1.0})}
 >>> ot = {1: ({"frames": 10, "success_rate": 0.0}, {"frames": 20, "success_rate": 0.5})}
@@ -29,10 +32,12 @@ import numpy as np
 
 from benchmarks.stats import final_success, frames_to_threshold, mean_success
 
-__all__ = ["CEILING", "ceiling_fractions", "ceiling_markdown", "ratio_ci"]
+__all__ = ["CEILING", "MIN_CEILING", "ceiling_fractions", "ceiling_markdown", "ratio_ci"]
 
 #: the env-reward method's name
 CEILING = "env"
+#: the least ceiling score (mean over its seeds) that a ratio is taken against: one episode in ten
+MIN_CEILING = 0.1
 
 Rows = Sequence[Mapping[str, Any]]
 
@@ -65,6 +70,11 @@ def _scores(runs: Mapping[int, Rows], score: Callable[[Rows], float]) -> np.ndar
     return np.array([score(runs[s]) for s in sorted(runs)])
 
 
+def _fraction_of(runs: np.ndarray, ceiling: np.ndarray, reps: int) -> dict[str, float] | None:
+    """:func:`ratio_ci` as a cell, ``None`` below :data:`MIN_CEILING`."""
+    return None if ceiling.mean() < MIN_CEILING else _cell(ratio_ci(runs, ceiling, reps))
+
+
 def ceiling_fractions(data: Mapping[str, Mapping[str, Mapping[int, Rows]]], reps: int = 2000) -> list[dict]:
     """Per task and method beside its ceiling, the numbers of the module docstring (``{task: {method: {seed:
     rows}}}`` in, as :func:`benchmarks.report.collect` gives)."""
@@ -75,7 +85,7 @@ def ceiling_fractions(data: Mapping[str, Mapping[str, Mapping[int, Rows]]], reps
             label = _label(ceiling)[0]
             env = methods[ceiling]
             env_mean, env_final = _scores(env, mean_success), _scores(env, final_success)
-            level = 0.5 * float(env_final.mean())
+            level = 0.5 * float(env_final.mean()) if env_final.mean() >= MIN_CEILING else 0.0
             for method in sorted(m for m in methods if m != ceiling and _label(m)[0] == label):
                 runs = methods[method]
                 half = None
@@ -90,8 +100,8 @@ def ceiling_fractions(data: Mapping[str, Mapping[str, Mapping[int, Rows]]], reps
                         "ceiling_seeds": len(env),
                         "ceiling_mean": float(env_mean.mean()),
                         "ceiling_final": float(env_final.mean()),
-                        "mean_fraction": _cell(ratio_ci(_scores(runs, mean_success), env_mean, reps)),
-                        "final_fraction": _cell(ratio_ci(_scores(runs, final_success), env_final, reps)),
+                        "mean_fraction": _fraction_of(_scores(runs, mean_success), env_mean, reps),
+                        "final_fraction": _fraction_of(_scores(runs, final_success), env_final, reps),
                         "frames_to_half": half,
                     }
                 )
@@ -100,7 +110,7 @@ def ceiling_fractions(data: Mapping[str, Mapping[str, Mapping[int, Rows]]], reps
 
 def _fraction(cell: dict[str, float] | None) -> str:
     if cell is None:
-        return "- (ceiling 0)"
+        return f"- (ceiling < {MIN_CEILING:.2f})"
     return f"{cell['estimate']:.2f} [{cell['low']:.2f}, {cell['high']:.2f}]"
 
 
@@ -116,7 +126,9 @@ def ceiling_markdown(cells: Sequence[dict]) -> list[str]:
         return []
     lines = [
         "",
-        f"Against the env-reward ceiling (`{CEILING}`: the same learner on the environment's own reward), per task:",
+        f"Against the env-reward ceiling (`{CEILING}`: the same learner on the environment's own reward), per task "
+        f"(a ratio only where the ceiling's score is at least {MIN_CEILING:.2f}: below it, one lucky episode is the "
+        "denominator):",
         "",
         "| task | method | seeds | ceiling: mean / final success (seeds) | mean success / ceiling's [95% CI] | "
         "final success / ceiling's [95% CI] | median frames to half the ceiling's final |",

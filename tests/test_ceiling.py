@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from benchmarks.ceiling import ceiling_fractions, ceiling_markdown, ratio_ci
+from benchmarks.ceiling import MIN_CEILING, ceiling_fractions, ceiling_markdown, ratio_ci
 from examples.runs import meaningful_rows
 
 
@@ -38,7 +38,21 @@ def test_zero_ceiling_gives_no_ratio():
     data = {"t": {"env": {1: run(0.0, 0.0)}, "ot": {1: run(0.0, 0.5)}}}
     (cell,) = ceiling_fractions(data, reps=50)
     assert cell["mean_fraction"] is None and cell["frames_to_half"] is None
-    assert "- (ceiling 0)" in "\n".join(ceiling_markdown([cell]))
+    assert "- (ceiling < 0.10)" in "\n".join(ceiling_markdown([cell]))
+
+
+def test_a_ceiling_below_the_floor_gives_no_ratio_and_one_above_does():
+    """Mean success 0.075 (one evaluation of 0.6 in eight) is below the floor, final success 0.2 above it."""
+    env = run(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.6)
+    data = {"t": {"env": {1: env}, "ot": {1: run(0.0, 0.0, 0.0, 0.0, 0.0, 0.1, 0.1, 0.1)}}}
+    (cell,) = ceiling_fractions(data, reps=50)
+    assert cell["ceiling_mean"] < MIN_CEILING <= cell["ceiling_final"]
+    assert cell["mean_fraction"] is None
+    assert cell["final_fraction"]["estimate"] == pytest.approx(0.1 / 0.2)
+    assert cell["frames_to_half"] == 60_000  # half of 0.2 first reached at the sixth evaluation
+    data["t"]["env"] = {1: run(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.2)}  # final 0.067: no ratio, no frames to half
+    (cell,) = ceiling_fractions(data, reps=50)
+    assert cell["final_fraction"] is None and cell["frames_to_half"] is None
 
 
 def test_fractions_frames_to_half_and_labels():
