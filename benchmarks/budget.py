@@ -40,7 +40,7 @@ import numpy as np
 
 from ads_wrappers.atomic import atomic_write_json
 from benchmarks.ceiling import CEILING
-from examples.common import CliParser, fraction_arg, frames_arg
+from examples.common import FAILED_FILE, CliParser, fraction_arg, frames_arg
 from examples.runs import Run, load_runs, seed_values
 
 __all__ = ["apply_budgets", "budget", "budgets", "budgets_markdown", "cut_at_budgets", "main", "read_budgets"]
@@ -109,10 +109,23 @@ def read_budgets(path: str | Path) -> dict[str, int | None]:
     return out
 
 
+def _diverged_by(run: Run, limit: int) -> bool:
+    """Whether ``run`` diverged at or before ``limit`` frames: it is marked failed, has no evaluation after
+    ``limit``, and its ``failed.json`` does not put the divergence later (one that does not say where counts)."""
+    if not run.failed or any(int(row["frames"]) > limit for row in run.rows):
+        return False
+    try:
+        frames = json.loads((run.directory / FAILED_FILE).read_text(encoding="utf-8")).get("frames")
+    except (OSError, ValueError, AttributeError):
+        return True
+    return not (isinstance(frames, int) and frames > limit)
+
+
 def cut_at_budgets(runs: Sequence[Run], table: Mapping[str, int | None]) -> tuple[list[Run], list[str]]:
     """Each run of a task with a budget, its evaluations cut at that budget (``frames <= B``); and the tasks left
     out (no budget in ``table``, or none at all), sorted. A run with no evaluation up to B is left out with its
-    rows; the others keep their order."""
+    rows; the others keep their order. A run that diverged only after B is no longer marked failed: up to B it
+    did not."""
     kept, left_out = [], set()
     for run in runs:
         limit = table.get(run.task)
@@ -120,8 +133,10 @@ def cut_at_budgets(runs: Sequence[Run], table: Mapping[str, int | None]) -> tupl
             left_out.add(run.task)
             continue
         rows = tuple(row for row in run.rows if int(row["frames"]) <= limit)
+        failed = _diverged_by(run, limit)
         if rows:
-            kept.append(run if len(rows) == len(run.rows) else replace(run, rows=rows))
+            same = len(rows) == len(run.rows) and failed == run.failed
+            kept.append(run if same else replace(run, rows=rows, failed=failed))
     return kept, sorted(left_out)
 
 
@@ -134,10 +149,10 @@ def apply_budgets(runs: Sequence[Run], path: str | Path) -> tuple[list[Run], dic
     """
     table = read_budgets(path)
     kept, left_out = cut_at_budgets(runs, table)
-    whole = {id(r) for r in kept}  # cut_at_budgets keeps a run that is not cut as the same object
+    kept_rows = {r.directory: len(r.rows) for r in kept}  # a run's own directory: one per run
     frames = {task: table[task] for task in sorted({r.task for r in kept})}
     applied = {"file": str(path), "frames": frames, "left_out": left_out}
-    return kept, applied, [r.directory for r in runs if id(r) not in whole]
+    return kept, applied, [r.directory for r in runs if kept_rows.get(r.directory) != len(r.rows)]
 
 
 def budgets_markdown(applied: Mapping[str, Any] | None) -> list[str]:

@@ -122,3 +122,34 @@ def test_cut_at_budgets_keeps_uncut_runs_as_they_are():
     (short,), _ = cut_at_budgets([long], {"a-v3": 2000})
     assert [r["frames"] for r in short.rows] == [1000, 2000]
     assert cut_at_budgets([whole], {}) == ([], ["a-v3"])
+
+
+def test_a_run_that_diverged_after_the_budget_is_not_failed_up_to_it(tmp_path):
+    """failed.json after B (with or without evaluations after B) is not a divergence within B; at or before B,
+    or where failed.json does not say where, it is."""
+    from examples.runs import Run
+
+    rows = tuple({"frames": f, "success_rate": 0.5} for f in (1000, 2000, 3000))
+
+    def run(seed, failed_at, last=3000):
+        directory = tmp_path / f"s{seed}"
+        directory.mkdir()
+        if failed_at is not None:
+            (directory / "failed.json").write_text(json.dumps({"reason": "nan", "frames": failed_at}))
+        else:
+            (directory / "failed.json").write_text("not json")
+        return Run("a-v3", "ot", seed, directory, tuple(r for r in rows if r["frames"] <= last), failed=True)
+
+    later_evals, later_file, at_budget, unsaid = (
+        run(1, 3500),
+        run(2, 2500, last=2000),
+        run(3, 2000, last=2000),
+        run(4, None, last=2000),
+    )
+    kept, _ = cut_at_budgets([later_evals, later_file, at_budget, unsaid], {"a-v3": 2000})
+    assert [r.failed for r in kept] == [False, False, True, True]
+    assert [len(r.rows) for r in kept] == [2, 2, 2, 2]
+    assert kept[2] is at_budget and kept[3] is unsaid  # nothing about them changed
+    assert report.failed_runs(kept) == [
+        {"task": "a-v3", "method": "ot", "seed": s, "last_frames": 2000} for s in (3, 4)
+    ]
