@@ -109,10 +109,11 @@ def read_budgets(path: str | Path) -> dict[str, int | None]:
     return out
 
 
-def _diverged_by(run: Run, limit: int) -> bool:
-    """Whether ``run`` diverged at or before ``limit`` frames: it is marked failed, has no evaluation after
-    ``limit``, and its ``failed.json`` does not put the divergence later (one that does not say where counts)."""
-    if not run.failed or any(int(row["frames"]) > limit for row in run.rows):
+def _diverged_by(run: Run, limit: int, cut: bool) -> bool:
+    """Whether ``run`` diverged at or before ``limit`` frames: it is marked failed, was not ``cut`` (it has no
+    evaluation after ``limit``), and its ``failed.json`` does not put the divergence later (one that does not say
+    where counts)."""
+    if not run.failed or cut:
         return False
     try:
         frames = json.loads((run.directory / FAILED_FILE).read_text(encoding="utf-8")).get("frames")
@@ -133,9 +134,10 @@ def cut_at_budgets(runs: Sequence[Run], table: Mapping[str, int | None]) -> tupl
             left_out.add(run.task)
             continue
         rows = tuple(row for row in run.rows if int(row["frames"]) <= limit)
-        failed = _diverged_by(run, limit)
+        cut = len(rows) < len(run.rows)
+        failed = _diverged_by(run, limit, cut)
         if rows:
-            same = len(rows) == len(run.rows) and failed == run.failed
+            same = not cut and failed == run.failed
             kept.append(run if same else replace(run, rows=rows, failed=failed))
     return kept, sorted(left_out)
 
